@@ -1,0 +1,2 @@
+//! Point-cloud network layers (GATConv, EdgeConv/DGCNN, cross-attention, PointNet++) and the
+//! models built from them (FlowNet3d, PickNet3d, CorrNet, actor/critic maps), in burn.

@@ -1,0 +1,2 @@
+//! Goal generators, named benchmark suites, metrics (particle distance, coverage, NI) and
+//! datasets on disk.
