@@ -1,2 +1,18 @@
 //! Geometry shared by the clothcorr crates: rigid transforms, Kabsch fits, RANSAC alignment,
 //! nearest neighbours, farthest point sampling, ball query and Gaussian heatmaps.
+//!
+//! Conventions: right-handed, z up, metres, `f32` points as [`nalgebra::Point3`]. Functions take
+//! slices of points and return indices into them; bad input (empty clouds, NaN, mismatched
+//! lengths, impossible parameters) is a [`GeomError`], never a panic. Everything random takes a
+//! seed and draws from a `ChaCha8Rng`, so the same seed gives the same bits.
+
+mod error;
+mod neighbours;
+mod sampling;
+
+pub use error::GeomError;
+pub use neighbours::{
+    BallQuery, InterpolationWeights, Neighbours, SelfMatch, ball_query, interpolation_weights, knn,
+    knn_self,
+};
+pub use sampling::farthest_point_sampling;
