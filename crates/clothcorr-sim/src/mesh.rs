@@ -52,6 +52,18 @@ impl ClothMesh {
         self.len() == 0
     }
 
+    /// Total area of the triangles with the given particle positions, m².
+    pub fn area(&self, positions: &[nalgebra::Point3<f32>]) -> f32 {
+        let mut sum = 0.0f64;
+        for f in &self.faces {
+            let [a, b, c] = f.map(|v| positions.get(v as usize).copied());
+            if let (Some(a), Some(b), Some(c)) = (a, b, c) {
+                sum += 0.5 * (b - a).cross(&(c - a)).norm() as f64;
+            }
+        }
+        sum as f32
+    }
+
     /// Index of particle (i, j).
     pub fn index(&self, i: usize, j: usize) -> usize {
         i * self.cols + j

@@ -1,0 +1,217 @@
+//! Self-collision broad phase: a uniform cell grid over the cloth's bounding box, built with a
+//! counting sort, and a cached list of candidate pairs (a Verlet list). Pairs that are grid
+//! neighbours in the rest pose (the 8 around a particle: the stretch and shear partners) are
+//! filtered out, as FleX's SelfCollideFilter does; every other pair is kept at least the
+//! collision distance apart.
+
+use nalgebra::Point3;
+
+use crate::ClothMesh;
+
+/// Whether particles `a` and `b` of a grid with `cols` columns are rest-pose grid neighbours
+/// (the 8-neighbourhood, which includes every mesh edge).
+#[inline]
+pub(crate) fn are_grid_neighbours(a: u32, b: u32, cols: u32) -> bool {
+    let (ra, ca) = (a / cols, a % cols);
+    let (rb, cb) = (b / cols, b % cols);
+    ra.abs_diff(rb) <= 1 && ca.abs_diff(cb) <= 1
+}
+
+/// A reusable cell grid: particles sorted by cell.
+#[derive(Debug, Default, Clone)]
+pub(crate) struct CellGrid {
+    origin: [f32; 3],
+    inv_cell: f32,
+    dims: [usize; 3],
+    cell_start: Vec<u32>,
+    sorted: Vec<u32>,
+    cell_of: Vec<u32>,
+}
+
+impl CellGrid {
+    /// Sorts `positions` into cells of at least `cell` metres (larger when the bounding box would
+    /// need more than ~4 cells per particle).
+    pub(crate) fn build(&mut self, positions: impl Fn(usize) -> [f32; 3], n: usize, cell: f32) {
+        let mut lo = [f32::INFINITY; 3];
+        let mut hi = [f32::NEG_INFINITY; 3];
+        for i in 0..n {
+            let p = positions(i);
+            for a in 0..3 {
+                lo[a] = lo[a].min(p[a]);
+                hi[a] = hi[a].max(p[a]);
+            }
+        }
+        let extent = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
+        let mut cell = cell.max(1e-6);
+        loop {
+            let dims = extent.map(|e| (e / cell) as usize + 1);
+            if dims[0] * dims[1] * dims[2] <= 4 * n.max(16) {
+                self.dims = dims;
+                break;
+            }
+            cell *= 1.25;
+        }
+        self.origin = lo;
+        self.inv_cell = 1.0 / cell;
+        let cells = self.dims[0] * self.dims[1] * self.dims[2];
+        self.cell_start.clear();
+        self.cell_start.resize(cells + 1, 0);
+        self.cell_of.clear();
+        for i in 0..n {
+            let c = self.cell_index(positions(i));
+            self.cell_of.push(c as u32);
+            self.cell_start[c + 1] += 1;
+        }
+        for c in 0..cells {
+            self.cell_start[c + 1] += self.cell_start[c];
+        }
+        self.sorted.clear();
+        self.sorted.resize(n, 0);
+        let mut fill: Vec<u32> = self.cell_start[..cells].to_vec();
+        for i in 0..n {
+            let c = self.cell_of[i] as usize;
+            self.sorted[fill[c] as usize] = i as u32;
+            fill[c] += 1;
+        }
+    }
+
+    fn cell_coords(&self, p: [f32; 3]) -> [usize; 3] {
+        let mut c = [0usize; 3];
+        for a in 0..3 {
+            let v = ((p[a] - self.origin[a]) * self.inv_cell) as usize;
+            c[a] = v.min(self.dims[a] - 1);
+        }
+        c
+    }
+
+    fn cell_index(&self, p: [f32; 3]) -> usize {
+        let c = self.cell_coords(p);
+        (c[2] * self.dims[1] + c[1]) * self.dims[0] + c[0]
+    }
+
+    /// Calls `visit(i, j)` once for every unordered pair of particles in the same or adjacent
+    /// cells (the cell and its 13 "forward" neighbours), in a deterministic order.
+    pub(crate) fn for_each_candidate_pair(&self, mut visit: impl FnMut(u32, u32)) {
+        let [nx, ny, nz] = self.dims;
+        // Own cell plus the 13 neighbours that come later in (z, y, x) order.
+        const FORWARD: [[i32; 3]; 13] = [
+            [1, 0, 0],
+            [-1, 1, 0],
+            [0, 1, 0],
+            [1, 1, 0],
+            [-1, -1, 1],
+            [0, -1, 1],
+            [1, -1, 1],
+            [-1, 0, 1],
+            [0, 0, 1],
+            [1, 0, 1],
+            [-1, 1, 1],
+            [0, 1, 1],
+            [1, 1, 1],
+        ];
+        for cz in 0..nz {
+            for cy in 0..ny {
+                for cx in 0..nx {
+                    let c = (cz * ny + cy) * nx + cx;
+                    let own =
+                        &self.sorted[self.cell_start[c] as usize..self.cell_start[c + 1] as usize];
+                    if own.is_empty() {
+                        continue;
+                    }
+                    for (k, &i) in own.iter().enumerate() {
+                        for &j in &own[k + 1..] {
+                            visit(i, j);
+                        }
+                    }
+                    for d in FORWARD {
+                        let (x, y, z) = (cx as i32 + d[0], cy as i32 + d[1], cz as i32 + d[2]);
+                        if x < 0 || y < 0 || x >= nx as i32 || y >= ny as i32 || z >= nz as i32 {
+                            continue;
+                        }
+                        let o = (z as usize * ny + y as usize) * nx + x as usize;
+                        let other = &self.sorted
+                            [self.cell_start[o] as usize..self.cell_start[o + 1] as usize];
+                        for &i in own {
+                            for &j in other {
+                                visit(i, j);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The smallest distance between two particles that are not rest-pose grid neighbours (the 8
+/// around each particle, which include all mesh edges), with the pair; `None` when no such pair
+/// lies within `search_radius` metres. A cheap interpenetration check: a towel whose layers
+/// passed through each other has pairs far closer than the collision distance (0.005 m).
+pub fn min_distance_between_non_neighbours(
+    mesh: &ClothMesh,
+    positions: &[Point3<f32>],
+    search_radius: f32,
+) -> Option<(f32, usize, usize)> {
+    let n = positions.len().min(mesh.len());
+    if n == 0 || !search_radius.is_finite() || search_radius <= 0.0 {
+        return None;
+    }
+    let mut grid = CellGrid::default();
+    grid.build(|i| [positions[i].x, positions[i].y, positions[i].z], n, search_radius);
+    let cols = mesh.cols as u32;
+    let mut best: Option<(f32, usize, usize)> = None;
+    let r2 = search_radius * search_radius;
+    grid.for_each_candidate_pair(|i, j| {
+        if are_grid_neighbours(i, j, cols) {
+            return;
+        }
+        let d2 = (positions[i as usize] - positions[j as usize]).norm_squared();
+        if d2 < r2 && best.is_none_or(|b| d2 < b.0 * b.0) {
+            let (a, b) = if i < j { (i, j) } else { (j, i) };
+            best = Some((d2.sqrt(), a as usize, b as usize));
+        }
+    });
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ClothState;
+
+    #[test]
+    fn grid_pairs_match_brute_force() {
+        let mesh = ClothMesh::grid(6, 7, 0.01).unwrap();
+        let mut state = ClothState::flat(&mesh, 0.0);
+        // Fold the second half onto the first, 4 mm up.
+        for i in 0..mesh.rows {
+            for j in 4..mesh.cols {
+                let k = mesh.index(i, j);
+                let m = mesh.index(i, 6 - j);
+                state.positions[k] = state.positions[m] + nalgebra::Vector3::new(0.001, 0.0, 0.004);
+            }
+        }
+        let got = min_distance_between_non_neighbours(&mesh, &state.positions, 0.02).unwrap();
+        let mut want = f32::INFINITY;
+        for a in 0..mesh.len() {
+            for b in a + 1..mesh.len() {
+                if !are_grid_neighbours(a as u32, b as u32, mesh.cols as u32) {
+                    want = want.min((state.positions[a] - state.positions[b]).norm());
+                }
+            }
+        }
+        assert!((got.0 - want).abs() < 1e-7, "{got:?} vs {want}");
+        assert!((got.0 - (0.001f32.powi(2) + 0.004f32.powi(2)).sqrt()).abs() < 1e-6);
+    }
+
+    #[test]
+    fn flat_towel_has_no_close_pairs() {
+        let mesh = ClothMesh::grid(10, 10, 0.00625).unwrap();
+        let state = ClothState::flat(&mesh, 0.0);
+        // (i, j) and (i, j+2) are 12.5 mm apart; nothing closer is a non-neighbour.
+        let (d, _, _) =
+            min_distance_between_non_neighbours(&mesh, &state.positions, 0.013).unwrap();
+        assert!((d - 0.0125).abs() < 1e-6, "{d}");
+        assert!(min_distance_between_non_neighbours(&mesh, &state.positions, 0.01).is_none());
+    }
+}

@@ -1,0 +1,627 @@
+//! The XPBD solver: small steps (Macklin et al. 2019), one Gauss–Seidel pass of every constraint
+//! per substep, then self-collision, table contact and the velocity update.
+//!
+//! Layout: positions and inverse masses share one `[f32; 4]` per particle (a constraint touches
+//! one cache line per particle); constraints are sorted by particle index for locality.
+
+use nalgebra::{Point3, Vector3};
+
+use crate::collision::{CellGrid, are_grid_neighbours};
+use crate::{ClothMesh, ClothState, PARTICLE_RADIUS, SimError, SimParams, TowelParams};
+
+/// Number of pickers (robot arms) a simulation has.
+pub const MAX_PICKERS: usize = 2;
+
+#[derive(Debug, Clone, Copy)]
+struct Distance {
+    a: u32,
+    b: u32,
+    rest: f32,
+}
+
+#[derive(Debug, Clone, Default)]
+struct Picker {
+    position: Point3<f32>,
+    /// Where the picker will be at the end of the next step.
+    target: Point3<f32>,
+    /// Grasped particles with their offset from the picker at the grasp.
+    grasped: Vec<(u32, [f32; 3])>,
+    /// The grasped particle the long-range attachments hang from.
+    anchor: Option<u32>,
+}
+
+/// Counters of the work done, for benchmarks.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SimCounters {
+    pub steps: u64,
+    pub substeps: u64,
+    pub pair_list_rebuilds: u64,
+}
+
+/// A towel on a table with two pickers: build it from a mesh, parameters and a state, then
+/// [`step`](Self::step) it or run [`pick_place`](Self::pick_place) actions.
+#[derive(Debug, Clone)]
+pub struct ClothSim {
+    pub(crate) mesh: ClothMesh,
+    pub(crate) params: SimParams,
+    /// Position (m) and inverse mass (1/kg; 0 while grasped) per particle.
+    pub(crate) x: Vec<[f32; 4]>,
+    prev: Vec<[f32; 3]>,
+    pub(crate) v: Vec<[f32; 3]>,
+    inv_mass: f32,
+    stretch: Vec<Distance>,
+    shear: Vec<Distance>,
+    bend: Vec<Distance>,
+    pickers: [Picker; MAX_PICKERS],
+    grid: CellGrid,
+    pairs: Vec<[u32; 2]>,
+    x_at_build: Vec<[f32; 3]>,
+    pairs_valid: bool,
+    max_speed_sq: f32,
+    counters: SimCounters,
+}
+
+impl ClothSim {
+    /// A simulation of `mesh` in `state` with the given total mass (kg).
+    pub fn new(
+        mesh: ClothMesh,
+        mass: f32,
+        params: SimParams,
+        state: &ClothState,
+    ) -> Result<Self, SimError> {
+        params.validate()?;
+        state.validate(&mesh)?;
+        if !(mass.is_finite() && mass > 0.0) {
+            return Err(SimError::InvalidParam {
+                name: "mass",
+                value: mass as f64,
+                hint: "pass a positive total mass in kg",
+            });
+        }
+        let n = mesh.len();
+        let inv_mass = n as f32 / mass;
+        let (rows, cols) = (mesh.rows, mesh.cols);
+        let rest = |a: usize, b: usize, di: usize, dj: usize| Distance {
+            a: a as u32,
+            b: b as u32,
+            // Rest lengths come from the grid, not from `state`: a crumpled state keeps its towel.
+            rest: mesh.spacing * ((di * di + dj * dj) as f32).sqrt(),
+        };
+        let (mut stretch, mut shear, mut bend) = (Vec::new(), Vec::new(), Vec::new());
+        for i in 0..rows {
+            for j in 0..cols {
+                let k = i * cols + j;
+                if j + 1 < cols {
+                    stretch.push(rest(k, k + 1, 0, 1));
+                }
+                if i + 1 < rows {
+                    stretch.push(rest(k, k + cols, 1, 0));
+                }
+                if i + 1 < rows && j + 1 < cols {
+                    shear.push(rest(k, k + cols + 1, 1, 1));
+                    shear.push(rest(k + 1, k + cols, 1, 1));
+                }
+                if j + 2 < cols {
+                    bend.push(rest(k, k + 2, 0, 2));
+                }
+                if i + 2 < rows {
+                    bend.push(rest(k, k + 2 * cols, 2, 0));
+                }
+            }
+        }
+        let mut sim = Self {
+            mesh,
+            params,
+            x: Vec::new(),
+            prev: Vec::new(),
+            v: Vec::new(),
+            inv_mass,
+            stretch,
+            shear,
+            bend,
+            pickers: Default::default(),
+            grid: CellGrid::default(),
+            pairs: Vec::new(),
+            x_at_build: Vec::new(),
+            pairs_valid: false,
+            max_speed_sq: 0.0,
+            counters: SimCounters::default(),
+        };
+        sim.set_state(state)?;
+        Ok(sim)
+    }
+
+    /// The flat towel of `towel` resting on the table, centred at the origin.
+    pub fn flat(towel: &TowelParams, params: SimParams) -> Result<Self, SimError> {
+        let mesh = towel.mesh()?;
+        let state = ClothState::flat(&mesh, params.table_offset);
+        Self::new(mesh, towel.mass, params, &state)
+    }
+
+    /// Replaces the particle state; releases both pickers.
+    pub fn set_state(&mut self, state: &ClothState) -> Result<(), SimError> {
+        state.validate(&self.mesh)?;
+        for k in 0..MAX_PICKERS {
+            self.pickers[k].grasped.clear();
+            self.pickers[k].anchor = None;
+        }
+        let w = self.inv_mass;
+        self.x = state.positions.iter().map(|p| [p.x, p.y, p.z, w]).collect();
+        self.prev = state.positions.iter().map(|p| [p.x, p.y, p.z]).collect();
+        self.v = state.velocities.iter().map(|v| [v.x, v.y, v.z]).collect();
+        self.max_speed_sq = self.v.iter().map(|v| norm_sq(*v)).fold(0.0, f32::max);
+        self.pairs_valid = false;
+        Ok(())
+    }
+
+    /// The current positions and velocities.
+    pub fn state(&self) -> ClothState {
+        ClothState {
+            positions: self.x.iter().map(|p| Point3::new(p[0], p[1], p[2])).collect(),
+            velocities: self.v.iter().map(|v| Vector3::new(v[0], v[1], v[2])).collect(),
+        }
+    }
+
+    pub fn mesh(&self) -> &ClothMesh {
+        &self.mesh
+    }
+
+    pub fn params(&self) -> &SimParams {
+        &self.params
+    }
+
+    /// The radius of a particle, m ([`PARTICLE_RADIUS`]).
+    pub fn particle_radius(&self) -> f32 {
+        PARTICLE_RADIUS
+    }
+
+    /// Work counters since construction.
+    pub fn counters(&self) -> SimCounters {
+        self.counters
+    }
+
+    /// The fastest particle's speed after the last step, m/s.
+    pub fn max_speed(&self) -> f32 {
+        self.max_speed_sq.sqrt()
+    }
+
+    /// Whether every particle is slower than the sleep speed.
+    pub fn is_asleep(&self) -> bool {
+        self.max_speed_sq < self.params.sleep_speed * self.params.sleep_speed
+    }
+
+    fn check_picker(index: usize) -> Result<(), SimError> {
+        if index >= MAX_PICKERS {
+            return Err(SimError::NoSuchPicker { index });
+        }
+        Ok(())
+    }
+
+    fn check_point(what: &str, p: &Point3<f32>) -> Result<(), SimError> {
+        if !p.coords.iter().all(|c| c.is_finite()) {
+            return Err(SimError::NotFinite { what: what.to_owned(), value: [p.x, p.y, p.z] });
+        }
+        Ok(())
+    }
+
+    /// Where picker `index` is now.
+    pub fn picker_position(&self, index: usize) -> Result<Point3<f32>, SimError> {
+        Self::check_picker(index)?;
+        Ok(self.pickers[index].position)
+    }
+
+    /// Puts picker `index` at `position` at once (grasped particles jump with it). Use
+    /// [`move_picker`](Self::move_picker) to move a loaded picker.
+    pub fn set_picker_position(
+        &mut self,
+        index: usize,
+        position: Point3<f32>,
+    ) -> Result<(), SimError> {
+        Self::check_picker(index)?;
+        Self::check_point("picker position", &position)?;
+        let picker = &mut self.pickers[index];
+        picker.position = position;
+        picker.target = position;
+        for &(i, off) in &picker.grasped {
+            let p = &mut self.x[i as usize];
+            p[0] = position.x + off[0];
+            p[1] = position.y + off[1];
+            p[2] = position.z + off[2];
+        }
+        self.pairs_valid = false;
+        Ok(())
+    }
+
+    /// Makes picker `index` travel in a straight line to `target` during the next step.
+    pub fn move_picker(&mut self, index: usize, target: Point3<f32>) -> Result<(), SimError> {
+        Self::check_picker(index)?;
+        Self::check_point("picker target", &target)?;
+        self.pickers[index].target = target;
+        Ok(())
+    }
+
+    /// Grasps with picker `index`: every free particle within `picker_radius + PARTICLE_RADIUS`
+    /// becomes kinematic and follows the picker. Returns how many particles it holds.
+    pub fn grasp(&mut self, index: usize) -> Result<usize, SimError> {
+        Self::check_picker(index)?;
+        let reach = self.params.picker_radius + PARTICLE_RADIUS;
+        let p = self.pickers[index].position;
+        let mut anchor: Option<(f32, u32)> = None;
+        for (i, xi) in self.x.iter_mut().enumerate() {
+            if xi[3] == 0.0 {
+                continue;
+            }
+            let off = [xi[0] - p.x, xi[1] - p.y, xi[2] - p.z];
+            let d2 = norm_sq(off);
+            if d2 <= reach * reach {
+                xi[3] = 0.0;
+                self.v[i] = [0.0; 3];
+                self.pickers[index].grasped.push((i as u32, off));
+                if anchor.is_none_or(|(best, _)| d2 < best) {
+                    anchor = Some((d2, i as u32));
+                }
+            }
+        }
+        if let Some((_, a)) = anchor {
+            self.pickers[index].anchor.get_or_insert(a);
+        }
+        Ok(self.pickers[index].grasped.len())
+    }
+
+    /// Grasps exactly the given particles with picker `index` (they keep their offset from it).
+    pub fn grasp_particles(&mut self, index: usize, particles: &[usize]) -> Result<(), SimError> {
+        Self::check_picker(index)?;
+        let p = self.pickers[index].position;
+        for &i in particles {
+            let Some(xi) = self.x.get_mut(i) else {
+                return Err(SimError::NoSuchParticle { index: i, count: self.mesh.len() });
+            };
+            if xi[3] == 0.0 {
+                continue;
+            }
+            xi[3] = 0.0;
+            self.v[i] = [0.0; 3];
+            let off = [xi[0] - p.x, xi[1] - p.y, xi[2] - p.z];
+            self.pickers[index].grasped.push((i as u32, off));
+            self.pickers[index].anchor.get_or_insert(i as u32);
+        }
+        Ok(())
+    }
+
+    /// Releases picker `index`: its particles get their mass back.
+    pub fn release(&mut self, index: usize) -> Result<(), SimError> {
+        Self::check_picker(index)?;
+        for (i, _) in self.pickers[index].grasped.drain(..) {
+            self.x[i as usize][3] = self.inv_mass;
+        }
+        self.pickers[index].anchor = None;
+        Ok(())
+    }
+
+    /// The particles picker `index` holds.
+    pub fn grasped(&self, index: usize) -> Result<Vec<usize>, SimError> {
+        Self::check_picker(index)?;
+        Ok(self.pickers[index].grasped.iter().map(|&(i, _)| i as usize).collect())
+    }
+
+    pub(crate) fn grasp_offsets(&self, index: usize) -> &[(u32, [f32; 3])] {
+        &self.pickers[index].grasped
+    }
+
+    /// Advances the simulation by one step of `dt`, moving each picker to its target.
+    pub fn step(&mut self) {
+        let n = self.params.substeps;
+        let h = self.params.substep_dt();
+        let starts: [Point3<f32>; MAX_PICKERS] = std::array::from_fn(|k| self.pickers[k].position);
+        let targets: [Point3<f32>; MAX_PICKERS] = std::array::from_fn(|k| self.pickers[k].target);
+        for s in 0..n {
+            let t = (s + 1) as f32 / n as f32;
+            let now: [Point3<f32>; MAX_PICKERS] =
+                std::array::from_fn(|k| starts[k] + (targets[k] - starts[k]) * t);
+            self.substep(h, &now, s % 2 == 1);
+        }
+        for picker in &mut self.pickers {
+            picker.position = picker.target;
+        }
+        self.counters.steps += 1;
+    }
+
+    fn substep(&mut self, h: f32, pickers_now: &[Point3<f32>; MAX_PICKERS], reverse: bool) {
+        let p = &self.params;
+        let gh = p.gravity * h;
+        let vmax2 = p.max_speed * p.max_speed;
+        // Predict.
+        for ((xi, pi), vi) in self.x.iter_mut().zip(&mut self.prev).zip(&mut self.v) {
+            *pi = [xi[0], xi[1], xi[2]];
+            if xi[3] > 0.0 {
+                vi[2] -= gh;
+                let s2 = norm_sq(*vi);
+                if s2 > vmax2 {
+                    let f = (vmax2 / s2).sqrt();
+                    *vi = vi.map(|c| c * f);
+                }
+                xi[0] += vi[0] * h;
+                xi[1] += vi[1] * h;
+                xi[2] += vi[2] * h;
+            }
+        }
+        for (picker, now) in self.pickers.iter().zip(pickers_now) {
+            for &(i, off) in &picker.grasped {
+                let xi = &mut self.x[i as usize];
+                xi[0] = now.x + off[0];
+                xi[1] = now.y + off[1];
+                xi[2] = now.z + off[2];
+            }
+        }
+        if p.self_collision {
+            self.maintain_pairs();
+        }
+        // Constraints: with one projection per substep λ starts at 0, so Δλ = −C / (w + α/h²).
+        let inv_h2 = 1.0 / (h * h);
+        let p = &self.params;
+        for (cons, compliance) in [
+            (&self.stretch, p.stretch_compliance),
+            (&self.shear, p.shear_compliance),
+            (&self.bend, p.bend_compliance),
+        ] {
+            let alpha = compliance * inv_h2;
+            // Alternating the sweep direction keeps Gauss–Seidel from favouring one side.
+            if reverse {
+                solve_distances(&mut self.x, cons.iter().rev(), alpha);
+            } else {
+                solve_distances(&mut self.x, cons.iter(), alpha);
+            }
+        }
+        if p.long_range_attachments {
+            for picker in &self.pickers {
+                if let Some(a) = picker.anchor {
+                    solve_long_range(&mut self.x, a, self.mesh.cols, self.mesh.spacing);
+                }
+            }
+        }
+        if p.self_collision {
+            solve_self_collisions(
+                &mut self.x,
+                &self.prev,
+                &self.pairs,
+                p.collision_distance,
+                p.self_friction,
+            );
+        }
+        solve_table(
+            &mut self.x,
+            &self.prev,
+            p.table_offset,
+            p.table_static_friction,
+            p.table_dynamic_friction,
+        );
+        // Velocity update with damping.
+        let damp = (1.0 - p.damping * h) / h;
+        let mut max2: f32 = 0.0;
+        for ((xi, pi), vi) in self.x.iter().zip(&self.prev).zip(&mut self.v) {
+            *vi = [(xi[0] - pi[0]) * damp, (xi[1] - pi[1]) * damp, (xi[2] - pi[2]) * damp];
+            max2 = max2.max(norm_sq(*vi));
+        }
+        self.max_speed_sq = max2;
+        self.counters.substeps += 1;
+    }
+
+    /// Rebuilds the self-collision pair list once some particle has moved more than half the
+    /// skin relative to the others since the last build. Moving relative to the centre of the
+    /// displacements' bounding box, not to zero: a towel carried by a picker moves mostly as a
+    /// whole, and a common shift changes no distance.
+    fn maintain_pairs(&mut self) {
+        let half_skin = 0.5 * self.params.collision_skin;
+        if self.pairs_valid {
+            let mut lo = [f32::INFINITY; 3];
+            let mut hi = [f32::NEG_INFINITY; 3];
+            for (xi, bi) in self.x.iter().zip(&self.x_at_build) {
+                for a in 0..3 {
+                    let d = xi[a] - bi[a];
+                    lo[a] = lo[a].min(d);
+                    hi[a] = hi[a].max(d);
+                }
+            }
+            let c = [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), 0.5 * (lo[2] + hi[2])];
+            let mut worst: f32 = 0.0;
+            for (xi, bi) in self.x.iter().zip(&self.x_at_build) {
+                worst = worst.max(norm_sq([
+                    xi[0] - bi[0] - c[0],
+                    xi[1] - bi[1] - c[1],
+                    xi[2] - bi[2] - c[2],
+                ]));
+            }
+            if worst <= half_skin * half_skin {
+                return;
+            }
+        }
+        let radius = self.params.collision_distance + self.params.collision_skin;
+        let x = &self.x;
+        self.grid.build(|i| [x[i][0], x[i][1], x[i][2]], x.len(), radius);
+        let cols = self.mesh.cols as u32;
+        let r2 = radius * radius;
+        let pairs = &mut self.pairs;
+        pairs.clear();
+        self.grid.for_each_candidate_pair(|i, j| {
+            let (a, b) = (x[i as usize], x[j as usize]);
+            let d2 = norm_sq([a[0] - b[0], a[1] - b[1], a[2] - b[2]]);
+            if d2 < r2 && !are_grid_neighbours(i, j, cols) {
+                pairs.push([i.min(j), i.max(j)]);
+            }
+        });
+        self.x_at_build.clear();
+        self.x_at_build.extend(x.iter().map(|p| [p[0], p[1], p[2]]));
+        self.pairs_valid = true;
+        self.counters.pair_list_rebuilds += 1;
+    }
+
+    /// Number of cached self-collision candidate pairs.
+    pub fn collision_pair_count(&self) -> usize {
+        self.pairs.len()
+    }
+}
+
+#[inline]
+fn norm_sq(v: [f32; 3]) -> f32 {
+    v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+}
+
+fn solve_distances<'a>(x: &mut [[f32; 4]], cons: impl Iterator<Item = &'a Distance>, alpha: f32) {
+    for c in cons {
+        let (a, b) = (c.a as usize, c.b as usize);
+        let (pa, pb) = (x[a], x[b]);
+        let w = pa[3] + pb[3];
+        if w == 0.0 {
+            continue;
+        }
+        let d = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]];
+        let len = norm_sq(d).sqrt();
+        if len < 1e-9 {
+            continue;
+        }
+        let s = (len - c.rest) / ((w + alpha) * len);
+        let (sa, sb) = (s * pa[3], s * pb[3]);
+        x[a] = [pa[0] + sa * d[0], pa[1] + sa * d[1], pa[2] + sa * d[2], pa[3]];
+        x[b] = [pb[0] - sb * d[0], pb[1] - sb * d[1], pb[2] - sb * d[2], pb[3]];
+    }
+}
+
+/// Long-range attachments: a free particle may be no farther from the anchor than their rest
+/// (grid) distance, which on a flat rest sheet is also the geodesic distance.
+fn solve_long_range(x: &mut [[f32; 4]], anchor: u32, cols: usize, spacing: f32) {
+    let xa = x[anchor as usize];
+    let (ra, ca) = ((anchor as usize / cols) as f32, (anchor as usize % cols) as f32);
+    for (i, xi) in x.iter_mut().enumerate() {
+        if xi[3] == 0.0 {
+            continue;
+        }
+        let (di, dj) = ((i / cols) as f32 - ra, (i % cols) as f32 - ca);
+        let rest2 = spacing * spacing * (di * di + dj * dj);
+        let d = [xi[0] - xa[0], xi[1] - xa[1], xi[2] - xa[2]];
+        let d2 = norm_sq(d);
+        if d2 > rest2 {
+            let f = (rest2 / d2).sqrt();
+            xi[0] = xa[0] + d[0] * f;
+            xi[1] = xa[1] + d[1] * f;
+            xi[2] = xa[2] + d[2] * f;
+        }
+    }
+}
+
+/// Pushes apart pairs closer than `dist`, then removes up to `mu × penetration` of their
+/// relative tangential motion in this substep (position-based friction, Macklin et al. 2014).
+fn solve_self_collisions(
+    x: &mut [[f32; 4]],
+    prev: &[[f32; 3]],
+    pairs: &[[u32; 2]],
+    dist: f32,
+    mu: f32,
+) {
+    let dist2 = dist * dist;
+    for &[i, j] in pairs {
+        let (i, j) = (i as usize, j as usize);
+        let (pi, pj) = (x[i], x[j]);
+        let w = pi[3] + pj[3];
+        if w == 0.0 {
+            continue;
+        }
+        let d = [pi[0] - pj[0], pi[1] - pj[1], pi[2] - pj[2]];
+        let d2 = norm_sq(d);
+        if d2 >= dist2 || d2 < 1e-18 {
+            continue;
+        }
+        let len = d2.sqrt();
+        let n = [d[0] / len, d[1] / len, d[2] / len];
+        let pen = dist - len;
+        let (si, sj) = (pen * pi[3] / w, pen * pj[3] / w);
+        let mut qi = [pi[0] + n[0] * si, pi[1] + n[1] * si, pi[2] + n[2] * si];
+        let mut qj = [pj[0] - n[0] * sj, pj[1] - n[1] * sj, pj[2] - n[2] * sj];
+        let (ai, aj) = (prev[i], prev[j]);
+        let dr = [
+            (qi[0] - ai[0]) - (qj[0] - aj[0]),
+            (qi[1] - ai[1]) - (qj[1] - aj[1]),
+            (qi[2] - ai[2]) - (qj[2] - aj[2]),
+        ];
+        let dn = dr[0] * n[0] + dr[1] * n[1] + dr[2] * n[2];
+        let t = [dr[0] - dn * n[0], dr[1] - dn * n[1], dr[2] - dn * n[2]];
+        let lt = norm_sq(t).sqrt();
+        if lt > 1e-12 {
+            let f = (mu * pen / lt).min(1.0) / w;
+            for a in 0..3 {
+                qi[a] -= t[a] * f * pi[3];
+                qj[a] += t[a] * f * pj[3];
+            }
+        }
+        x[i] = [qi[0], qi[1], qi[2], pi[3]];
+        x[j] = [qj[0], qj[1], qj[2], pj[3]];
+    }
+}
+
+/// Keeps free particles at or above `z0`, with static and dynamic friction on the contact.
+fn solve_table(x: &mut [[f32; 4]], prev: &[[f32; 3]], z0: f32, mu_s: f32, mu_k: f32) {
+    for (xi, pi) in x.iter_mut().zip(prev) {
+        if xi[3] == 0.0 || xi[2] >= z0 {
+            continue;
+        }
+        let pen = z0 - xi[2];
+        xi[2] = z0;
+        let (dx, dy) = (xi[0] - pi[0], xi[1] - pi[1]);
+        let lt = (dx * dx + dy * dy).sqrt();
+        if lt <= mu_s * pen {
+            xi[0] = pi[0];
+            xi[1] = pi[1];
+        } else {
+            let f = (mu_k * pen / lt).min(1.0);
+            xi[0] -= dx * f;
+            xi[1] -= dy * f;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn constraint_counts() {
+        let sim = ClothSim::flat(
+            &TowelParams { rows: 5, cols: 4, ..TowelParams::default() },
+            SimParams::default(),
+        )
+        .unwrap();
+        assert_eq!(sim.stretch.len(), 5 * 3 + 4 * 4);
+        assert_eq!(sim.shear.len(), 2 * 4 * 3);
+        assert_eq!(sim.bend.len(), 5 * 2 + 3 * 4);
+    }
+
+    #[test]
+    fn free_fall_follows_gravity() {
+        let params = SimParams { damping: 0.0, self_collision: false, ..SimParams::default() };
+        let mesh = ClothMesh::grid(4, 4, 0.00625).unwrap();
+        let state = ClothState::flat(&mesh, 0.5);
+        let mut sim = ClothSim::new(mesh, 0.001, params, &state).unwrap();
+        for _ in 0..10 {
+            sim.step();
+        }
+        // Symplectic Euler: z drop after k substeps of h is g h² k(k+1)/2.
+        let (h, k) = (0.0025f32, 40.0f32);
+        let want = 9.81 * h * h * k * (k + 1.0) / 2.0;
+        let z = sim.state().positions[5].z;
+        assert!(((0.5 - z) - want).abs() < 1e-5, "drop {} want {want}", 0.5 - z);
+        assert!((sim.max_speed() - 9.81 * 0.1).abs() < 1e-3);
+    }
+
+    #[test]
+    fn grasp_takes_particles_within_reach() {
+        let mut sim = ClothSim::flat(&TowelParams::default(), SimParams::default()).unwrap();
+        let corner = sim.state().positions[0];
+        sim.set_picker_position(0, Point3::new(corner.x, corner.y, 0.0)).unwrap();
+        let n = sim.grasp(0).unwrap();
+        // Reach 11.25 mm from a point 2.5 mm below the corner: (0,0), (0,1), (1,0), (1,1).
+        assert_eq!(n, 4);
+        assert_eq!(sim.grasped(0).unwrap(), vec![0, 1, 48, 49]);
+        sim.release(0).unwrap();
+        assert!(sim.grasped(0).unwrap().is_empty());
+        assert!(sim.grasp(2).is_err());
+    }
+}
