@@ -1,2 +1,39 @@
 //! What a robot sees of the cloth: a pinhole depth camera, visible point clouds, RGB renders and
 //! image grids, and the covered area.
+//!
+//! ```
+//! use clothcorr_sim::{ClothMesh, ClothState};
+//! use clothcorr_vision::{PinholeCamera, observe, ObserveOptions};
+//!
+//! let mesh = ClothMesh::grid(48, 48, 0.00625).unwrap();
+//! let state = ClothState::flat(&mesh, 0.00625);
+//! let camera = PinholeCamera::fabricflownet(); // straight down from 0.65 m, 45°, 200 × 200
+//! let obs = observe(&camera, &mesh, &state, &ObserveOptions { n: Some(400), ..Default::default() })?;
+//! assert_eq!(obs.cloud.len(), 400);
+//! assert!(obs.visible.iter().all(|&v| v)); // a flat towel is fully visible
+//! # Ok::<(), clothcorr_vision::VisionError>(())
+//! ```
+//!
+//! Frames: world right-handed, z up, table z = 0, metres; camera frame and pixel conventions
+//! as in [`camera`].
+
+pub mod camera;
+mod coverage;
+mod depth;
+mod error;
+mod observation;
+mod render;
+mod visibility;
+
+pub use camera::{CameraFile, CameraPreset, PinholeCamera, intrinsics_from_fov};
+pub use coverage::{
+    COVERAGE_GRID, covered_area, normalized_coverage, normalized_improvement, softgym_flatten_area,
+};
+pub use depth::{DepthImage, DepthRenderer, NEAR_PLANE, NO_FACE, render_depth};
+pub use error::VisionError;
+pub use observation::{CloudSource, Observation, ObserveOptions, observe, save_observation_npz};
+pub use render::{
+    PickPlaceMark, ReportRow, TABLE_COLOUR, TOP_COLOUR, UNDERSIDE_COLOUR, draw_pick_place,
+    render_report, render_rgb, save_episode_gif, save_gif, save_png, tile,
+};
+pub use visibility::{SOFTGYM_DEPTH_TOLERANCE, VisiblePointCloud, visible_particles};
