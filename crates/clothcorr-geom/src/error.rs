@@ -96,7 +96,6 @@ pub(crate) fn check_finite_points(
 }
 
 /// Checks that two parallel arrays have the same length.
-#[allow(dead_code)] // used by the rigid fits, next
 pub(crate) fn check_len(
     what: &'static str,
     got: usize,

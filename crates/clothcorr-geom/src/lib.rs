@@ -8,6 +8,7 @@
 
 mod error;
 mod neighbours;
+mod rigid;
 mod sampling;
 
 pub use error::GeomError;
@@ -15,4 +16,5 @@ pub use neighbours::{
     BallQuery, InterpolationWeights, Neighbours, SelfMatch, ball_query, interpolation_weights, knn,
     knn_self,
 };
+pub use rigid::{fit_rigid, fit_rigid_planar};
 pub use sampling::farthest_point_sampling;
