@@ -40,11 +40,11 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(200))]
 
     #[test]
-    fn kabsch_recovers_random_rigid_transforms(src in cloud(), t in isometry(), weighted in any::<bool>(), seed in 0u32..1000) {
+    fn kabsch_recovers_random_rigid_transforms(src in cloud(), t in isometry(), weighted in any::<bool>(), weights in prop::collection::vec(0.05f32..2.0, 200)) {
         prop_assume!(far_from_collinear(&src));
         let tgt: Vec<_> = src.iter().map(|p| t * p).collect();
-        let weights: Vec<f32> = (0..src.len()).map(|i| 0.1 + ((i as u32 * 2654435761u32 ^ seed) % 97) as f32 / 97.0).collect();
-        let fit = fit_rigid(&src, &tgt, weighted.then_some(weights.as_slice())).unwrap();
+        let weights = &weights[..src.len()];
+        let fit = fit_rigid(&src, &tgt, weighted.then_some(weights)).unwrap();
         prop_assert!(fit.rotation.angle_to(&t.rotation) < 2e-4, "angle error {}", fit.rotation.angle_to(&t.rotation));
         prop_assert!((fit.translation.vector - t.translation.vector).norm() < 1e-4);
         for (s, g) in src.iter().zip(&tgt) {
