@@ -8,6 +8,7 @@
 
 mod error;
 mod neighbours;
+mod ransac;
 mod rigid;
 mod sampling;
 
@@ -16,5 +17,6 @@ pub use neighbours::{
     BallQuery, InterpolationWeights, Neighbours, SelfMatch, ball_query, interpolation_weights, knn,
     knn_self,
 };
+pub use ransac::{RansacConfig, RigidAlignment, ransac_rigid, ransac_rigid_from_flow};
 pub use rigid::{fit_rigid, fit_rigid_planar};
 pub use sampling::farthest_point_sampling;
