@@ -6,12 +6,14 @@
 //! lengths, impossible parameters) is a [`GeomError`], never a panic. Everything random takes a
 //! seed and draws from a `ChaCha8Rng`, so the same seed gives the same bits.
 
+mod cloud;
 mod error;
 mod neighbours;
 mod ransac;
 mod rigid;
 mod sampling;
 
+pub use cloud::{Aabb, bounding_box, centroid, gaussian_heatmap, mean_centred};
 pub use error::GeomError;
 pub use neighbours::{
     BallQuery, InterpolationWeights, Neighbours, SelfMatch, ball_query, interpolation_weights, knn,
