@@ -1,0 +1,210 @@
+//! The layers against the real thing: PyTorch / PyG outputs and gradients written by
+//! `scripts/reference/make_fixtures.py` (weights, inputs, outputs, and the gradients of the
+//! scalar loss `L = Σ_k sum(out_k ⊙ R_k)` with fixed random `R_k`) must be matched to 1e-4
+//! relative (max |rust − torch| / max |torch| per tensor).
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+
+use burn::module::{Module, Param};
+use burn::store::{ModuleSnapshot, SafetensorsStore};
+use burn::tensor::Gradients;
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use clothcorr_nets::layers::*;
+use safetensors::{Dtype, SafeTensors};
+
+const RELATIVE_TOLERANCE: f32 = 1e-4;
+
+fn fixture_path(file: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests").join("fixtures").join(file)
+}
+
+/// One case's `<name>.data.safetensors`: floats and int64 indices by name.
+struct Fixture {
+    name: String,
+    floats: HashMap<String, (Vec<usize>, Vec<f32>)>,
+    ints: HashMap<String, (Vec<usize>, Vec<i64>)>,
+}
+
+impl Fixture {
+    fn load(name: &str) -> Self {
+        let bytes = std::fs::read(fixture_path(&format!("{name}.data.safetensors")))
+            .unwrap_or_else(|e| {
+                panic!("fixture {name}: {e}; run scripts/reference/make_fixtures.py")
+            });
+        let tensors = SafeTensors::deserialize(&bytes).unwrap();
+        let mut floats = HashMap::new();
+        let mut ints = HashMap::new();
+        for (key, view) in tensors.tensors() {
+            let shape = view.shape().to_vec();
+            match view.dtype() {
+                Dtype::F32 => {
+                    let values = view
+                        .data()
+                        .chunks_exact(4)
+                        .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+                        .collect();
+                    floats.insert(key, (shape, values));
+                }
+                Dtype::I64 => {
+                    let values = view
+                        .data()
+                        .chunks_exact(8)
+                        .map(|b| i64::from_le_bytes(b.try_into().unwrap()))
+                        .collect();
+                    ints.insert(key, (shape, values));
+                }
+                other => panic!("{name}/{key}: unexpected dtype {other:?}"),
+            }
+        }
+        Self { name: name.to_string(), floats, ints }
+    }
+
+    fn tensor<const D: usize>(&self, key: &str, device: &Device) -> Tensor<D> {
+        let (shape, values) =
+            self.floats.get(key).unwrap_or_else(|| panic!("{}: no tensor {key}", self.name));
+        Tensor::from_data(TensorData::new(values.clone(), shape.clone()), device)
+    }
+
+    fn indices(&self, key: &str) -> (Vec<usize>, Vec<usize>) {
+        let (shape, values) =
+            self.ints.get(key).unwrap_or_else(|| panic!("{}: no index array {key}", self.name));
+        (shape.clone(), values.iter().map(|&v| v as usize).collect())
+    }
+
+    fn pairs(&self, key: &str) -> Vec<[usize; 2]> {
+        let (_, flat) = self.indices(key);
+        flat.chunks_exact(2).map(|p| [p[0], p[1]]).collect()
+    }
+
+    /// Asserts `actual` equals the fixture's `key` to the relative tolerance.
+    fn assert_close<const D: usize>(&self, key: &str, actual: Tensor<D>) {
+        let (shape, expected) =
+            self.floats.get(key).unwrap_or_else(|| panic!("{}: no tensor {key}", self.name));
+        assert_eq!(&actual.dims().to_vec(), shape, "{}: shape of {key}", self.name);
+        let actual: Vec<f32> = actual.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+        let scale = expected.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        let error = actual.iter().zip(expected).fold(0.0f32, |m, (a, e)| m.max((a - e).abs()));
+        assert!(scale > 0.0, "{}: {key} is all zeros, a useless check", self.name);
+        assert!(
+            error <= RELATIVE_TOLERANCE * scale,
+            "{}: {key} differs by {error:e} (scale {scale:e}, relative {:e})",
+            self.name,
+            error / scale
+        );
+    }
+
+    /// The scalar loss Σ sum(out ⊙ R) over the named outputs.
+    fn loss(&self, outputs: Vec<(&str, Tensor<2>)>, device: &Device) -> Tensor<1> {
+        outputs
+            .into_iter()
+            .map(|(key, out)| {
+                let weights: Tensor<2> = self.tensor(&format!("loss_weights.{key}"), device);
+                (out * weights).sum()
+            })
+            .reduce(|a, b| a + b)
+            .expect("at least one output")
+    }
+
+    fn assert_grad<const D: usize>(&self, key: &str, param: &Param<Tensor<D>>, grads: &Gradients) {
+        let grad = param
+            .val()
+            .grad(grads)
+            .unwrap_or_else(|| panic!("{}: no gradient for {key}", self.name));
+        self.assert_close(&format!("grad.{key}"), grad);
+    }
+}
+
+fn load_weights<M: ModuleSnapshot>(module: &mut M, name: &str) {
+    let mut store =
+        SafetensorsStore::from_file(fixture_path(&format!("{name}.weights.safetensors")));
+    let result = module.load_from(&mut store).expect("weights load");
+    assert!(
+        result.errors.is_empty() && result.missing.is_empty() && result.unused.is_empty(),
+        "{name}: weights did not map one to one: {result:?}"
+    );
+}
+
+fn training_device() -> Device {
+    Device::flex().autodiff()
+}
+
+#[test]
+fn mlp_matches_pyg_mlp_in_training_and_eval() {
+    let device = training_device();
+    let fx = Fixture::load("mlp");
+    let mut mlp = MlpConfig::new(vec![5, 16, 16, 8]).init(&device).unwrap();
+    load_weights(&mut mlp, "mlp");
+
+    // Eval first: the saved running statistics are those after torch's one training pass.
+    let eval = mlp.valid();
+    let x_eval: Tensor<2> = fx.tensor("input.x", &Device::flex());
+    fx.assert_close("output.eval", eval.forward(x_eval).unwrap());
+
+    let x: Tensor<2> = fx.tensor::<2>("input.x", &device).require_grad();
+    let y = mlp.forward(x.clone()).unwrap();
+    fx.assert_close("output.train", y.clone());
+    let grads = fx.loss(vec![("train", y)], &device).backward();
+    fx.assert_close("grad_input.x", x.grad(&grads).unwrap());
+    for l in 0..3 {
+        fx.assert_grad(&format!("lins.{l}.weight"), &mlp.lins[l].weight, &grads);
+    }
+    // A bias followed by batch norm has an exactly zero gradient (the norm removes the mean):
+    // both sides hold rounding noise there, so check it is noise and compare the last one.
+    for l in 0..2 {
+        let bias = mlp.lins[l].bias.as_ref().unwrap().val().grad(&grads).unwrap();
+        let weight = mlp.lins[l].weight.val().grad(&grads).unwrap();
+        let ratio = bias.abs().max().into_scalar::<f32>() / weight.abs().max().into_scalar::<f32>();
+        assert!(ratio < 1e-4, "bias before batch norm has gradient {ratio:e} of the weights'");
+    }
+    fx.assert_grad("lins.2.bias", mlp.lins[2].bias.as_ref().unwrap(), &grads);
+    for l in 0..2 {
+        fx.assert_grad(&format!("norms.{l}.gamma"), &mlp.norms[l].gamma, &grads);
+        fx.assert_grad(&format!("norms.{l}.beta"), &mlp.norms[l].beta, &grads);
+    }
+}
+
+fn check_gat(name: &str) {
+    let device = training_device();
+    let fx = Fixture::load(name);
+    let (_, sizes) = fx.indices("config.sizes");
+    let [n_a, n_b, in_channels, heads, out_channels, concat] = sizes[..] else {
+        panic!("config.sizes")
+    };
+    let mut conv = GatConvConfig::new(in_channels, out_channels)
+        .with_heads(heads)
+        .with_concat(concat == 1)
+        .init(&device)
+        .unwrap();
+    load_weights(&mut conv, name);
+    let a = GraphEdges::with_self_loops(n_a, &fx.pairs("input.edges_a"), &device).unwrap();
+    let b = GraphEdges::with_self_loops(n_b, &fx.pairs("input.edges_b"), &device).unwrap();
+    let batch = GraphEdges::disjoint_union(&[&a, &b], &device).unwrap();
+
+    let x: Tensor<2> = fx.tensor::<2>("input.x", &device).require_grad();
+    let y = conv.forward(x.clone(), &batch).unwrap();
+    fx.assert_close("output.y", y.clone());
+    let grads = fx.loss(vec![("y", y)], &device).backward();
+    fx.assert_close("grad_input.x", x.grad(&grads).unwrap());
+    fx.assert_grad("lin.weight", &conv.lin.weight, &grads);
+    fx.assert_grad("att_src", &conv.att_src, &grads);
+    fx.assert_grad("att_dst", &conv.att_dst, &grads);
+    fx.assert_grad("bias", conv.bias.as_ref().unwrap(), &grads);
+}
+
+#[test]
+fn gat_conv_matches_pyg_with_concatenated_heads_on_a_batch() {
+    check_gat("gat_concat");
+}
+
+#[test]
+fn gat_conv_matches_pyg_with_averaged_heads_on_a_batch() {
+    check_gat("gat_mean");
+}
+
+#[allow(dead_code)]
+fn int_tensor(values: &[usize], device: &Device) -> Tensor<1, Int> {
+    let values: Vec<i64> = values.iter().map(|&v| v as i64).collect();
+    let len = values.len();
+    Tensor::from_data(TensorData::new(values, [len]), device)
+}
