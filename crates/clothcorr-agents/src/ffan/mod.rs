@@ -1,0 +1,601 @@
+//! FabricFlowAlignNet (FFAN, thesis ch. 4): per-particle flow from the observed cloth to the
+//! goal, refined iteratively (thesis Algorithm 2), used to align a rotated goal by RANSAC, then
+//! turned into a pick-and-place: pick(s) chosen on the flow, place = pick + flow at the pick.
+//!
+//! The pipeline is independent of where the flow comes from: a [`FlowEstimator`] is either the
+//! ground truth ([`GroundTruthFlow`], privileged) or 3DFlowNet (`NetFlow`, in [`net`]). Picks
+//! come from a [`PickSelector`]: 3DPickNet1/2 when weights exist ([`net`]), else
+//! [`FlowPickSelector`] (the longest flow and a far second, the rule `oracle-flow` uses).
+//!
+//! The particles' positions are the clouds, as in the thesis (SoftGym particles, and the mesh
+//! graph the networks run on is the simulator's: privileged information, see the README).
+
+// pub mod net;
+
+use clothcorr_geom::{RansacConfig, ransac_rigid_from_flow};
+use clothcorr_sim::{Arm, ClothMesh, PickPlace};
+use clothcorr_tasks::{Decision, Observation, Policy, TaskError};
+use nalgebra::{Isometry3, Point3, Vector3};
+
+use crate::{OracleFlow, OracleFlowParams};
+
+/// Something that estimates per-particle flow (goal − observation) between two clouds of the
+/// same towel.
+pub trait FlowEstimator: Send {
+    /// A short name (`gt`, `net`).
+    fn name(&self) -> &str;
+    /// Flow from `obs[i]` to its estimated place in the goal, m, one per particle.
+    fn flow(
+        &mut self,
+        obs: &[Point3<f32>],
+        goal: &[Point3<f32>],
+        mesh: &ClothMesh,
+    ) -> Result<Vec<Vector3<f32>>, TaskError>;
+}
+
+/// The ground-truth flow `goal[i] − obs[i]` (privileged: the particle correspondence is known).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct GroundTruthFlow;
+
+impl FlowEstimator for GroundTruthFlow {
+    fn name(&self) -> &str {
+        "gt"
+    }
+
+    fn flow(
+        &mut self,
+        obs: &[Point3<f32>],
+        goal: &[Point3<f32>],
+        _mesh: &ClothMesh,
+    ) -> Result<Vec<Vector3<f32>>, TaskError> {
+        check_clouds(obs, goal)?;
+        Ok(obs.iter().zip(goal).map(|(o, g)| g - o).collect())
+    }
+}
+
+/// Where the flow of an `ffan` policy comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FlowSource {
+    /// 3DFlowNet with the weights in the models folder.
+    Net,
+    /// The ground truth (privileged).
+    Gt,
+}
+
+/// The settings an `ffan` policy name carries: `ffan` or `ffan:flow=gt,iters=1,align=off,picks=rule`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FfanSpec {
+    pub flow: FlowSource,
+    pub iters: usize,
+    pub align: bool,
+    /// Use 3DPickNet1/2 (`picks=net`, the default when their weights exist) or the flow rule.
+    pub pick_nets: Option<bool>,
+}
+
+impl Default for FfanSpec {
+    fn default() -> Self {
+        Self {
+            flow: FlowSource::Net,
+            iters: FfanParams::default().iters,
+            align: true,
+            pick_nets: None,
+        }
+    }
+}
+
+impl FfanSpec {
+    /// Parses `ffan[:key=value,...]` (keys `flow` = `net`|`gt`, `iters` = K ≥ 1, `align` =
+    /// `on`|`off`, `picks` = `net`|`rule`).
+    pub fn parse(name: &str) -> Result<Self, TaskError> {
+        let bad = |problem: String| TaskError::Policy { policy: name.to_owned(), problem };
+        let rest = match name.strip_prefix("ffan") {
+            Some("") => return Ok(Self::default()),
+            Some(r) => r
+                .strip_prefix(':')
+                .ok_or_else(|| bad("expected `ffan` or `ffan:key=value,...`".into()))?,
+            None => return Err(bad("not an ffan policy name".into())),
+        };
+        let mut spec = Self::default();
+        for item in rest.split(',').filter(|s| !s.is_empty()) {
+            let (k, v) =
+                item.split_once('=').ok_or_else(|| bad(format!("`{item}`: expected key=value")))?;
+            match (k, v) {
+                ("flow", "net") => spec.flow = FlowSource::Net,
+                ("flow", "gt") => spec.flow = FlowSource::Gt,
+                ("iters", n) => {
+                    spec.iters =
+                        n.parse().ok().filter(|&k: &usize| (1..=16).contains(&k)).ok_or_else(
+                            || bad(format!("iters={n}: pass a whole number from 1 to 16")),
+                        )?;
+                }
+                ("align", "on") => spec.align = true,
+                ("align", "off") => spec.align = false,
+                ("picks", "net") => spec.pick_nets = Some(true),
+                ("picks", "rule") => spec.pick_nets = Some(false),
+                _ => {
+                    return Err(bad(format!(
+                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule"
+                    )));
+                }
+            }
+        }
+        Ok(spec)
+    }
+
+    /// The canonical name (what `eval` prints and files are named by).
+    pub fn name(&self) -> String {
+        let mut parts = Vec::new();
+        if self.flow == FlowSource::Gt {
+            parts.push("flow=gt".to_owned());
+        }
+        if self.iters != FfanParams::default().iters {
+            parts.push(format!("iters={}", self.iters));
+        }
+        if !self.align {
+            parts.push("align=off".to_owned());
+        }
+        match self.pick_nets {
+            Some(true) => parts.push("picks=net".to_owned()),
+            Some(false) => parts.push("picks=rule".to_owned()),
+            None => {}
+        }
+        if parts.is_empty() { "ffan".to_owned() } else { format!("ffan:{}", parts.join(",")) }
+    }
+}
+
+/// Builds the `ffan` policy a name describes ([`FfanSpec::parse`]).
+pub fn make_ffan(name: &str) -> Result<Ffan, TaskError> {
+    let spec = FfanSpec::parse(name)?;
+    let params = FfanParams { iters: spec.iters, align: spec.align, ..FfanParams::default() };
+    let estimator: Box<dyn FlowEstimator> = match spec.flow {
+        FlowSource::Gt => Box::new(GroundTruthFlow),
+        FlowSource::Net => net_flow(name)?,
+    };
+    let picks: Box<dyn PickSelector> = match spec.pick_nets {
+        Some(false) => Box::<FlowPickSelector>::default(),
+        want => match net_picks(name, want == Some(true))? {
+            Some(p) => p,
+            None => Box::<FlowPickSelector>::default(),
+        },
+    };
+    Ok(Ffan::new(spec.name(), estimator, picks, params))
+}
+
+fn net_flow(name: &str) -> Result<Box<dyn FlowEstimator>, TaskError> {
+    Err(TaskError::Policy {
+        policy: name.to_owned(),
+        problem: "3DFlowNet is not available in this build yet; pass flow=gt (eval --flow gt)"
+            .into(),
+    })
+}
+
+fn net_picks(_name: &str, _required: bool) -> Result<Option<Box<dyn PickSelector>>, TaskError> {
+    Ok(None)
+}
+
+/// Checks that two clouds are non-empty, finite and of the same length.
+pub fn check_clouds(obs: &[Point3<f32>], goal: &[Point3<f32>]) -> Result<(), TaskError> {
+    if obs.is_empty() {
+        return Err(TaskError::Empty { what: "observed cloud" });
+    }
+    if goal.len() != obs.len() {
+        return Err(TaskError::ParticleCountMismatch {
+            what: "goal cloud",
+            expected: obs.len(),
+            got: goal.len(),
+        });
+    }
+    for (what, cloud) in [("observed cloud", obs), ("goal cloud", goal)] {
+        if let Some(index) = cloud.iter().position(|p| !p.coords.iter().all(|c| c.is_finite())) {
+            return Err(TaskError::NotFinite { what, index });
+        }
+    }
+    Ok(())
+}
+
+/// Thesis Algorithm 2: `iters` passes of `estimator`, each moving the cloud by the flow it
+/// estimated, the flows summed. `iters == 0` is treated as 1.
+pub fn iterative_flow(
+    estimator: &mut dyn FlowEstimator,
+    obs: &[Point3<f32>],
+    goal: &[Point3<f32>],
+    mesh: &ClothMesh,
+    iters: usize,
+) -> Result<Vec<Vector3<f32>>, TaskError> {
+    let mut moved = obs.to_vec();
+    let mut total = vec![Vector3::zeros(); obs.len()];
+    for _ in 0..iters.max(1) {
+        let f = estimator.flow(&moved, goal, mesh)?;
+        if f.len() != obs.len() {
+            return Err(TaskError::ParticleCountMismatch {
+                what: "estimated flow",
+                expected: obs.len(),
+                got: f.len(),
+            });
+        }
+        if let Some(index) = f.iter().position(|v| !v.iter().all(|c| c.is_finite())) {
+            return Err(TaskError::NotFinite { what: "estimated flow", index });
+        }
+        for ((t, m), v) in total.iter_mut().zip(&mut moved).zip(&f) {
+            *t += v;
+            *m += v;
+        }
+    }
+    Ok(total)
+}
+
+/// Chooses the pick(s) and places from the cloud and its flow (to the aligned goal).
+pub trait PickSelector: Send {
+    /// A short name (`flow-rule`, `picknet`).
+    fn name(&self) -> &str;
+    /// The action, or `None` when there is nothing worth doing.
+    fn select(
+        &mut self,
+        positions: &[Point3<f32>],
+        flow: &[Vector3<f32>],
+        mesh: &ClothMesh,
+    ) -> Result<Option<PickPlace>, TaskError>;
+}
+
+/// The rule [`OracleFlow`] uses, on whatever flow it is given: first pick = the longest flow,
+/// second = the longest among particles far from the first, one arm when the second is short;
+/// place = pick + flow.
+#[derive(Debug, Clone, Default)]
+pub struct FlowPickSelector {
+    pub rule: OracleFlow,
+}
+
+impl PickSelector for FlowPickSelector {
+    fn name(&self) -> &str {
+        "flow-rule"
+    }
+
+    fn select(
+        &mut self,
+        positions: &[Point3<f32>],
+        flow: &[Vector3<f32>],
+        mesh: &ClothMesh,
+    ) -> Result<Option<PickPlace>, TaskError> {
+        Ok(self.rule.pick_place_from_flow(positions, flow, towel_side(mesh)))
+    }
+}
+
+/// The towel's longer side in its rest pose, m.
+pub fn towel_side(mesh: &ClothMesh) -> f32 {
+    (mesh.rows.max(mesh.cols).saturating_sub(1)) as f32 * mesh.spacing
+}
+
+/// The action for two chosen pick particles: place = pick + flow (on the table); one arm when
+/// the second is missing, within `min_separation` (m, in xy) of the first, or its flow is shorter
+/// than `min_flow` (m).
+pub fn action_from_picks(
+    positions: &[Point3<f32>],
+    flow: &[Vector3<f32>],
+    first: usize,
+    second: Option<usize>,
+    min_separation: f32,
+    min_flow: f32,
+) -> PickPlace {
+    let arm = |k: usize| {
+        let pick = positions[k];
+        let goal = pick + flow[k];
+        Arm { pick, place: Point3::new(goal.x, goal.y, 0.0) }
+    };
+    match second {
+        Some(s)
+            if s != first
+                && (positions[s].xy() - positions[first].xy()).norm() >= min_separation
+                && flow[s].norm() >= min_flow =>
+        {
+            PickPlace::two_arms(arm(first), arm(s))
+        }
+        _ => PickPlace { arms: vec![arm(first)] },
+    }
+}
+
+/// Settings of [`Ffan`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FfanParams {
+    /// Passes of iterative flow estimation K (thesis: 3).
+    pub iters: usize,
+    /// Align the goal by RANSAC on the flow before choosing the action.
+    pub align: bool,
+    /// RANSAC settings (its seed is mixed with the episode seed).
+    pub ransac: RansacConfig,
+    /// Stop once the mean estimated flow (after alignment) is below this, m.
+    pub done_mean_flow_m: f32,
+}
+
+impl Default for FfanParams {
+    fn default() -> Self {
+        Self {
+            iters: 3,
+            align: true,
+            ransac: RansacConfig { iterations: 200, inlier_threshold: 0.01, seed: 0 },
+            done_mean_flow_m: OracleFlowParams::default().done_mean_flow_m,
+        }
+    }
+}
+
+/// What one FFAN decision found (for tests, logs and the benchmark).
+#[derive(Debug, Clone)]
+pub struct FfanPlan {
+    /// `goal_from_obs` found by RANSAC (identity without alignment).
+    pub goal_from_obs: Isometry3<f32>,
+    /// RANSAC's inlier count (0 without alignment).
+    pub inliers: usize,
+    /// The final flow from the observation to the aligned goal.
+    pub flow: Vec<Vector3<f32>>,
+    /// The action (`None`: nothing worth doing).
+    pub action: Option<PickPlace>,
+}
+
+/// The FFAN policy (`ffan`): flow estimator + iterations + RANSAC alignment + pick selection.
+pub struct Ffan {
+    name: String,
+    pub estimator: Box<dyn FlowEstimator>,
+    pub picks: Box<dyn PickSelector>,
+    pub params: FfanParams,
+    seed: u64,
+}
+
+impl Ffan {
+    /// An FFAN policy called `name` (what `eval` prints).
+    pub fn new(
+        name: impl Into<String>,
+        estimator: Box<dyn FlowEstimator>,
+        picks: Box<dyn PickSelector>,
+        params: FfanParams,
+    ) -> Self {
+        Self { name: name.into(), estimator, picks, params, seed: 0 }
+    }
+
+    /// The whole pipeline on one (observation, goal) pair.
+    pub fn plan(
+        &mut self,
+        obs: &[Point3<f32>],
+        goal: &[Point3<f32>],
+        mesh: &ClothMesh,
+    ) -> Result<FfanPlan, TaskError> {
+        check_clouds(obs, goal)?;
+        let k = self.params.iters;
+        let mut flow = iterative_flow(self.estimator.as_mut(), obs, goal, mesh, k)?;
+        let mut goal_from_obs = Isometry3::identity();
+        let mut inliers = 0;
+        if self.params.align {
+            let config =
+                RansacConfig { seed: self.params.ransac.seed ^ self.seed, ..self.params.ransac };
+            let (t, n) =
+                align_planar(obs, &flow, &config).map_err(|e| self.fail(format!("RANSAC: {e}")))?;
+            goal_from_obs = t;
+            inliers = n;
+            let obs_from_goal = goal_from_obs.inverse();
+            let aligned: Vec<Point3<f32>> = goal.iter().map(|g| obs_from_goal * g).collect();
+            flow = iterative_flow(self.estimator.as_mut(), obs, &aligned, mesh, k)?;
+        }
+        let mean = flow.iter().map(|f| f.norm()).sum::<f32>() / flow.len() as f32;
+        let action = if mean < self.params.done_mean_flow_m {
+            None
+        } else {
+            self.picks.select(obs, &flow, mesh)?
+        };
+        Ok(FfanPlan { goal_from_obs, inliers, flow, action })
+    }
+
+    fn fail(&self, problem: String) -> TaskError {
+        TaskError::Policy { policy: self.name.clone(), problem }
+    }
+}
+
+/// Most tilt of the z axis, degrees, for a RANSAC transform to count as a turn on the table.
+const MAX_TILT_DEG: f32 = 20.0;
+
+/// `goal_from_obs` as a turn about z and a shift in xy, from RANSAC on the flow, and its inlier
+/// count.
+///
+/// A fold maps the folded part of the towel by a rigid flip about the fold line, so RANSAC may
+/// return that flip (for a half fold it holds as many particles as the unmoved half). A transform
+/// that tilts z by more than [`MAX_TILT_DEG`] is taken to be such a flip and RANSAC is run again on
+/// the particles it did not explain. The inliers are then refitted as a planar transform (the
+/// goal differs from the observation by a turn on the table, not a tilt).
+pub fn align_planar(
+    obs: &[Point3<f32>],
+    flow: &[Vector3<f32>],
+    config: &RansacConfig,
+) -> Result<(Isometry3<f32>, usize), clothcorr_geom::GeomError> {
+    let tilt =
+        |t: &Isometry3<f32>| (t.rotation * Vector3::z()).z.clamp(-1.0, 1.0).acos().to_degrees();
+    let mut found = ransac_rigid_from_flow(obs, flow, config)?;
+    let mut index: Vec<usize> = (0..obs.len()).collect();
+    if tilt(&found.transform) > MAX_TILT_DEG {
+        let rest: Vec<usize> = (0..obs.len()).filter(|&i| !found.inliers[i]).collect();
+        if rest.len() >= 3 {
+            let pts: Vec<Point3<f32>> = rest.iter().map(|&i| obs[i]).collect();
+            let fl: Vec<Vector3<f32>> = rest.iter().map(|&i| flow[i]).collect();
+            if let Ok(second) = ransac_rigid_from_flow(&pts, &fl, config)
+                && tilt(&second.transform) <= MAX_TILT_DEG
+            {
+                found = second;
+                index = rest;
+            }
+        }
+    }
+    let src: Vec<Point3<f32>> = index.iter().map(|&i| obs[i]).collect();
+    let dst: Vec<Point3<f32>> = index.iter().map(|&i| obs[i] + flow[i]).collect();
+    let weights: Vec<f32> = found.inliers.iter().map(|&m| f32::from(u8::from(m))).collect();
+    let planar = clothcorr_geom::fit_rigid_planar(&src, &dst, Some(&weights))?;
+    Ok((planar, found.inlier_count))
+}
+
+impl Policy for Ffan {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn reset(&mut self, seed: u64) {
+        self.seed = seed;
+    }
+
+    fn act(&mut self, obs: &Observation<'_>) -> Result<Decision, TaskError> {
+        let plan = self.plan(&obs.state.positions, &obs.goal.positions, obs.mesh)?;
+        Ok(match plan.action {
+            Some(a) => Decision::Act(clamp(a, obs)),
+            None => Decision::Done,
+        })
+    }
+}
+
+/// Keeps every point inside the simulator's workspace (a goal may lie partly outside it).
+fn clamp(mut action: PickPlace, obs: &Observation<'_>) -> PickPlace {
+    let (lo, hi) = (obs.params.workspace_min, obs.params.workspace_max);
+    for arm in &mut action.arms {
+        for p in [&mut arm.pick, &mut arm.place] {
+            for a in 0..3 {
+                p[a] = p[a].clamp(lo[a], hi[a]);
+            }
+        }
+    }
+    action
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::UnitQuaternion;
+
+    fn mesh() -> ClothMesh {
+        ClothMesh::grid(12, 12, 0.025).unwrap()
+    }
+
+    fn flat(mesh: &ClothMesh) -> Vec<Point3<f32>> {
+        let half = (mesh.cols - 1) as f32 * mesh.spacing / 2.0;
+        (0..mesh.rows * mesh.cols)
+            .map(|k| {
+                let (i, j) = (k / mesh.cols, k % mesh.cols);
+                Point3::new(j as f32 * mesh.spacing - half, i as f32 * mesh.spacing - half, 0.0)
+            })
+            .collect()
+    }
+
+    /// A corner fold: particles with i + j < 5 flipped over the line i + j = 5 onto the towel.
+    fn corner_fold(mesh: &ClothMesh, cloud: &[Point3<f32>]) -> Vec<Point3<f32>> {
+        let s = mesh.spacing;
+        (0..cloud.len())
+            .map(|k| {
+                let (i, j) = ((k / mesh.cols) as f32, (k % mesh.cols) as f32);
+                if i + j < 5.0 {
+                    let (ni, nj) = (5.0 - j, 5.0 - i);
+                    let p = cloud[k] + Vector3::new((nj - j) * s, (ni - i) * s, 0.01);
+                    Point3::new(p.x, p.y, p.z)
+                } else {
+                    cloud[k]
+                }
+            })
+            .collect()
+    }
+
+    /// Flow that gets only half of the way each pass: iterating must converge to the truth.
+    struct HalfWay;
+
+    impl FlowEstimator for HalfWay {
+        fn name(&self) -> &str {
+            "half"
+        }
+        fn flow(
+            &mut self,
+            obs: &[Point3<f32>],
+            goal: &[Point3<f32>],
+            _mesh: &ClothMesh,
+        ) -> Result<Vec<Vector3<f32>>, TaskError> {
+            Ok(obs.iter().zip(goal).map(|(o, g)| (g - o) * 0.5).collect())
+        }
+    }
+
+    #[test]
+    fn policy_names_parse() {
+        assert_eq!(FfanSpec::parse("ffan").unwrap(), FfanSpec::default());
+        let s = FfanSpec::parse("ffan:flow=gt,iters=1,align=off").unwrap();
+        assert_eq!((s.flow, s.iters, s.align), (FlowSource::Gt, 1, false));
+        assert_eq!(s.name(), "ffan:flow=gt,iters=1,align=off");
+        assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
+        for bad in ["ffanx", "ffan:iters=0", "ffan:flow=magic", "ffan:align", "ffan:iters=lots"] {
+            assert!(FfanSpec::parse(bad).is_err(), "{bad}");
+        }
+        assert!(make_ffan("ffan:flow=gt").is_ok());
+    }
+
+    #[test]
+    fn iterations_sum_the_flows() {
+        let m = mesh();
+        let obs = flat(&m);
+        let goal = corner_fold(&m, &obs);
+        let err = |k: usize| {
+            let f = iterative_flow(&mut HalfWay, &obs, &goal, &m, k).unwrap();
+            f.iter()
+                .zip(obs.iter().zip(&goal))
+                .map(|(f, (o, g))| (g - o - f).norm())
+                .fold(0.0f32, f32::max)
+        };
+        let (e1, e3) = (err(1), err(3));
+        assert!(e1 > 0.01, "one pass leaves half the flow: {e1}");
+        assert!((e3 - e1 / 4.0).abs() < 1e-5, "three passes leave an eighth: {e3} vs {e1}");
+    }
+
+    #[test]
+    fn ransac_alignment_undoes_a_turned_goal() {
+        let m = mesh();
+        let obs = flat(&m);
+        let folded = corner_fold(&m, &obs);
+        let turn = Isometry3::from_parts(
+            Vector3::new(0.03, -0.02, 0.0).into(),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 2.0),
+        );
+        let goal: Vec<Point3<f32>> = folded.iter().map(|p| turn * p).collect();
+        let mut ffan = Ffan::new(
+            "ffan",
+            Box::new(GroundTruthFlow),
+            Box::<FlowPickSelector>::default(),
+            FfanParams::default(),
+        );
+        let plan = ffan.plan(&obs, &goal, &m).unwrap();
+        let angle = plan.goal_from_obs.rotation.angle_to(&turn.rotation).to_degrees();
+        assert!(angle < 1.0, "alignment off by {angle}°");
+        // After alignment the flow is the fold alone: the far corner of the fold moves, the rest
+        // does not.
+        let still = plan.flow.iter().filter(|f| f.norm() < 0.003).count();
+        assert!(still > obs.len() * 3 / 4, "{still} of {} particles still", obs.len());
+        let action = plan.action.unwrap();
+        assert_eq!(action.arms[0].pick, obs[0], "the folded corner is picked first");
+        // Without alignment the picks chase the turn instead.
+        ffan.params.align = false;
+        let plan = ffan.plan(&obs, &goal, &m).unwrap();
+        assert!(plan.flow.iter().filter(|f| f.norm() < 0.003).count() < obs.len() / 10);
+    }
+
+    #[test]
+    fn one_arm_when_picks_are_close_and_bad_input_is_an_error() {
+        let m = mesh();
+        let obs = flat(&m);
+        let flow = vec![Vector3::new(0.1, 0.0, 0.0); obs.len()];
+        assert_eq!(action_from_picks(&obs, &flow, 0, Some(1), 0.05, 0.01).arms.len(), 1);
+        assert_eq!(
+            action_from_picks(&obs, &flow, 0, Some(obs.len() - 1), 0.05, 0.01).arms.len(),
+            2
+        );
+        let a = action_from_picks(&obs, &flow, 0, None, 0.05, 0.01);
+        assert!((a.arms[0].place - (obs[0] + flow[0])).norm() < 1e-6);
+        let mut ffan = Ffan::new(
+            "ffan",
+            Box::new(GroundTruthFlow),
+            Box::<FlowPickSelector>::default(),
+            FfanParams::default(),
+        );
+        assert!(ffan.plan(&obs, &obs[..3], &m).is_err());
+        assert!(ffan.plan(&[], &[], &m).is_err());
+        let mut nan = obs.clone();
+        nan[4].x = f32::NAN;
+        assert!(matches!(ffan.plan(&obs, &nan, &m), Err(TaskError::NotFinite { index: 4, .. })));
+        // Goal reached: nothing to do.
+        assert!(ffan.plan(&obs, &obs, &m).unwrap().action.is_none());
+    }
+}
