@@ -159,11 +159,189 @@ def case_gat(name, heads, out_channels, concat, seed):
               extra={"config.sizes": torch.tensor([n_a, n_b, in_channels, h, c, int(concat)])})
 
 
+# ----------------------------------------------------------------------------------------------
+# DCP's transformer (WangYueFt/dcp, model.py; TAX-Pose uses the same), restated: pre-norm
+# residual sublayers, DCP's LayerNorm (unbiased std, eps added to the std), no dropout.
+class DcpLayerNorm(torch.nn.Module):
+    def __init__(self, d, eps=1e-6):
+        super().__init__()
+        self.a_2 = torch.nn.Parameter(torch.ones(d))
+        self.b_2 = torch.nn.Parameter(torch.zeros(d))
+        self.eps = eps
+
+    def forward(self, x):
+        mean = x.mean(-1, keepdim=True)
+        std = x.std(-1, keepdim=True)
+        return self.a_2 * (x - mean) / (std + self.eps) + self.b_2
+
+
+class DcpAttention(torch.nn.Module):
+    def __init__(self, h, d):
+        super().__init__()
+        self.h, self.d_k = h, d // h
+        self.linears = torch.nn.ModuleList([torch.nn.Linear(d, d) for _ in range(4)])
+        self.attn = None
+
+    def forward(self, query, key, value):
+        b = query.size(0)
+        q, k, v = [l(x).view(b, -1, self.h, self.d_k).transpose(1, 2)
+                   for l, x in zip(self.linears, (query, key, value))]
+        scores = torch.matmul(q, k.transpose(-2, -1)) / math.sqrt(self.d_k)
+        self.attn = torch.softmax(scores, dim=-1)
+        x = torch.matmul(self.attn, v).transpose(1, 2).contiguous().view(b, -1, self.h * self.d_k)
+        return self.linears[-1](x)
+
+
+class DcpFeedForward(torch.nn.Module):
+    def __init__(self, d, d_ff):
+        super().__init__()
+        self.w_1 = torch.nn.Linear(d, d_ff)
+        self.w_2 = torch.nn.Linear(d_ff, d)
+
+    def forward(self, x):
+        return self.w_2(torch.relu(self.w_1(x)))
+
+
+class DcpBlock(torch.nn.Module):
+    """encode(other) then decode(own) with n_blocks = 1: DCP's EncoderDecoder."""
+
+    def __init__(self, d, h, d_ff):
+        super().__init__()
+        self.enc_attn, self.enc_ff = DcpAttention(h, d), DcpFeedForward(d, d_ff)
+        self.enc_ln = torch.nn.ModuleList([DcpLayerNorm(d) for _ in range(3)])
+        self.dec_self, self.dec_src = DcpAttention(h, d), DcpAttention(h, d)
+        self.dec_ff = DcpFeedForward(d, d_ff)
+        self.dec_ln = torch.nn.ModuleList([DcpLayerNorm(d) for _ in range(4)])
+
+    def forward(self, own, other):
+        e = self.enc_ln[0](other)
+        e = other + self.enc_attn(e, e, e)
+        e = e + self.enc_ff(self.enc_ln[1](e))
+        memory = self.enc_ln[2](e)
+        x = self.dec_ln[0](own)
+        x = own + self.dec_self(x, x, x)
+        x = x + self.dec_src(self.dec_ln[1](x), memory, memory)
+        x = x + self.dec_ff(self.dec_ln[2](x))
+        return self.dec_ln[3](x), self.dec_src.attn
+
+
+def attention_params(prefix, a):
+    names = ["query", "key", "value", "output"]
+    out = []
+    for name, lin in zip(names, a.linears):
+        out += [(f"{prefix}.{name}.weight", lin.weight, transposed),
+                (f"{prefix}.{name}.bias", lin.bias, ident)]
+    return out
+
+
+def ff_params(prefix, f):
+    return [(f"{prefix}.w_1.weight", f.w_1.weight, transposed), (f"{prefix}.w_1.bias", f.w_1.bias, ident),
+            (f"{prefix}.w_2.weight", f.w_2.weight, transposed), (f"{prefix}.w_2.bias", f.w_2.bias, ident)]
+
+
+def ln_params(prefix, ln):
+    return [(f"{prefix}.gamma", ln.a_2, ident), (f"{prefix}.beta", ln.b_2, ident)]
+
+
+def case_attention():
+    torch.manual_seed(4)
+    gen = torch.Generator().manual_seed(104)
+    d, h, b, n, m = 16, 4, 2, 10, 7
+    block = DcpBlock(d, h, 2 * d)
+    with torch.no_grad():
+        for ln in list(block.enc_ln) + list(block.dec_ln):
+            ln.a_2.copy_(1.0 + 0.3 * torch.randn(d, generator=gen))
+            ln.b_2.copy_(0.2 * torch.randn(d, generator=gen))
+    own = torch.randn(b, n, d, generator=gen, requires_grad=True)
+    other = torch.randn(b, m, d, generator=gen, requires_grad=True)
+    emb, attn = block(own, other)
+    loss, pairs = loss_of({"embedding": emb, "attention": attn}, gen)
+    loss.backward()
+    params = (attention_params("encoder_self_attn", block.enc_attn)
+              + ff_params("encoder_feed_forward", block.enc_ff)
+              + ln_params("encoder_norm_self", block.enc_ln[0])
+              + ln_params("encoder_norm_feed_forward", block.enc_ln[1])
+              + ln_params("encoder_norm", block.enc_ln[2])
+              + attention_params("decoder_self_attn", block.dec_self)
+              + attention_params("decoder_cross_attn", block.dec_src)
+              + ff_params("decoder_feed_forward", block.dec_ff)
+              + ln_params("decoder_norm_self", block.dec_ln[0])
+              + ln_params("decoder_norm_cross", block.dec_ln[1])
+              + ln_params("decoder_norm_feed_forward", block.dec_ln[2])
+              + ln_params("decoder_norm", block.dec_ln[3]))
+    save_case("attention", params, {"own": own, "other": other}, pairs)
+
+
+# ----------------------------------------------------------------------------------------------
+# DCP's DGCNN (get_graph_feature with cat(x_j, x_i), 1x1 Conv2d + BatchNorm2d + ReLU, max over
+# the k neighbours after each, concat, Conv2d + BN + ReLU), on a given kNN index, after
+# TAX-Pose's mean-centring.
+def knn_index(points, k):
+    """[B, N, 3] -> [B, N, k] nearest neighbours (self included), by squared distance."""
+    d = torch.cdist(points, points)
+    return d.topk(k, dim=-1, largest=False).indices
+
+
+class DcpDgcnn(torch.nn.Module):
+    def __init__(self, channels, emb):
+        super().__init__()
+        widths = [6] + channels
+        self.convs = torch.nn.ModuleList(
+            [torch.nn.Conv2d(widths[i], widths[i + 1], 1, bias=False) for i in range(len(channels))])
+        self.bns = torch.nn.ModuleList([torch.nn.BatchNorm2d(c) for c in channels])
+        self.conv5 = torch.nn.Conv2d(sum(channels), emb, 1, bias=False)
+        self.bn5 = torch.nn.BatchNorm2d(emb)
+
+    def forward(self, x, idx):
+        # x: [B, N, 3], idx: [B, N, k]
+        b, n, c = x.shape
+        k = idx.shape[-1]
+        x = x - x.mean(dim=1, keepdim=True)
+        flat = (idx + torch.arange(b).view(-1, 1, 1) * n).view(-1)
+        feature = x.reshape(b * n, c)[flat].view(b, n, k, c)
+        centre = x.view(b, n, 1, c).repeat(1, 1, k, 1)
+        h = torch.cat((feature, centre), dim=3).permute(0, 3, 1, 2)  # [B, 2C, N, k]
+        pooled = []
+        for conv, bn in zip(self.convs, self.bns):
+            h = torch.relu(bn(conv(h)))
+            pooled.append(h.max(dim=-1, keepdim=True)[0])
+        y = torch.relu(self.bn5(self.conv5(torch.cat(pooled, dim=1))))  # [B, emb, N, 1]
+        return y.squeeze(-1).transpose(1, 2)  # [B, N, emb]
+
+
+def conv_weight(t):
+    return t.detach().reshape(t.shape[0], t.shape[1]).t().contiguous()
+
+
+def case_dgcnn():
+    torch.manual_seed(5)
+    gen = torch.Generator().manual_seed(105)
+    b, n, k, channels, emb = 2, 16, 6, [8, 8, 12, 16], 24
+    net = DcpDgcnn(channels, emb)
+    randomise_batch_norms(net, gen)
+    net.train()
+    points = (torch.rand(b, n, 3, generator=gen) + torch.tensor([0.5, -0.2, 0.1])).requires_grad_(True)
+    idx = knn_index(points.detach(), k)
+    y = net(points, idx)
+    loss, pairs = loss_of({"y": y.reshape(b * n, emb)}, gen)
+    loss.backward()
+    params = []
+    for i, (conv, bn) in enumerate(zip(net.convs, net.bns)):
+        params.append((f"convs.{i}.weight", conv.weight, conv_weight))
+        params += batch_norm_params(f"norms.{i}", bn)
+    params.append(("embedding.weight", net.conv5.weight, conv_weight))
+    params += batch_norm_params("embedding_norm", net.bn5)
+    save_case("dgcnn", params, {"points": points, "knn": idx.reshape(b, n * k)}, pairs,
+              extra={"config.sizes": torch.tensor([b, n, k, emb] + channels)})
+
+
 if __name__ == "__main__":
     cases = {
         "mlp": case_mlp,
         "gat_concat": lambda: case_gat("gat_concat", heads=2, out_channels=3, concat=True, seed=2),
         "gat_mean": lambda: case_gat("gat_mean", heads=3, out_channels=4, concat=False, seed=3),
+        "attention": case_attention,
+        "dgcnn": case_dgcnn,
     }
     wanted = sys.argv[1:] or list(cases)
     for name in wanted:

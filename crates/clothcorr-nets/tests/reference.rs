@@ -94,12 +94,14 @@ impl Fixture {
         );
     }
 
-    /// The scalar loss Σ sum(out ⊙ R) over the named outputs.
-    fn loss(&self, outputs: Vec<(&str, Tensor<2>)>, device: &Device) -> Tensor<1> {
+    /// The scalar loss Σ sum(out ⊙ R) over the named outputs (flattened, any rank).
+    fn loss(&self, outputs: Vec<(&str, Tensor<1>)>, device: &Device) -> Tensor<1> {
         outputs
             .into_iter()
             .map(|(key, out)| {
-                let weights: Tensor<2> = self.tensor(&format!("loss_weights.{key}"), device);
+                let (_, values) = &self.floats[&format!("loss_weights.{key}")];
+                let weights: Tensor<1> =
+                    Tensor::from_data(TensorData::new(values.clone(), [values.len()]), device);
                 (out * weights).sum()
             })
             .reduce(|a, b| a + b)
@@ -144,7 +146,7 @@ fn mlp_matches_pyg_mlp_in_training_and_eval() {
     let x: Tensor<2> = fx.tensor::<2>("input.x", &device).require_grad();
     let y = mlp.forward(x.clone()).unwrap();
     fx.assert_close("output.train", y.clone());
-    let grads = fx.loss(vec![("train", y)], &device).backward();
+    let grads = fx.loss(vec![("train", flat(y))], &device).backward();
     fx.assert_close("grad_input.x", x.grad(&grads).unwrap());
     for l in 0..3 {
         fx.assert_grad(&format!("lins.{l}.weight"), &mlp.lins[l].weight, &grads);
@@ -152,10 +154,7 @@ fn mlp_matches_pyg_mlp_in_training_and_eval() {
     // A bias followed by batch norm has an exactly zero gradient (the norm removes the mean):
     // both sides hold rounding noise there, so check it is noise and compare the last one.
     for l in 0..2 {
-        let bias = mlp.lins[l].bias.as_ref().unwrap().val().grad(&grads).unwrap();
-        let weight = mlp.lins[l].weight.val().grad(&grads).unwrap();
-        let ratio = bias.abs().max().into_scalar::<f32>() / weight.abs().max().into_scalar::<f32>();
-        assert!(ratio < 1e-4, "bias before batch norm has gradient {ratio:e} of the weights'");
+        assert_negligible_grad(mlp.lins[l].bias.as_ref().unwrap(), &mlp.lins[l].weight, &grads);
     }
     fx.assert_grad("lins.2.bias", mlp.lins[2].bias.as_ref().unwrap(), &grads);
     for l in 0..2 {
@@ -184,7 +183,7 @@ fn check_gat(name: &str) {
     let x: Tensor<2> = fx.tensor::<2>("input.x", &device).require_grad();
     let y = conv.forward(x.clone(), &batch).unwrap();
     fx.assert_close("output.y", y.clone());
-    let grads = fx.loss(vec![("y", y)], &device).backward();
+    let grads = fx.loss(vec![("y", flat(y))], &device).backward();
     fx.assert_close("grad_input.x", x.grad(&grads).unwrap());
     fx.assert_grad("lin.weight", &conv.lin.weight, &grads);
     fx.assert_grad("att_src", &conv.att_src, &grads);
@@ -200,6 +199,121 @@ fn gat_conv_matches_pyg_with_concatenated_heads_on_a_batch() {
 #[test]
 fn gat_conv_matches_pyg_with_averaged_heads_on_a_batch() {
     check_gat("gat_mean");
+}
+
+/// Asserts that `param`'s gradient is rounding noise next to `reference`'s (a gradient that is
+/// zero in exact arithmetic, where comparing two noises relatively would be meaningless).
+fn assert_negligible_grad(
+    param: &Param<Tensor<1>>,
+    reference: &Param<Tensor<2>>,
+    grads: &Gradients,
+) {
+    let grad = param.val().grad(grads).unwrap();
+    let scale = reference.val().grad(grads).unwrap();
+    let ratio = grad.abs().max().into_scalar::<f32>() / scale.abs().max().into_scalar::<f32>();
+    assert!(ratio < 1e-4, "a gradient that must vanish is {ratio:e} of its layer's weights'");
+}
+
+fn flat<const D: usize>(t: Tensor<D>) -> Tensor<1> {
+    let len: usize = t.dims().iter().product();
+    t.reshape([len])
+}
+
+fn check_attention_grads(fx: &Fixture, prefix: &str, a: &MultiHeadAttention, grads: &Gradients) {
+    for (name, lin) in
+        [("query", &a.query), ("key", &a.key), ("value", &a.value), ("output", &a.output)]
+    {
+        fx.assert_grad(&format!("{prefix}.{name}.weight"), &lin.weight, grads);
+        if name == "key" {
+            // Softmax over keys ignores a shift shared by all keys, and q·b_k is one: the key
+            // bias has an exactly zero gradient, so both sides hold only rounding noise.
+            assert_negligible_grad(lin.bias.as_ref().unwrap(), &lin.weight, grads);
+        } else {
+            fx.assert_grad(&format!("{prefix}.{name}.bias"), lin.bias.as_ref().unwrap(), grads);
+        }
+    }
+}
+
+fn check_feed_forward_grads(fx: &Fixture, prefix: &str, f: &FeedForward, grads: &Gradients) {
+    for (name, lin) in [("w_1", &f.w_1), ("w_2", &f.w_2)] {
+        fx.assert_grad(&format!("{prefix}.{name}.weight"), &lin.weight, grads);
+        fx.assert_grad(&format!("{prefix}.{name}.bias"), lin.bias.as_ref().unwrap(), grads);
+    }
+}
+
+fn check_norm_grads(fx: &Fixture, prefix: &str, n: &DcpLayerNorm, grads: &Gradients) {
+    fx.assert_grad(&format!("{prefix}.gamma"), &n.gamma, grads);
+    fx.assert_grad(&format!("{prefix}.beta"), &n.beta, grads);
+}
+
+#[test]
+fn cross_attention_block_matches_dcp_transformer() {
+    let device = training_device();
+    let fx = Fixture::load("attention");
+    let mut block = CrossAttentionBlockConfig::new(16).init(&device).unwrap();
+    load_weights(&mut block, "attention");
+    let own: Tensor<3> = fx.tensor::<3>("input.own", &device).require_grad();
+    let other: Tensor<3> = fx.tensor::<3>("input.other", &device).require_grad();
+    let out = block.forward(own.clone(), other.clone()).unwrap();
+    fx.assert_close("output.embedding", out.embedding.clone());
+    fx.assert_close("output.attention", out.attention.clone());
+    let loss = fx.loss(
+        vec![("embedding", flat(out.embedding)), ("attention", flat(out.attention))],
+        &device,
+    );
+    let grads = loss.backward();
+    fx.assert_close("grad_input.own", own.grad(&grads).unwrap());
+    fx.assert_close("grad_input.other", other.grad(&grads).unwrap());
+    check_attention_grads(&fx, "encoder_self_attn", &block.encoder_self_attn, &grads);
+    check_attention_grads(&fx, "decoder_self_attn", &block.decoder_self_attn, &grads);
+    check_attention_grads(&fx, "decoder_cross_attn", &block.decoder_cross_attn, &grads);
+    check_feed_forward_grads(&fx, "encoder_feed_forward", &block.encoder_feed_forward, &grads);
+    check_feed_forward_grads(&fx, "decoder_feed_forward", &block.decoder_feed_forward, &grads);
+    for (name, norm) in [
+        ("encoder_norm_self", &block.encoder_norm_self),
+        ("encoder_norm_feed_forward", &block.encoder_norm_feed_forward),
+        ("encoder_norm", &block.encoder_norm),
+        ("decoder_norm_self", &block.decoder_norm_self),
+        ("decoder_norm_cross", &block.decoder_norm_cross),
+        ("decoder_norm_feed_forward", &block.decoder_norm_feed_forward),
+        ("decoder_norm", &block.decoder_norm),
+    ] {
+        check_norm_grads(&fx, name, norm, &grads);
+    }
+}
+
+#[test]
+fn dgcnn_matches_dcp_dgcnn_on_a_batch() {
+    let device = training_device();
+    let fx = Fixture::load("dgcnn");
+    let (_, sizes) = fx.indices("config.sizes");
+    let (b, n, k, emb) = (sizes[0], sizes[1], sizes[2], sizes[3]);
+    let mut net = DgcnnConfig::new()
+        .with_channels(sizes[4..].to_vec())
+        .with_emb_dims(emb)
+        .init(&device)
+        .unwrap();
+    load_weights(&mut net, "dgcnn");
+    let (_, knn) = fx.indices("input.knn");
+    let clouds: Vec<NeighbourIndex> = knn
+        .chunks_exact(n * k)
+        .map(|cloud| NeighbourIndex::new(cloud, k, n, &device).unwrap())
+        .collect();
+    let knn = NeighbourIndex::stack(&clouds.iter().collect::<Vec<_>>(), &device).unwrap();
+    let points: Tensor<3> = fx.tensor::<3>("input.points", &device).require_grad();
+    let y = net.forward(points.clone(), &knn).unwrap();
+    let y: Tensor<2> = y.reshape([b * n, emb]);
+    fx.assert_close("output.y", y.clone());
+    let grads = fx.loss(vec![("y", flat(y))], &device).backward();
+    fx.assert_close("grad_input.points", points.grad(&grads).unwrap());
+    for (i, (conv, norm)) in net.convs.iter().zip(&net.norms).enumerate() {
+        fx.assert_grad(&format!("convs.{i}.weight"), &conv.weight, &grads);
+        fx.assert_grad(&format!("norms.{i}.gamma"), &norm.gamma, &grads);
+        fx.assert_grad(&format!("norms.{i}.beta"), &norm.beta, &grads);
+    }
+    fx.assert_grad("embedding.weight", &net.embedding.weight, &grads);
+    fx.assert_grad("embedding_norm.gamma", &net.embedding_norm.gamma, &grads);
+    fx.assert_grad("embedding_norm.beta", &net.embedding_norm.beta, &grads);
 }
 
 #[allow(dead_code)]
