@@ -158,10 +158,12 @@ impl DepthRenderer {
                 continue; // edge-on: covers no pixel centre
             }
             let inv_area = 1.0 / area;
-            let u0 = min_u.ceil().max(0.0) as usize;
-            let u1 = (max_u.floor().min(wf - 1.0)) as usize;
-            let v0 = min_v.ceil().max(0.0) as usize;
-            let v1 = (max_v.floor().min(hf - 1.0)) as usize;
+            // Pixel centres inside the box. The bounds are ≥ 0 here, so truncation is floor and
+            // `ceil_non_negative` avoids a libm call per triangle (no SSE4.1 `roundss` baseline).
+            let u0 = ceil_non_negative(min_u.max(0.0));
+            let u1 = max_u.min(wf - 1.0) as usize;
+            let v0 = ceil_non_negative(min_v.max(0.0));
+            let v1 = max_v.min(hf - 1.0) as usize;
             if u0 > u1 || v0 > v1 {
                 continue;
             }
@@ -174,21 +176,22 @@ impl DepthRenderer {
             let (wa0, wa_du, wa_dv) = edge(b, c);
             let (wb0, wb_du, wb_dv) = edge(c, a);
             let (wc0, wc_du, wc_dv) = edge(a, b);
-            for v in v0..=v1 {
-                let dv = (v - v0) as f32;
+            for (dv, v) in (v0..=v1).enumerate() {
+                let dv = dv as f32;
                 let row = v * w;
                 let mut wa = wa0 + wa_dv * dv;
                 let mut wb = wb0 + wb_dv * dv;
                 let mut wc = wc0 + wc_dv * dv;
-                for u in u0..=u1 {
-                    if wa >= -INSIDE_EPS && wb >= -INSIDE_EPS && wc >= -INSIDE_EPS {
-                        let iz = wa * a[2] + wb * b[2] + wc * c[2];
-                        let px = row + u;
-                        if iz > inv_depth[px] {
-                            inv_depth[px] = iz;
-                            face_buf[px] = fi as u32;
-                        }
-                    }
+                let depth_row = &mut inv_depth[row + u0..=row + u1];
+                let face_row = &mut face_buf[row + u0..=row + u1];
+                for (d, f) in depth_row.iter_mut().zip(face_row.iter_mut()) {
+                    // Branch-free: with triangles of a few pixels, mispredicted branches would
+                    // cost more than the arithmetic.
+                    let inside = (wa >= -INSIDE_EPS) & (wb >= -INSIDE_EPS) & (wc >= -INSIDE_EPS);
+                    let iz = wa * a[2] + wb * b[2] + wc * c[2];
+                    let take = inside & (iz > *d);
+                    *d = if take { iz } else { *d };
+                    *f = if take { fi as u32 } else { *f };
                     wa += wa_du;
                     wb += wb_du;
                     wc += wc_du;
@@ -201,6 +204,12 @@ impl DepthRenderer {
             }
         }
     }
+}
+
+#[inline]
+fn ceil_non_negative(x: f32) -> usize {
+    let t = x as usize;
+    if (t as f32) < x { t + 1 } else { t }
 }
 
 /// Renders the depth image of `state` seen by `camera` (allocating; use [`DepthRenderer`] to

@@ -16,6 +16,12 @@ enum Command {
     /// Simulate: build scenes, run pick-and-place actions, benchmark the simulator.
     #[command(subcommand)]
     Sim(cmd::sim::SimCommand),
+    /// Observe a state file with the depth camera: depth image, visible particles, point cloud.
+    Observe(cmd::vision::ObserveArgs),
+    /// Render state files to a PNG (side by side) or an animated GIF.
+    Render(cmd::vision::RenderArgs),
+    /// Covered area of a state file (SoftGym's), with normalized coverage and improvement.
+    Coverage(cmd::vision::CoverageArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -29,5 +35,8 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Sim(c) => cmd::sim::run(c),
+        Command::Observe(a) => cmd::vision::run_observe(a),
+        Command::Render(a) => cmd::vision::run_render(a),
+        Command::Coverage(a) => cmd::vision::run_coverage(a),
     }
 }

@@ -1,2 +1,3 @@
 //! One module per subcommand group.
 pub mod sim;
+pub mod vision;

@@ -1,0 +1,252 @@
+//! `clothcorr observe …`, `clothcorr render …`, `clothcorr coverage …`: what the camera sees of
+//! a state file, pictures of state files, and the SoftGym covered area.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use clap::{Args, ValueEnum};
+use clothcorr_sim::{ClothMesh, ClothState, load_state_npz_with_spacing};
+use clothcorr_vision::{
+    CameraPreset, CloudSource, ObserveOptions, PickPlaceMark, PinholeCamera, covered_area,
+    draw_pick_place, normalized_coverage, normalized_improvement, observe, render_rgb, save_gif,
+    save_observation_npz, save_png, tile,
+};
+use nalgebra::Point3;
+
+/// Camera options shared by `observe` and `render`.
+#[derive(Args, Debug, Clone)]
+pub struct CameraArgs {
+    /// `ffn` (FabricFlowNet's: straight down from 0.65 m, 45° field of view), `oblique`, or the
+    /// path of a JSON file {"width", "height", "intrinsics": 3x3, "world_from_camera": 4x4}.
+    #[arg(long, default_value = "ffn")]
+    camera: String,
+    /// Image width and height in pixels for a named camera (a JSON camera keeps its own size).
+    #[arg(long, default_value_t = 200)]
+    resolution: usize,
+}
+
+impl CameraArgs {
+    fn camera(&self) -> anyhow::Result<PinholeCamera> {
+        if let Some(preset) = CameraPreset::from_name(&self.camera) {
+            return preset
+                .camera(self.resolution, self.resolution)
+                .with_context(|| format!("building the `{}` camera", self.camera));
+        }
+        let path = Path::new(&self.camera);
+        if !path.exists() {
+            bail!(
+                "unknown camera `{}`: use `ffn`, `oblique` or the path of a camera JSON file",
+                self.camera
+            );
+        }
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading camera file {}", path.display()))?;
+        PinholeCamera::from_json(&text)
+            .with_context(|| format!("parsing camera file {}", path.display()))
+    }
+}
+
+#[derive(ValueEnum, Debug, Clone, Copy)]
+pub enum SourceArg {
+    /// Back-projected depth pixels (what a depth camera gives).
+    Pixels,
+    /// The visible particles.
+    Particles,
+}
+
+/// `clothcorr observe S.npz --out O.npz`
+#[derive(Args, Debug)]
+pub struct ObserveArgs {
+    /// State file (`clothcorr sim …` writes them).
+    state: PathBuf,
+    /// Observation file to write: `depth` (H,W) f32 m, `visible` (N,) bool, `points` (M,3) f32 m,
+    /// `point_particle` (M,) i32, `intrinsics` (3,3), `world_from_camera` (4,4).
+    #[arg(long)]
+    out: PathBuf,
+    /// Resample the visible cloud to exactly N points (e.g. 400 or 2000); all points if absent.
+    #[arg(long)]
+    n: Option<usize>,
+    /// Where the points come from.
+    #[arg(long, value_enum, default_value = "pixels")]
+    source: SourceArg,
+    /// Seed of the resampling.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Visibility tolerance, metres (SoftGym: 0.01).
+    #[arg(long, default_value_t = 0.01)]
+    tolerance: f32,
+    /// Rest spacing of the towel in the state file, metres.
+    #[arg(long, default_value_t = clothcorr_sim::PARTICLE_RADIUS)]
+    spacing: f32,
+    #[command(flatten)]
+    camera: CameraArgs,
+}
+
+/// `clothcorr render S.npz [MORE.npz …] --out S.png|S.gif`
+#[derive(Args, Debug)]
+pub struct RenderArgs {
+    /// State files. Several with a `.png` output: side by side (e.g. observation goal achieved);
+    /// with a `.gif` output: one frame each.
+    #[arg(required = true)]
+    states: Vec<PathBuf>,
+    /// Picture to write, `.png` or `.gif`.
+    #[arg(long)]
+    out: PathBuf,
+    /// Pick point X,Y,Z (m) to mark on the first picture; repeat for a second arm.
+    #[arg(long, allow_hyphen_values = true, value_parser = parse_point)]
+    pick: Vec<Point3<f32>>,
+    /// Place point X,Y,Z (m), one per --pick.
+    #[arg(long, allow_hyphen_values = true, value_parser = parse_point)]
+    place: Vec<Point3<f32>>,
+    /// Milliseconds per GIF frame.
+    #[arg(long, default_value_t = 250)]
+    frame_ms: u32,
+    /// Rest spacing of the towel in the state files, metres.
+    #[arg(long, default_value_t = clothcorr_sim::PARTICLE_RADIUS)]
+    spacing: f32,
+    #[command(flatten)]
+    camera: CameraArgs,
+}
+
+/// `clothcorr coverage S.npz [--start S0.npz --goal G.npz]`
+#[derive(Args, Debug)]
+pub struct CoverageArgs {
+    /// State file.
+    state: PathBuf,
+    /// The flat goal: adds its area A_max and the normalized coverage A / A_max.
+    #[arg(long)]
+    goal: Option<PathBuf>,
+    /// The start of the episode (needs --goal): adds A0 and the normalized improvement.
+    #[arg(long, requires = "goal")]
+    start: Option<PathBuf>,
+    /// Particle radius, metres (SoftGym: 0.00625).
+    #[arg(long, default_value_t = clothcorr_sim::PARTICLE_RADIUS)]
+    radius: f32,
+    /// Rest spacing of the towel in the state files, metres.
+    #[arg(long, default_value_t = clothcorr_sim::PARTICLE_RADIUS)]
+    spacing: f32,
+}
+
+fn parse_point(s: &str) -> Result<Point3<f32>, String> {
+    let v: Vec<f32> = s
+        .split(',')
+        .map(|c| c.trim().parse::<f32>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("`{s}` is not X,Y,Z in metres ({e})"))?;
+    match v[..] {
+        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok(Point3::new(x, y, z)),
+        _ => Err(format!("`{s}` is not X,Y,Z: pass three finite numbers, e.g. --pick=-0.1,0.2,0")),
+    }
+}
+
+fn load(path: &Path, spacing: f32) -> anyhow::Result<(ClothMesh, ClothState)> {
+    load_state_npz_with_spacing(path, spacing)
+        .with_context(|| format!("loading state file {}", path.display()))
+}
+
+pub fn run_observe(args: ObserveArgs) -> anyhow::Result<()> {
+    let camera = args.camera.camera()?;
+    let (mesh, state) = load(&args.state, args.spacing)?;
+    let options = ObserveOptions {
+        source: match args.source {
+            SourceArg::Pixels => CloudSource::Pixels,
+            SourceArg::Particles => CloudSource::Particles,
+        },
+        n: args.n,
+        seed: args.seed,
+        tolerance: args.tolerance,
+    };
+    let t = Instant::now();
+    let obs = observe(&camera, &mesh, &state, &options)
+        .with_context(|| format!("observing {}", args.state.display()))?;
+    let ms = t.elapsed().as_secs_f64() * 1e3;
+    save_observation_npz(&args.out, &camera, &obs)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    let summary = serde_json::json!({
+        "out": args.out,
+        "width": camera.width(),
+        "height": camera.height(),
+        "cloth_pixels": obs.depth.covered_pixels(),
+        "particles": obs.visible.len(),
+        "visible_particles": obs.visible.iter().filter(|&&v| v).count(),
+        "points": obs.cloud.len(),
+        "observe_ms": ms,
+    });
+    println!("{summary}");
+    Ok(())
+}
+
+pub fn run_render(args: RenderArgs) -> anyhow::Result<()> {
+    if args.pick.len() != args.place.len() {
+        bail!(
+            "{} --pick but {} --place: pass one --place per --pick",
+            args.pick.len(),
+            args.place.len()
+        );
+    }
+    let camera = args.camera.camera()?;
+    let mut frames = Vec::with_capacity(args.states.len());
+    for path in &args.states {
+        let (mesh, state) = load(path, args.spacing)?;
+        frames.push(
+            render_rgb(&camera, &mesh, &state)
+                .with_context(|| format!("rendering {}", path.display()))?,
+        );
+    }
+    let marks: Vec<PickPlaceMark> = args
+        .pick
+        .iter()
+        .zip(&args.place)
+        .map(|(&pick, &place)| PickPlaceMark { pick, place })
+        .collect();
+    if let Some(first) = frames.first_mut() {
+        draw_pick_place(first, &camera, &marks);
+    }
+    let ext = args.out.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+    match ext.as_deref() {
+        Some("gif") => save_gif(&args.out, &frames, args.frame_ms),
+        Some("png") => {
+            let picture = if frames.len() == 1 { frames.remove(0) } else { tile(&[frames])? };
+            save_png(&args.out, &picture)
+        }
+        _ => bail!("--out {} must end in .png or .gif", args.out.display()),
+    }
+    .with_context(|| format!("writing {}", args.out.display()))?;
+    Ok(())
+}
+
+pub fn run_coverage(args: CoverageArgs) -> anyhow::Result<()> {
+    let area = |path: &Path| -> anyhow::Result<f32> {
+        let (_, state) = load(path, args.spacing)?;
+        covered_area(&state.positions, args.radius)
+            .with_context(|| format!("covered area of {}", path.display()))
+    };
+    let a = area(&args.state)?;
+    let mut out = serde_json::json!({ "covered_area_m2": a });
+    if let Some(goal) = &args.goal {
+        let a_max = area(goal)?;
+        out["goal_area_m2"] = a_max.into();
+        out["normalized_coverage"] = normalized_coverage(a, a_max).into();
+        if let Some(start) = &args.start {
+            let a0 = area(start)?;
+            out["start_area_m2"] = a0.into();
+            out["normalized_improvement"] = normalized_improvement(a, a0, a_max).into();
+        }
+    }
+    println!("{out}");
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_points() {
+        assert_eq!(parse_point("-0.1,0.2,0").unwrap(), Point3::new(-0.1, 0.2, 0.0));
+        assert!(parse_point("1,2").is_err());
+        assert!(parse_point("a,b,c").is_err());
+        assert!(parse_point("nan,0,0").is_err());
+    }
+}
