@@ -335,6 +335,77 @@ def case_dgcnn():
               extra={"config.sizes": torch.tensor([b, n, k, emb] + channels)})
 
 
+# ----------------------------------------------------------------------------------------------
+# PointNet++ as PyG's pointnet2_segmentation example (HACMan's backbone): SAModule =
+# PointNetConv(MLP, add_self_loops=False) with max aggregation over fixed-size groups,
+# GlobalSAModule = MLP(cat(x, pos)) + global_max_pool, FPModule = knn_interpolate + MLP.
+# Groups are built here (FPS + the k nearest points) so that both sides see the same indices.
+def farthest_points(pos, count):
+    chosen = [0]
+    d = ((pos - pos[0]) ** 2).sum(-1)
+    for _ in range(count - 1):
+        nxt = int(d.argmax())
+        chosen.append(nxt)
+        d = torch.minimum(d, ((pos - pos[nxt]) ** 2).sum(-1))
+    return torch.tensor(chosen)
+
+
+def case_pointnet2():
+    from torch_geometric.nn import MLP, PointNetConv, global_max_pool
+
+    torch.manual_seed(6)
+    gen = torch.Generator().manual_seed(106)
+    b, n, s, k, c_in = 2, 32, 8, 6, 3
+    pos = torch.rand(b * n, 3, generator=gen)
+    x = torch.randn(b * n, c_in, generator=gen, requires_grad=True)
+    batch = torch.arange(b).repeat_interleave(n)
+    centroids, groups = [], []
+    for cloud in range(b):
+        p = pos[cloud * n:(cloud + 1) * n]
+        idx = farthest_points(p, s)
+        near = torch.cdist(p[idx], p).topk(k, dim=-1, largest=False).indices
+        centroids.append(idx + cloud * n)
+        groups.append(near + cloud * n)
+    centroids = torch.cat(centroids)          # [B*S]
+    groups = torch.cat(groups)                # [B*S, k]
+    target = torch.arange(b * s).repeat_interleave(k)
+    edge_index = torch.stack([groups.reshape(-1), target], 0)  # source j (dense), target i (centroid)
+
+    sa_mlp = MLP([c_in + 3, 8, 8, 16])
+    sa = PointNetConv(sa_mlp, add_self_loops=False)
+    global_mlp = MLP([16 + 3, 16, 32])
+    fp_global = MLP([32 + 16, 16])
+    fp_dense = MLP([16 + c_in, 16, 16])
+    for m in (sa_mlp, global_mlp, fp_global, fp_dense):
+        randomise_batch_norms(m, gen)
+        m.train()
+
+    pos_s = pos[centroids]
+    x_sa = sa((x, x[centroids]), (pos, pos_s), edge_index)                 # [B*S, 16]
+    batch_s = batch[centroids]
+    x_global = global_max_pool(global_mlp(torch.cat([x_sa, pos_s], 1)), batch_s)  # [B, 32]
+    x_fp1 = fp_global(torch.cat([x_global[batch_s], x_sa], 1))            # k = 1: copy
+    # knn_interpolate (k = 3) from the centroids to the dense points, PyG's formula.
+    dense_near = []
+    for cloud in range(b):
+        d = torch.cdist(pos[cloud * n:(cloud + 1) * n], pos_s[cloud * s:(cloud + 1) * s])
+        dense_near.append(d.topk(3, dim=-1, largest=False).indices + cloud * s)
+    dense_near = torch.cat(dense_near)        # [B*N, 3]
+    sq = ((pos_s[dense_near] - pos[:, None, :]) ** 2).sum(-1)            # [B*N, 3]
+    w = 1.0 / torch.clamp(sq, min=1e-16)
+    interp = (x_fp1[dense_near] * w[..., None]).sum(1) / w.sum(1, keepdim=True)
+    y = fp_dense(torch.cat([interp, x], 1))                               # [B*N, 16]
+
+    loss, pairs = loss_of({"sa": x_sa, "global": x_global, "y": y}, gen)
+    loss.backward()
+    params = (mlp_params("sa.mlp.", sa_mlp) + mlp_params("global.mlp.", global_mlp)
+              + mlp_params("fp_global.mlp.", fp_global) + mlp_params("fp_dense.mlp.", fp_dense))
+    save_case("pointnet2", params,
+              {"x": x, "pos": pos, "centroids": centroids, "groups": groups,
+               "dense_near": dense_near, "dense_sq_dist": sq},
+              pairs, extra={"config.sizes": torch.tensor([b, n, s, k, c_in])})
+
+
 if __name__ == "__main__":
     cases = {
         "mlp": case_mlp,
@@ -342,6 +413,7 @@ if __name__ == "__main__":
         "gat_mean": lambda: case_gat("gat_mean", heads=3, out_channels=4, concat=False, seed=3),
         "attention": case_attention,
         "dgcnn": case_dgcnn,
+        "pointnet2": case_pointnet2,
     }
     wanted = sys.argv[1:] or list(cases)
     for name in wanted:

@@ -316,6 +316,87 @@ fn dgcnn_matches_dcp_dgcnn_on_a_batch() {
     fx.assert_grad("embedding_norm.beta", &net.embedding_norm.beta, &grads);
 }
 
+/// Compares every parameter gradient of an [`Mlp`] stored under `prefix` (PyG `MLP` names).
+/// `last_bias_vanishes`: the MLP's output only feeds a batch-normalised linear layer through
+/// weights that sum to one, so a constant shift of it (its last bias) has no effect.
+fn check_mlp_grads(
+    fx: &Fixture,
+    prefix: &str,
+    mlp: &Mlp,
+    last_bias_vanishes: bool,
+    grads: &Gradients,
+) {
+    for (l, lin) in mlp.lins.iter().enumerate() {
+        fx.assert_grad(&format!("{prefix}lins.{l}.weight"), &lin.weight, grads);
+        let bias = lin.bias.as_ref().unwrap();
+        if l < mlp.norms.len() || last_bias_vanishes {
+            assert_negligible_grad(bias, &lin.weight, grads);
+        } else {
+            fx.assert_grad(&format!("{prefix}lins.{l}.bias"), bias, grads);
+        }
+    }
+    for (l, norm) in mlp.norms.iter().enumerate() {
+        fx.assert_grad(&format!("{prefix}norms.{l}.gamma"), &norm.gamma, grads);
+        fx.assert_grad(&format!("{prefix}norms.{l}.beta"), &norm.beta, grads);
+    }
+}
+
+/// The mini segmentation backbone of the fixture: SA → global SA → FP (k = 1) → FP (k = 3).
+#[derive(Module, Debug)]
+struct PointNet2Case {
+    sa: SetAbstraction,
+    global: SetAbstraction,
+    fp_global: FeaturePropagation,
+    fp_dense: FeaturePropagation,
+}
+
+#[test]
+fn set_abstraction_and_feature_propagation_match_pyg_pointnet2() {
+    let device = training_device();
+    let fx = Fixture::load("pointnet2");
+    let (_, sizes) = fx.indices("config.sizes");
+    let [b, n, s, k, c_in] = sizes[..] else { panic!("config.sizes") };
+    let sa = |channels: Vec<usize>| SetAbstractionConfig::new(channels).init(&device).unwrap();
+    let fp = |channels: Vec<usize>| FeaturePropagationConfig::new(channels).init(&device).unwrap();
+    let mut net = PointNet2Case {
+        sa: sa(vec![c_in + 3, 8, 8, 16]),
+        global: sa(vec![16 + 3, 16, 32]),
+        fp_global: fp(vec![32 + 16, 16]),
+        fp_dense: fp(vec![16 + c_in, 16, 16]),
+    };
+    load_weights(&mut net, "pointnet2");
+
+    let (_, centroids) = fx.indices("input.centroids");
+    let (_, groups) = fx.indices("input.groups");
+    let groups = NeighbourIndex::new(&groups, k, b * n, &device).unwrap();
+    let sa_index = SetAbstractionIndex::new(&centroids, groups, &device).unwrap();
+    let global_index = SetAbstractionIndex::global(b, s, &device).unwrap();
+    let broadcast = InterpolationIndex::broadcast(b, s, &device).unwrap();
+    let (_, near) = fx.indices("input.dense_near");
+    let near = NeighbourIndex::new(&near, 3, b * s, &device).unwrap();
+    let (_, sq) = &fx.floats["input.dense_sq_dist"];
+    let dense = InterpolationIndex::inverse_square_distance(near, sq, &device).unwrap();
+
+    let x: Tensor<2> = fx.tensor::<2>("input.x", &device).require_grad();
+    let pos: Tensor<2> = fx.tensor("input.pos", &device);
+    let (x_sa, pos_s) = net.sa.forward(Some(x.clone()), pos, &sa_index).unwrap();
+    fx.assert_close("output.sa", x_sa.clone());
+    let (x_global, _) = net.global.forward(Some(x_sa.clone()), pos_s, &global_index).unwrap();
+    fx.assert_close("output.global", x_global.clone());
+    let x_fp = net.fp_global.forward(x_global.clone(), Some(x_sa.clone()), &broadcast).unwrap();
+    let y = net.fp_dense.forward(x_fp, Some(x.clone()), &dense).unwrap();
+    fx.assert_close("output.y", y.clone());
+
+    let loss =
+        fx.loss(vec![("sa", flat(x_sa)), ("global", flat(x_global)), ("y", flat(y))], &device);
+    let grads = loss.backward();
+    fx.assert_close("grad_input.x", x.grad(&grads).unwrap());
+    check_mlp_grads(&fx, "sa.mlp.", &net.sa.mlp, false, &grads);
+    check_mlp_grads(&fx, "global.mlp.", &net.global.mlp, false, &grads);
+    check_mlp_grads(&fx, "fp_global.mlp.", &net.fp_global.mlp, true, &grads);
+    check_mlp_grads(&fx, "fp_dense.mlp.", &net.fp_dense.mlp, false, &grads);
+}
+
 #[allow(dead_code)]
 fn int_tensor(values: &[usize], device: &Device) -> Tensor<1, Int> {
     let values: Vec<i64> = values.iter().map(|&v| v as i64).collect();

@@ -17,7 +17,7 @@ mod edge_conv;
 mod gat;
 mod index;
 mod mlp;
-// mod pointnet2;
+mod pointnet2;
 
 pub use attention::{
     AttentionOutput, CrossAttentionBlock, CrossAttentionBlockConfig, DcpLayerNorm, FeedForward,
@@ -27,6 +27,10 @@ pub use edge_conv::{Dgcnn, DgcnnConfig, EdgeConv, EdgeConvConfig, edge_features}
 pub use gat::{GatConv, GatConvConfig};
 pub use index::{GraphEdges, NeighbourIndex};
 pub use mlp::{Mlp, MlpConfig, MlpNorm};
+pub use pointnet2::{
+    FeaturePropagation, FeaturePropagationConfig, InterpolationIndex, SetAbstraction,
+    SetAbstractionConfig, SetAbstractionIndex,
+};
 
 /// What went wrong when a layer was given input it cannot use.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
