@@ -4,10 +4,10 @@
 use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::{Initializer, Linear, LinearConfig};
-use burn::tensor::activation::{relu, softmax};
+use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
-use super::LayerError;
+use super::{LayerError, softmax_last_dim};
 
 /// DCP's layer norm: `γ ⊙ (x − mean) / (std + ε) + β` over the last dimension, with the
 /// **unbiased** standard deviation and ε = 1e-6 added to the std (not to the variance), which is
@@ -77,7 +77,7 @@ impl MultiHeadAttention {
         let k = split(self.key.forward(context.clone()), m);
         let v = split(self.value.forward(context), m);
         let scores = q.matmul(k.swap_dims(2, 3)) / (d_k as f64).sqrt(); // [B, H, N, M]
-        let attention = softmax(scores, 3);
+        let attention = softmax_last_dim(scores);
         let mixed = attention.clone().matmul(v).swap_dims(1, 2).reshape([b, n, d]);
         (self.output.forward(mixed), attention)
     }

@@ -18,6 +18,7 @@ mod gat;
 mod index;
 mod mlp;
 mod pointnet2;
+mod softmax;
 
 pub use attention::{
     AttentionOutput, CrossAttentionBlock, CrossAttentionBlockConfig, DcpLayerNorm, FeedForward,
@@ -31,6 +32,7 @@ pub use pointnet2::{
     FeaturePropagation, FeaturePropagationConfig, InterpolationIndex, SetAbstraction,
     SetAbstractionConfig, SetAbstractionIndex,
 };
+pub use softmax::softmax_last_dim;
 
 /// What went wrong when a layer was given input it cannot use.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
