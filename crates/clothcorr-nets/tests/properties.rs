@@ -272,6 +272,30 @@ fn dgcnn_gradient_matches_finite_differences_in_training_mode() {
 }
 
 #[test]
+fn edge_conv_is_equivariant_and_its_gradient_matches_finite_differences() {
+    let mut rng = ChaCha8Rng::seed_from_u64(16);
+    let (n, k, c) = (10, 3, 4);
+    let plain = device(false);
+    let conv = EdgeConvConfig::new(c, vec![6, 5]).init(&plain).unwrap();
+    let x = normal(&mut rng, n * c);
+    let points = normal(&mut rng, n * 3);
+    let run = |x: &[f64], points: &[f64]| {
+        let knn = NeighbourIndex::new(&knn_of(points, n, k), k, n, &plain).unwrap();
+        values(conv.forward(tensor(x, [n, c], &plain), &knn).unwrap())
+    };
+    let y = run(&x, &points);
+    let (perm, _) = permutation(&mut rng, n);
+    let y_perm = run(&permute_rows(&x, c, &perm), &permute_rows(&points, 3, &perm));
+    assert_all_close(&y_perm, &permute_rows(&y, 5, &perm), 1e-12, "EdgeConv");
+
+    let device = device(true);
+    let conv = EdgeConvConfig::new(c, vec![6, 5]).init(&device).unwrap();
+    let knn = NeighbourIndex::new(&knn_of(&points, n, k), k, n, &device).unwrap();
+    let r = tensor(&normal(&mut rng, n * 5), [n, 5], &device);
+    gradient_check(&x, [n, c], |x| (conv.forward(x, &knn).unwrap() * r.clone()).sum(), "EdgeConv");
+}
+
+#[test]
 fn cross_attention_gradient_matches_finite_differences() {
     let mut rng = ChaCha8Rng::seed_from_u64(13);
     let device = device(true);
