@@ -36,4 +36,6 @@ pub use render::{
     PickPlaceMark, ReportRow, TABLE_COLOUR, TOP_COLOUR, UNDERSIDE_COLOUR, draw_pick_place,
     render_report, render_rgb, save_episode_gif, save_gif, save_png, tile,
 };
-pub use visibility::{SOFTGYM_DEPTH_TOLERANCE, VisiblePointCloud, visible_particles};
+pub use visibility::{
+    SOFTGYM_DEPTH_TOLERANCE, VisibilityRule, VisiblePointCloud, visible_particles,
+};

@@ -8,8 +8,8 @@ use ndarray::{Array1, Array2};
 use ndarray_npy::NpzWriter;
 
 use crate::{
-    DepthImage, DepthRenderer, PinholeCamera, SOFTGYM_DEPTH_TOLERANCE, VisiblePointCloud,
-    VisionError, visible_particles,
+    DepthImage, DepthRenderer, PinholeCamera, VisibilityRule, VisiblePointCloud, VisionError,
+    visible_particles,
 };
 
 /// Where the points of the visible cloud come from.
@@ -31,13 +31,18 @@ pub struct ObserveOptions {
     pub n: Option<usize>,
     /// Seed of the resampling.
     pub seed: u64,
-    /// Visibility depth tolerance, metres.
-    pub tolerance: f32,
+    /// Which particles count as visible.
+    pub visibility: VisibilityRule,
 }
 
 impl Default for ObserveOptions {
     fn default() -> Self {
-        Self { source: CloudSource::Pixels, n: None, seed: 0, tolerance: SOFTGYM_DEPTH_TOLERANCE }
+        Self {
+            source: CloudSource::Pixels,
+            n: None,
+            seed: 0,
+            visibility: VisibilityRule::default(),
+        }
     }
 }
 
@@ -59,7 +64,7 @@ pub fn observe(
 ) -> Result<Observation, VisionError> {
     let mut depth = DepthImage::new(camera.width(), camera.height());
     DepthRenderer::new().render_into(camera, mesh, state, &mut depth)?;
-    let visible = visible_particles(camera, &depth, &state.positions, options.tolerance)?;
+    let visible = visible_particles(camera, &depth, mesh, state, options.visibility)?;
     let cloud = match options.source {
         CloudSource::Pixels => VisiblePointCloud::from_depth(camera, &depth, mesh, state)?,
         CloudSource::Particles => VisiblePointCloud::from_particles(&state.positions, &visible)?,

@@ -11,32 +11,63 @@ use crate::{DepthImage, NO_FACE, PinholeCamera, VisionError};
 /// many metres.
 pub const SOFTGYM_DEPTH_TOLERANCE: f32 = 0.01;
 
-/// The visibility mask over particles: `mask[k]` says whether particle `k` is seen.
+/// How [`visible_particles`] decides that a particle is seen.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum VisibilityRule {
+    /// SoftGym's: the particle's depth agrees with the depth image within `tolerance` metres.
+    /// A layer lying less than `tolerance` under another counts as visible: in this simulator
+    /// folded layers rest 5 mm apart, so after a fold this rule sees every particle.
+    Depth { tolerance: f32 },
+    /// SoftGym's depth test, and the surface seen there must be one of the particle's own
+    /// triangles, so that a layer under another is hidden however close it lies (the default,
+    /// with SoftGym's 0.01 m).
+    OwnSurface { tolerance: f32 },
+}
+
+impl Default for VisibilityRule {
+    fn default() -> Self {
+        VisibilityRule::OwnSurface { tolerance: SOFTGYM_DEPTH_TOLERANCE }
+    }
+}
+
+impl VisibilityRule {
+    fn tolerance(&self) -> f32 {
+        match *self {
+            VisibilityRule::Depth { tolerance } | VisibilityRule::OwnSurface { tolerance } => {
+                tolerance
+            }
+        }
+    }
+}
+
+/// The visibility mask over particles: `mask[k]` says whether particle `k` of `state` is seen
+/// in `depth` (rendered from `state` by `camera`).
 ///
-/// A particle is visible when it projects inside the image and its depth agrees within
-/// `tolerance` (metres) with the depth image at one of the (up to) four pixel centres around
-/// its projection. SoftGym reads the one nearest pixel; we read the 2 × 2 around it because a
-/// particle on the cloth's outline sits exactly on the mesh boundary, where the nearest pixel
-/// centre is background half of the time, which would hide the whole outline of a flat towel.
+/// A particle is visible when it projects inside the image and `rule` holds at one of the
+/// (up to) four pixel centres around its projection. SoftGym reads the one nearest pixel; we
+/// read the 2 × 2 around it because a particle on the cloth's outline sits exactly on the mesh
+/// boundary, where the nearest pixel centre is background half of the time, which would hide
+/// the whole outline of a flat towel.
 pub fn visible_particles(
     camera: &PinholeCamera,
     depth: &DepthImage,
-    positions: &[Point3<f32>],
-    tolerance: f32,
+    mesh: &ClothMesh,
+    state: &ClothState,
+    rule: VisibilityRule,
 ) -> Result<Vec<bool>, VisionError> {
     check_image(camera, depth)?;
+    state.validate(mesh)?;
+    let tolerance = rule.tolerance();
     if !(tolerance.is_finite() && tolerance >= 0.0) {
         return Err(VisionError::InvalidTolerance(tolerance));
     }
-    for (k, p) in positions.iter().enumerate() {
-        if !p.coords.iter().all(|c| c.is_finite()) {
-            return Err(VisionError::NotFinite { what: format!("position of particle {k}") });
-        }
-    }
+    let own_surface = matches!(rule, VisibilityRule::OwnSurface { .. });
     let (w, h) = (depth.width() as f32, depth.height() as f32);
-    Ok(positions
+    Ok(state
+        .positions
         .iter()
-        .map(|p| {
+        .enumerate()
+        .map(|(k, p)| {
             let Some((uv, z)) = camera.project(p) else { return false };
             // Outside the image (pixel centres span −0.5 .. W − 0.5): not visible.
             if !(uv.x >= -0.5 && uv.y >= -0.5 && uv.x < w - 0.5 && uv.y < h - 0.5) {
@@ -49,8 +80,15 @@ pub fn visible_particles(
                 if u < 0.0 || v < 0.0 || u > w - 1.0 || v > h - 1.0 {
                     continue;
                 }
-                let d = depth.depth()[v as usize * depth.width() + u as usize];
-                seen |= d > 0.0 && (d - z).abs() <= tolerance;
+                let px = v as usize * depth.width() + u as usize;
+                let d = depth.depth()[px];
+                let depth_ok = d > 0.0 && (d - z).abs() <= tolerance;
+                let surface_ok = !own_surface
+                    || mesh
+                        .faces
+                        .get(depth.face()[px] as usize)
+                        .is_some_and(|f| f.contains(&(k as u32)));
+                seen |= depth_ok && surface_ok;
             }
             seen
         })
@@ -200,9 +238,13 @@ mod tests {
         let cam = PinholeCamera::fabricflownet();
         let depth = render_depth(&cam, &mesh, &state).unwrap();
         state.positions[0].x = 5.0;
-        let mask = visible_particles(&cam, &depth, &state.positions, 0.01).unwrap();
-        assert!(!mask[0]);
-        assert!(mask[1..].iter().all(|&m| m));
+        for rule in [VisibilityRule::default(), VisibilityRule::Depth { tolerance: 0.01 }] {
+            let mask = visible_particles(&cam, &depth, &mesh, &state, rule).unwrap();
+            assert!(!mask[0]);
+            assert!(mask[1..].iter().all(|&m| m));
+        }
+        let bad = VisibilityRule::Depth { tolerance: f32::NAN };
+        assert!(visible_particles(&cam, &depth, &mesh, &state, bad).is_err());
     }
 
     #[test]

@@ -3,9 +3,8 @@
 
 use clothcorr_sim::{ClothMesh, ClothState};
 use clothcorr_vision::{
-    CloudSource, ObserveOptions, PinholeCamera, SOFTGYM_DEPTH_TOLERANCE, VisiblePointCloud,
-    covered_area, normalized_coverage, normalized_improvement, observe, render_depth,
-    visible_particles,
+    CloudSource, ObserveOptions, PinholeCamera, VisibilityRule, VisiblePointCloud, covered_area,
+    normalized_coverage, normalized_improvement, observe, render_depth, visible_particles,
 };
 use nalgebra::{Point3, Vector3};
 
@@ -88,7 +87,7 @@ fn flat_towel_is_fully_visible_at_the_table_distance() {
     let (mesh, state) = towel();
     let cam = PinholeCamera::fabricflownet();
     let depth = render_depth(&cam, &mesh, &state).unwrap();
-    let mask = visible_particles(&cam, &depth, &state.positions, SOFTGYM_DEPTH_TOLERANCE).unwrap();
+    let mask = visible_particles(&cam, &depth, &mesh, &state, VisibilityRule::default()).unwrap();
     assert_eq!(mask.iter().filter(|&&v| v).count(), 48 * 48);
     // Table-to-camera distance 0.65 m minus the towel height (one particle radius).
     let expected = 0.65 - R;
@@ -107,7 +106,7 @@ fn half_fold_hides_about_half_the_particles() {
     let (mesh, state) = half_folded(2.0 * R);
     let cam = PinholeCamera::fabricflownet();
     let depth = render_depth(&cam, &mesh, &state).unwrap();
-    let mask = visible_particles(&cam, &depth, &state.positions, SOFTGYM_DEPTH_TOLERANCE).unwrap();
+    let mask = visible_particles(&cam, &depth, &mesh, &state, VisibilityRule::default()).unwrap();
     let visible = mask.iter().filter(|&&v| v).count() as f32 / mask.len() as f32;
     eprintln!("half fold: visible fraction {visible:.4}");
     assert!((visible - 0.5).abs() < 0.03, "visible fraction {visible}");

@@ -8,9 +8,9 @@ use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use clothcorr_sim::{ClothMesh, ClothState, load_state_npz_with_spacing};
 use clothcorr_vision::{
-    CameraPreset, CloudSource, ObserveOptions, PickPlaceMark, PinholeCamera, covered_area,
-    draw_pick_place, normalized_coverage, normalized_improvement, observe, render_rgb, save_gif,
-    save_observation_npz, save_png, tile,
+    CameraPreset, CloudSource, ObserveOptions, PickPlaceMark, PinholeCamera, VisibilityRule,
+    covered_area, draw_pick_place, normalized_coverage, normalized_improvement, observe,
+    render_rgb, save_gif, save_observation_npz, save_png, tile,
 };
 use nalgebra::Point3;
 
@@ -55,6 +55,12 @@ pub enum SourceArg {
     Particles,
 }
 
+#[derive(ValueEnum, Debug, Clone, Copy)]
+pub enum VisibilityArg {
+    OwnSurface,
+    Depth,
+}
+
 /// `clothcorr observe S.npz --out O.npz`
 #[derive(Args, Debug)]
 pub struct ObserveArgs {
@@ -73,7 +79,11 @@ pub struct ObserveArgs {
     /// Seed of the resampling.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Visibility tolerance, metres (SoftGym: 0.01).
+    /// Visibility rule: `own-surface` (depth within --tolerance and the surface seen is the
+    /// particle's own) or `depth` (SoftGym's depth test alone).
+    #[arg(long, value_enum, default_value = "own-surface")]
+    visibility: VisibilityArg,
+    /// Visibility depth tolerance, metres (SoftGym: 0.01).
     #[arg(long, default_value_t = 0.01)]
     tolerance: f32,
     /// Rest spacing of the towel in the state file, metres.
@@ -155,7 +165,10 @@ pub fn run_observe(args: ObserveArgs) -> anyhow::Result<()> {
         },
         n: args.n,
         seed: args.seed,
-        tolerance: args.tolerance,
+        visibility: match args.visibility {
+            VisibilityArg::OwnSurface => VisibilityRule::OwnSurface { tolerance: args.tolerance },
+            VisibilityArg::Depth => VisibilityRule::Depth { tolerance: args.tolerance },
+        },
     };
     let t = Instant::now();
     let obs = observe(&camera, &mesh, &state, &options)
