@@ -5,7 +5,7 @@ use std::hint::black_box;
 
 use clothcorr_geom::{
     RansacConfig, SelfMatch, ball_query, farthest_point_sampling, fit_rigid, interpolation_weights,
-    knn_self, ransac_rigid_from_flow,
+    knn_self, ransac_rigid_from_flow, ransac_rigid_planar_from_flow,
 };
 use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::{Isometry3, Point3, Vector3};
@@ -73,6 +73,9 @@ fn benches(c: &mut Criterion) {
     let cfg = RansacConfig { iterations: 100, inlier_threshold: 0.01, seed: 0 };
     c.bench_function("ransac_rigid_from_flow 2304 points, m=100", |b| {
         b.iter(|| ransac_rigid_from_flow(black_box(&flat), black_box(&flow), &cfg).unwrap())
+    });
+    c.bench_function("ransac_rigid_planar_from_flow 2304 points, m=100", |b| {
+        b.iter(|| ransac_rigid_planar_from_flow(black_box(&flat), black_box(&flow), &cfg).unwrap())
     });
     let target: Vec<Point3<f32>> = flat.iter().map(|p| goal_from_obs * p).collect();
     c.bench_function("fit_rigid (Kabsch) 2304 points", |b| {

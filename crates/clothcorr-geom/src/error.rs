@@ -64,12 +64,14 @@ pub enum GeomError {
     },
     /// RANSAC found no model supported by enough points.
     #[error(
-        "RANSAC found no rigid transform with at least 3 inliers in {iterations} samples; raise the \
-         inlier threshold or the iteration count, or check the flow"
+        "RANSAC found no rigid transform with at least {needed} inliers in {iterations} samples; \
+         raise the inlier threshold or the iteration count, or check the flow"
     )]
     NoConsensus {
         /// How many samples were tried.
         iterations: usize,
+        /// The fewest inliers that would have been accepted (the sample size).
+        needed: usize,
     },
 }
 

@@ -19,6 +19,9 @@ pub use neighbours::{
     BallQuery, InterpolationWeights, Neighbours, SelfMatch, ball_query, interpolation_weights, knn,
     knn_self,
 };
-pub use ransac::{RansacConfig, RigidAlignment, ransac_rigid, ransac_rigid_from_flow};
+pub use ransac::{
+    RansacConfig, RigidAlignment, ransac_rigid, ransac_rigid_from_flow, ransac_rigid_planar,
+    ransac_rigid_planar_from_flow,
+};
 pub use rigid::{fit_rigid, fit_rigid_planar};
 pub use sampling::farthest_point_sampling;

@@ -6,7 +6,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::error::{GeomError, check_len, check_points};
-use crate::rigid::fit_rigid;
+use crate::rigid::{fit_rigid, fit_rigid_planar};
 
 /// Most least-squares refits on the consensus set.
 const REFIT_ROUNDS: usize = 3;
@@ -57,13 +57,127 @@ pub fn ransac_rigid(
     target: &[Point3<f32>],
     config: &RansacConfig,
 ) -> Result<RigidAlignment, GeomError> {
+    ransac(source, target, config, Model::Rigid)
+}
+
+/// [`ransac_rigid`] restricted to planar transforms (a turn about z and an xy shift): samples 2
+/// correspondences, fits with [`fit_rigid_planar`], and counts inliers by their xy distance.
+///
+/// This is the model for a goal that lies on the same table as the observation. A 3D model can
+/// also explain a fold, whose folded part moves by a rigid flip about the fold line and may hold
+/// as many points as the unmoved part; a flip is not a planar transform, so here it cannot win.
+///
+/// Errors: as [`ransac_rigid`], with 2 points as the minimum.
+pub fn ransac_rigid_planar(
+    source: &[Point3<f32>],
+    target: &[Point3<f32>],
+    config: &RansacConfig,
+) -> Result<RigidAlignment, GeomError> {
+    ransac(source, target, config, Model::Planar)
+}
+
+/// [`ransac_rigid`] from per-point flow: the target of `points[i]` is `points[i] + flow[i]`, and
+/// the transform is `goal_from_obs` when the flow runs from the observation to the goal.
+///
+/// Errors: as [`ransac_rigid`], plus a `flow` of the wrong length or with non-finite entries.
+pub fn ransac_rigid_from_flow(
+    points: &[Point3<f32>],
+    flow: &[Vector3<f32>],
+    config: &RansacConfig,
+) -> Result<RigidAlignment, GeomError> {
+    ransac_rigid(points, &flowed(points, flow)?, config)
+}
+
+/// [`ransac_rigid_planar`] from per-point flow (see [`ransac_rigid_from_flow`]).
+pub fn ransac_rigid_planar_from_flow(
+    points: &[Point3<f32>],
+    flow: &[Vector3<f32>],
+    config: &RansacConfig,
+) -> Result<RigidAlignment, GeomError> {
+    ransac_rigid_planar(points, &flowed(points, flow)?, config)
+}
+
+fn flowed(points: &[Point3<f32>], flow: &[Vector3<f32>]) -> Result<Vec<Point3<f32>>, GeomError> {
+    check_len("flow", flow.len(), "points", points.len())?;
+    if let Some(index) = flow.iter().position(|f| !f.iter().all(|c| c.is_finite())) {
+        return Err(GeomError::NonFinite { what: "flow", index });
+    }
+    Ok(points.iter().zip(flow).map(|(p, f)| p + f).collect())
+}
+
+/// The transform family RANSAC searches.
+#[derive(Clone, Copy)]
+enum Model {
+    /// Any rotation and translation, 3 points a sample, 3D residuals.
+    Rigid,
+    /// Rotation about z and xy translation, 2 points a sample, xy residuals.
+    Planar,
+}
+
+impl Model {
+    fn sample_size(self) -> usize {
+        match self {
+            Model::Rigid => 3,
+            Model::Planar => 2,
+        }
+    }
+
+    fn fit(
+        self,
+        source: &[Point3<f32>],
+        target: &[Point3<f32>],
+        weights: Option<&[f32]>,
+    ) -> Result<Isometry3<f32>, GeomError> {
+        match self {
+            Model::Rigid => fit_rigid(source, target, weights),
+            Model::Planar => fit_rigid_planar(source, target, weights),
+        }
+    }
+
+    fn inlier_mask(
+        self,
+        t: &Isometry3<f32>,
+        source: &[Point3<f32>],
+        target: &[Point3<f32>],
+        eps2: f32,
+    ) -> Vec<bool> {
+        source.iter().zip(target).map(|(s, q)| self.residual2(t, s, q) < eps2).collect()
+    }
+
+    fn count_inliers(
+        self,
+        t: &Isometry3<f32>,
+        source: &[Point3<f32>],
+        target: &[Point3<f32>],
+        eps2: f32,
+    ) -> usize {
+        source.iter().zip(target).filter(|(s, q)| self.residual2(t, s, q) < eps2).count()
+    }
+
+    #[inline]
+    fn residual2(self, t: &Isometry3<f32>, s: &Point3<f32>, q: &Point3<f32>) -> f32 {
+        let r = t * s - q;
+        match self {
+            Model::Rigid => r.norm_squared(),
+            Model::Planar => r.x * r.x + r.y * r.y,
+        }
+    }
+}
+
+fn ransac(
+    source: &[Point3<f32>],
+    target: &[Point3<f32>],
+    config: &RansacConfig,
+    model: Model,
+) -> Result<RigidAlignment, GeomError> {
     check_points(source, "source")?;
     check_len("target", target.len(), "source", source.len())?;
     check_points(target, "target")?;
-    if source.len() < 3 {
+    let k = model.sample_size();
+    if source.len() < k {
         return Err(GeomError::TooFew {
             what: "correspondences for RANSAC",
-            requested: 3,
+            requested: k,
             available: source.len(),
         });
     }
@@ -85,76 +199,44 @@ pub fn ransac_rigid(
     let eps2 = eps * eps;
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let mut best: Option<(usize, Isometry3<f32>)> = None;
+    let (mut s, mut t) = (Vec::with_capacity(k), Vec::with_capacity(k));
     for _ in 0..config.iterations {
-        let sample = rand::seq::index::sample(&mut rng, source.len(), 3);
-        let s = [source[sample.index(0)], source[sample.index(1)], source[sample.index(2)]];
-        let t = [target[sample.index(0)], target[sample.index(1)], target[sample.index(2)]];
-        let Ok(transform) = fit_rigid(&s, &t, None) else {
+        let sample = rand::seq::index::sample(&mut rng, source.len(), k);
+        s.clear();
+        t.clear();
+        s.extend(sample.iter().map(|i| source[i]));
+        t.extend(sample.iter().map(|i| target[i]));
+        let Ok(transform) = model.fit(&s, &t, None) else {
             continue; // a degenerate sample tells nothing
         };
-        let count = count_inliers(&transform, source, target, eps2);
+        let count = model.count_inliers(&transform, source, target, eps2);
         if best.is_none_or(|(c, _)| count > c) {
             best = Some((count, transform));
         }
     }
     let (count, transform) = match best {
-        Some((c, t)) if c >= 3 => (c, t),
+        Some((c, t)) if c >= k => (c, t),
         _ => {
-            return Err(GeomError::NoConsensus { iterations: config.iterations });
+            return Err(GeomError::NoConsensus { iterations: config.iterations, needed: k });
         }
     };
-    let mut result = (transform, inlier_mask(&transform, source, target, eps2), count);
-    // Least squares on the consensus set averages out the noise of the 3-point fit; a few rounds
-    // let the set and the fit settle (they usually do after one).
+    let mut result = (transform, model.inlier_mask(&transform, source, target, eps2), count);
+    // Least squares on the consensus set averages out the noise of the minimal-sample fit; a few
+    // rounds let the set and the fit settle (they usually do after one).
     for _ in 0..REFIT_ROUNDS {
         let weights: Vec<f32> = result.1.iter().map(|&m| f32::from(u8::from(m))).collect();
-        let Ok(refit) = fit_rigid(source, target, Some(&weights)) else {
+        let Ok(refit) = model.fit(source, target, Some(&weights)) else {
             break; // the consensus set is degenerate: keep what we have
         };
-        let mask = inlier_mask(&refit, source, target, eps2);
+        let mask = model.inlier_mask(&refit, source, target, eps2);
         let settled = mask == result.1;
         let count = mask.iter().filter(|&&m| m).count();
         result = (refit, mask, count);
-        if settled || count < 3 {
+        if settled || count < k {
             break;
         }
     }
     Ok(RigidAlignment { transform: result.0, inliers: result.1, inlier_count: result.2 })
-}
-
-/// [`ransac_rigid`] from per-point flow: the target of `points[i]` is `points[i] + flow[i]`, and
-/// the transform is `goal_from_obs` when the flow runs from the observation to the goal.
-///
-/// Errors: as [`ransac_rigid`], plus a `flow` of the wrong length or with non-finite entries.
-pub fn ransac_rigid_from_flow(
-    points: &[Point3<f32>],
-    flow: &[Vector3<f32>],
-    config: &RansacConfig,
-) -> Result<RigidAlignment, GeomError> {
-    check_len("flow", flow.len(), "points", points.len())?;
-    if let Some(index) = flow.iter().position(|f| !f.iter().all(|c| c.is_finite())) {
-        return Err(GeomError::NonFinite { what: "flow", index });
-    }
-    let target: Vec<Point3<f32>> = points.iter().zip(flow).map(|(p, f)| p + f).collect();
-    ransac_rigid(points, &target, config)
-}
-
-fn count_inliers(
-    t: &Isometry3<f32>,
-    source: &[Point3<f32>],
-    target: &[Point3<f32>],
-    eps2: f32,
-) -> usize {
-    source.iter().zip(target).filter(|(s, q)| (t * *s - *q).norm_squared() < eps2).count()
-}
-
-fn inlier_mask(
-    t: &Isometry3<f32>,
-    source: &[Point3<f32>],
-    target: &[Point3<f32>],
-    eps2: f32,
-) -> Vec<bool> {
-    source.iter().zip(target).map(|(s, q)| (t * s - q).norm_squared() < eps2).collect()
 }
 
 #[cfg(test)]
@@ -200,7 +282,7 @@ mod tests {
         let line: Vec<_> = (0..10).map(|i| Point3::new(i as f32, 0.0, 0.0)).collect();
         assert!(matches!(
             ransac_rigid(&line, &line, &ok),
-            Err(GeomError::NoConsensus { iterations: 100 })
+            Err(GeomError::NoConsensus { iterations: 100, .. })
         ));
     }
 

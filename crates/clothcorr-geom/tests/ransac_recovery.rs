@@ -160,3 +160,35 @@ fn same_seed_same_bits_other_seed_still_right() {
         assert!(angle_error_deg(&c.transform, &truth) < 0.01);
     }
 }
+
+#[test]
+fn planar_ransac_turns_rotated_half_folds_without_flips() {
+    // A half fold (rows i >= 24, exactly 50 %): the 3D model may explain either half (the flip is
+    // rigid too), the planar model only the unfolded half, whatever the turn on the table.
+    let pts: Vec<Point3<f32>> = towel().into_iter().map(|p| Point3::new(p.x, p.y, 0.0)).collect();
+    let fold_line_x = 0.0;
+    let cfg = RansacConfig { iterations: 100, inlier_threshold: 0.005, seed: 2 };
+    let deg = std::f32::consts::PI / 180.0;
+    for angle in [3.0f32, 40.0, 90.0, 180.0, 255.0, -30.0] {
+        let goal_from_obs =
+            Isometry3::new(Vector3::new(-0.04, 0.07, 0.0), Vector3::z() * angle * deg);
+        let flow: Vec<Vector3<f32>> = pts
+            .iter()
+            .enumerate()
+            .map(|(k, p)| {
+                let folded = if k / ROWS >= 24 {
+                    Point3::new(2.0 * fold_line_x - p.x, p.y, 0.008)
+                } else {
+                    *p
+                };
+                goal_from_obs * folded - p
+            })
+            .collect();
+        let a = clothcorr_geom::ransac_rigid_planar_from_flow(&pts, &flow, &cfg).unwrap();
+        let err = angle_error_deg(&a.transform, &goal_from_obs);
+        assert!(err < 1.0 && err < 0.01, "{angle}°: rotation error {err}°");
+        assert_eq!(a.inlier_count, ROWS * ROWS / 2, "{angle}°");
+        assert!(a.inliers[0] && !a.inliers[ROWS * ROWS - 1]);
+        assert_eq!(a.transform.translation.vector.z, 0.0);
+    }
+}
