@@ -186,7 +186,7 @@ fn planar_ransac_turns_rotated_half_folds_without_flips() {
             .collect();
         let a = clothcorr_geom::ransac_rigid_planar_from_flow(&pts, &flow, &cfg).unwrap();
         let err = angle_error_deg(&a.transform, &goal_from_obs);
-        assert!(err < 1.0 && err < 0.01, "{angle}°: rotation error {err}°");
+        assert!(err < 0.01, "{angle}°: rotation error {err}°");
         assert_eq!(a.inlier_count, ROWS * ROWS / 2, "{angle}°");
         assert!(a.inliers[0] && !a.inliers[ROWS * ROWS - 1]);
         assert_eq!(a.transform.translation.vector.z, 0.0);
