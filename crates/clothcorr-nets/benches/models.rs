@@ -1,0 +1,189 @@
+//! Model benchmarks: forward (inference device, no autodiff) and forward + backward + Adam step
+//! (autodiff device), in ms per call, median of `BENCH_REPS` timed calls after one warm-up.
+//!
+//! `cargo bench -p clothcorr-nets --bench models [-- FILTER]` runs the cases whose name contains
+//! FILTER (e.g. `flownet`, `corrnet/n2000`, `b8`). mimalloc is the global allocator: burn flex
+//! allocates large temporaries, and the system allocator costs an mmap and page faults for each.
+
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::{Device, Tensor, TensorData};
+use clothcorr_nets::models::{
+    CorrNet, CorrNetConfig, FlowNet3d, FlowNet3dConfig, PickNet3d, PickNet3dConfig, knn_index,
+    mesh_graph,
+};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn reps() -> usize {
+    std::env::var("BENCH_REPS").ok().and_then(|s| s.parse().ok()).unwrap_or(5)
+}
+
+/// Median and minimum wall time of `f` in ms over `reps()` calls, after one warm-up call.
+fn time_ms(mut f: impl FnMut()) -> (f64, f64) {
+    f();
+    let mut times: Vec<f64> = (0..reps())
+        .map(|_| {
+            let start = Instant::now();
+            f();
+            start.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    (times[times.len() / 2], times[0])
+}
+
+fn report(name: &str, (median, min): (f64, f64)) {
+    println!("{name:<40} {median:>10.1} ms/call (median of {}, min {min:.1})", reps());
+}
+
+fn random_tensor(rng: &mut ChaCha8Rng, dims: [usize; 3], scale: f32, device: &Device) -> Tensor<3> {
+    let n: usize = dims.iter().product();
+    let values: Vec<f32> = (0..n).map(|_| rng.random_range(-scale..scale)).collect();
+    Tensor::from_data(TensorData::new(values, dims), device)
+}
+
+/// One forward + backward + Adam step of `model` under `loss_of`.
+fn train_step<M: Module>(
+    model: M,
+    optim: &mut burn::optim::ModuleOptimizer,
+    loss_of: &impl Fn(&M) -> Tensor<1>,
+) -> M {
+    let loss = loss_of(&model);
+    let grads = GradientsParams::from_grads(loss.backward(), &model);
+    optim.step(1e-3, model, grads)
+}
+
+fn bench_picknet(filter: &str, side: usize, batch: usize) {
+    let name = format!("picknet/{side}x{side}/b{batch}");
+    if !name.contains(filter) {
+        return;
+    }
+    let mesh = clothcorr_sim::ClothMesh::grid(side, side, 0.00625).unwrap();
+    let n = side * side;
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    for train in [false, true] {
+        let device = if train { Device::default().autodiff() } else { Device::default() };
+        let graph = mesh_graph(&mesh, &device).unwrap().repeat(batch).unwrap();
+        let x = random_tensor(&mut rng, [batch, n, 6], 0.1, &device);
+        let model: PickNet3d = PickNet3dConfig::picknet1().init_seeded(&device, 1).unwrap();
+        if train {
+            let mut optim = AdamConfig::new().init();
+            let loss_of = |m: &PickNet3d| m.forward(x.clone(), &graph).unwrap().mean();
+            let mut model = Some(model);
+            let t = time_ms(|| {
+                model = Some(train_step(model.take().unwrap(), &mut optim, &loss_of));
+            });
+            report(&format!("{name}/train-step"), t);
+        } else {
+            let t = time_ms(|| {
+                let _ = m_sync(model.forward(x.clone(), &graph).unwrap());
+            });
+            report(&format!("{name}/forward"), t);
+        }
+    }
+}
+
+/// Forces the lazy backend to finish by reading one value back.
+fn m_sync<const D: usize>(t: Tensor<D>) -> f32 {
+    t.sum().into_scalar::<f32>()
+}
+
+fn bench_flownet(filter: &str, side: usize, batch: usize) {
+    let name = format!("flownet/{side}x{side}/b{batch}");
+    if !name.contains(filter) {
+        return;
+    }
+    let mesh = clothcorr_sim::ClothMesh::grid(side, side, 0.00625).unwrap();
+    let n = side * side;
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    for train in [false, true] {
+        let device = if train { Device::default().autodiff() } else { Device::default() };
+        let graph = mesh_graph(&mesh, &device).unwrap().repeat(batch).unwrap();
+        let obs = random_tensor(&mut rng, [batch, n, 3], 0.15, &device);
+        let goal = random_tensor(&mut rng, [batch, n, 3], 0.15, &device);
+        let model: FlowNet3d = FlowNet3dConfig::new().init_seeded(&device, 1).unwrap();
+        if train {
+            let target = random_tensor(&mut rng, [batch, n, 3], 0.05, &device);
+            let mut optim = AdamConfig::new().init();
+            let loss_of = |m: &FlowNet3d| {
+                let flow = m.forward(obs.clone(), goal.clone(), &graph).unwrap();
+                (flow - target.clone()).powf_scalar(2.0).mean()
+            };
+            let mut model = Some(model);
+            let t = time_ms(|| {
+                model = Some(train_step(model.take().unwrap(), &mut optim, &loss_of));
+            });
+            report(&format!("{name}/train-step"), t);
+        } else {
+            let t = time_ms(|| {
+                let _ = m_sync(model.forward(obs.clone(), goal.clone(), &graph).unwrap());
+            });
+            report(&format!("{name}/forward"), t);
+        }
+    }
+}
+
+fn bench_corrnet(filter: &str, n: usize, batch: usize) {
+    let name = format!("corrnet/n{n}/b{batch}");
+    if !name.contains(filter) {
+        return;
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let cloud = |rng: &mut ChaCha8Rng| -> Vec<nalgebra::Point3<f32>> {
+        (0..n)
+            .map(|_| {
+                nalgebra::Point3::new(
+                    rng.random_range(-0.15..0.15),
+                    rng.random_range(-0.15..0.15),
+                    rng.random_range(0.0..0.02),
+                )
+            })
+            .collect()
+    };
+    let obs: Vec<_> = (0..batch).map(|_| cloud(&mut rng)).collect();
+    let goal: Vec<_> = (0..batch).map(|_| cloud(&mut rng)).collect();
+    for train in [false, true] {
+        let device = if train { Device::default().autodiff() } else { Device::default() };
+        let obs_knn = knn_index(&obs, 20, &device).unwrap();
+        let goal_knn = knn_index(&goal, 20, &device).unwrap();
+        let obs_t = clothcorr_nets::models::clouds_tensor(&obs, &device).unwrap();
+        let goal_t = clothcorr_nets::models::clouds_tensor(&goal, &device).unwrap();
+        let model: CorrNet = CorrNetConfig::new().init_seeded(&device, 1).unwrap();
+        let forward = |m: &CorrNet| {
+            m.forward(obs_t.clone(), goal_t.clone(), &obs_knn, &goal_knn).unwrap().flow
+        };
+        if train {
+            let target = random_tensor(&mut rng, [batch, n, 3], 0.05, &device);
+            let mut optim = AdamConfig::new().init();
+            let loss_of = |m: &CorrNet| (forward(m) - target.clone()).powf_scalar(2.0).mean();
+            let mut model = Some(model);
+            let t = time_ms(|| {
+                model = Some(train_step(model.take().unwrap(), &mut optim, &loss_of));
+            });
+            report(&format!("{name}/train-step"), t);
+        } else {
+            let model = model.valid();
+            let t = time_ms(|| {
+                let _ = m_sync(forward(&model));
+            });
+            report(&format!("{name}/forward"), t);
+        }
+    }
+}
+
+fn main() {
+    let filter = std::env::args().skip(1).find(|a| !a.starts_with('-')).unwrap_or_default();
+    for batch in [1, 8] {
+        bench_flownet(&filter, 40, batch);
+        bench_flownet(&filter, 48, batch);
+        bench_corrnet(&filter, 400, batch);
+        bench_corrnet(&filter, 2000, batch);
+        bench_picknet(&filter, 48, batch);
+    }
+}

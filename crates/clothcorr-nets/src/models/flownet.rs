@@ -1,0 +1,178 @@
+//! 3DFlowNet (thesis §4.2.1): per-particle 3D flow from the observed towel to the goal towel, on
+//! the towel's mesh graph.
+
+use burn::config::Config;
+use burn::module::Module;
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor};
+
+use super::common::{centre, check_cloud, check_graph, init_seeded};
+use crate::error::{NetsError, Result};
+use crate::layers::{
+    CrossAttentionBlock, CrossAttentionBlockConfig, GatConv, GatConvConfig, GraphEdges, Mlp,
+    MlpConfig, MlpNorm,
+};
+use crate::weights::SavedModel;
+
+/// Configuration of a [`FlowNet3d`]. Defaults: 2 GATConv layers of 4 heads × 16 channels
+/// (concatenated: a 64-wide embedding), one cross-attention block with 4 heads and a 128-wide
+/// feed-forward, a 2-layer MLP 64 → 64 → 3.
+#[derive(Config, Debug, PartialEq)]
+pub struct FlowNet3dConfig {
+    /// Attention heads per GATConv layer (concatenated).
+    #[config(default = 4)]
+    pub gat_heads: usize,
+    /// Channels per GATConv head; the embedding width is `gat_heads · gat_head_channels`.
+    #[config(default = 16)]
+    pub gat_head_channels: usize,
+    /// Heads of the cross-attention block (must divide the embedding width).
+    #[config(default = 4)]
+    pub attention_heads: usize,
+    /// Hidden width of the 2-layer MLP head.
+    #[config(default = 64)]
+    pub mlp_hidden: usize,
+    /// Coordinates are multiplied by this before the first layer and the flow divided by it
+    /// after the last, so that a 0.3 m towel spans values of order one inside the network.
+    #[config(default = 10.0)]
+    pub input_scale: f32,
+}
+
+impl FlowNet3dConfig {
+    /// Embedding width `d`.
+    pub fn d_model(&self) -> usize {
+        self.gat_heads * self.gat_head_channels
+    }
+
+    /// [`Self::init`] with the weights drawn from `seed` (same seed, same weights).
+    pub fn init_seeded(&self, device: &Device, seed: u64) -> Result<FlowNet3d> {
+        init_seeded(device, seed, |device| self.init(device))
+    }
+
+    /// Builds the network with burn's / PyG's default initialisation.
+    pub fn init(&self, device: &Device) -> Result<FlowNet3d> {
+        let d = self.d_model();
+        if d == 0 || self.mlp_hidden == 0 || !self.input_scale.is_normal() {
+            return Err(NetsError::Config {
+                model: "FlowNet3d",
+                reason: format!("widths must be non-zero and the input scale normal, got {self:?}"),
+            });
+        }
+        let gat = |c_in| {
+            GatConvConfig::new(c_in, self.gat_head_channels).with_heads(self.gat_heads).init(device)
+        };
+        Ok(FlowNet3d {
+            gat1: gat(3)?,
+            gat2: gat(d)?,
+            cross: CrossAttentionBlockConfig::new(d)
+                .with_heads(self.attention_heads)
+                .init(device)?,
+            head: MlpConfig::new(vec![d, self.mlp_hidden, 3])
+                .with_norm(MlpNorm::None)
+                .init(device)?,
+            input_scale: self.input_scale,
+        })
+    }
+}
+
+/// 3DFlowNet: a shared graph encoder `H` (GATConv → ReLU → GATConv) embeds the observation and
+/// the goal, a cross-attention block `T` lets the observation attend to the goal, the residual
+/// `c''_o = c'_o + T(c'_o, c'_g)` goes through a 2-layer MLP `M` to a flow per node.
+///
+/// Inputs: `obs` and `goal` xyz `[B, N, 3]` in metres, particle `i` of the goal being particle
+/// `i` of the observation's cloth (same mesh); `edges` the mesh graph batched over `B·N` rows.
+/// Both clouds are shifted by the observation's centroid, which keeps the network translation
+/// invariant while keeping the goal's offset visible. Output: flow `[B, N, 3]` in metres
+/// (`goal − obs` in the ground truth).
+#[derive(Module, Debug)]
+pub struct FlowNet3d {
+    /// First graph layer, 3 → d.
+    pub gat1: GatConv,
+    /// Second graph layer, d → d.
+    pub gat2: GatConv,
+    /// Cross-attention, observation queries, goal keys / values.
+    pub cross: CrossAttentionBlock,
+    /// Flow head, d → hidden → 3.
+    pub head: Mlp,
+    input_scale: f32,
+}
+
+impl FlowNet3d {
+    /// Flow `[B, N, 3]` from `obs` to `goal`.
+    pub fn forward(
+        &self,
+        obs: Tensor<3>,
+        goal: Tensor<3>,
+        edges: &GraphEdges,
+    ) -> Result<Tensor<3>> {
+        let [b, n] = check_cloud("FlowNet3d observation xyz", &obs, 3)?;
+        let [bg, ng] = check_cloud("FlowNet3d goal xyz", &goal, 3)?;
+        if [bg, ng] != [b, n] {
+            return Err(NetsError::Shape {
+                what: "FlowNet3d goal xyz".into(),
+                expected: format!("[{b}, {n}, 3], the observation's shape"),
+                got: vec![bg, ng, 3],
+            });
+        }
+        check_graph("FlowNet3d graph", edges, b, n)?;
+        let (obs, centroid) = centre(obs);
+        let goal = (goal - centroid) * self.input_scale;
+        let obs = obs * self.input_scale;
+        let embed = |x: Tensor<3>| -> Result<Tensor<3>> {
+            let h = relu(self.gat1.forward(x.reshape([b * n, 3]), edges)?);
+            let h = self.gat2.forward(h, edges)?;
+            let d = h.dims()[1];
+            Ok(h.reshape([b, n, d]))
+        };
+        let obs_emb = embed(obs)?;
+        let goal_emb = embed(goal)?;
+        let attended = self.cross.forward(obs_emb.clone(), goal_emb)?.embedding;
+        Ok(self.head.forward(obs_emb + attended)? / self.input_scale)
+    }
+
+    /// Thesis Algorithm 2: `k` passes, each moving the observation by the flow estimated so far;
+    /// returns the summed flow `[B, N, 3]`. `k = 1` is [`FlowNet3d::forward`].
+    pub fn forward_iterative(
+        &self,
+        obs: Tensor<3>,
+        goal: Tensor<3>,
+        edges: &GraphEdges,
+        k: usize,
+    ) -> Result<Tensor<3>> {
+        if k == 0 {
+            return Err(NetsError::Config {
+                model: "FlowNet3d",
+                reason: "iterative estimation needs k >= 1 passes".into(),
+            });
+        }
+        let mut total = self.forward(obs.clone(), goal.clone(), edges)?;
+        for _ in 1..k {
+            let step = self.forward(obs.clone() + total.clone(), goal.clone(), edges)?;
+            total = total + step;
+        }
+        Ok(total)
+    }
+}
+
+/// The thesis' weighted L2 flow loss (eq. 4.1) as [`crate::loss::weighted_mse`] over the
+/// `B·N` particles: `Σ_i w_i ‖f_i − f̂_i‖² / (3 Σ_i w_i)`; `pred` and `target` `[B, N, 3]`,
+/// `weights` `[B, N]` (higher on the ground-truth pick particles).
+pub fn weighted_flow_loss(
+    pred: Tensor<3>,
+    target: Tensor<3>,
+    weights: Tensor<2>,
+) -> Result<Tensor<1>> {
+    let [b, n, c] = pred.dims();
+    Ok(crate::loss::weighted_mse(
+        pred.reshape([b * n, c]),
+        target.reshape([b * n, c]),
+        weights.reshape([b * n]),
+    )?)
+}
+
+impl SavedModel for FlowNet3d {
+    type Config = FlowNet3dConfig;
+    const KIND: &'static str = "FlowNet3d";
+    fn from_config(config: &Self::Config, device: &Device) -> Result<Self> {
+        config.init(device)
+    }
+}

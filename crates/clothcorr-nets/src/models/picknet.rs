@@ -1,0 +1,129 @@
+//! 3DPickNet (thesis §4.2.4): per-node pick-point logits from [xyz, flow] on the mesh graph.
+
+use burn::config::Config;
+use burn::module::Module;
+use burn::tensor::activation::{relu, sigmoid};
+use burn::tensor::{Device, Tensor};
+
+use super::common::{centre, check_cloud, check_graph, init_seeded};
+use crate::error::{NetsError, Result};
+use crate::layers::{GatConv, GatConvConfig, GraphEdges, Mlp, MlpConfig, MlpNorm};
+use crate::weights::SavedModel;
+
+/// Configuration of a [`PickNet3d`]. Defaults: PickNet1 (6 input channels), 3 GAT layers of
+/// 4 heads × 16 channels (concatenated, 64), a 2-layer MLP 64 → 64 → 1.
+#[derive(Config, Debug, PartialEq)]
+pub struct PickNet3dConfig {
+    /// Input channels per node: 6 for PickNet1 `[xyz, flow]`, 7 for PickNet2
+    /// `[xyz, flow, gaussian of pick 1]`.
+    #[config(default = 6)]
+    pub in_channels: usize,
+    /// Number of GATConv layers (thesis: 3).
+    #[config(default = 3)]
+    pub gat_layers: usize,
+    /// Attention heads per GATConv layer (concatenated).
+    #[config(default = 4)]
+    pub heads: usize,
+    /// Channels per head.
+    #[config(default = 16)]
+    pub head_channels: usize,
+    /// Hidden width of the 2-layer MLP head.
+    #[config(default = 64)]
+    pub mlp_hidden: usize,
+    /// Input features are multiplied by this before the first layer, so that a 0.3 m towel and
+    /// its flows (metres) span values of order one.
+    #[config(default = 10.0)]
+    pub input_scale: f32,
+}
+
+impl PickNet3dConfig {
+    /// PickNet1: `[xyz, flow]` per node.
+    pub fn picknet1() -> Self {
+        Self::new()
+    }
+
+    /// PickNet2: `[xyz, flow, gaussian of pick 1]` per node.
+    pub fn picknet2() -> Self {
+        Self::new().with_in_channels(7)
+    }
+
+    /// [`Self::init`] with the weights drawn from `seed` (same seed, same weights).
+    pub fn init_seeded(&self, device: &Device, seed: u64) -> Result<PickNet3d> {
+        init_seeded(device, seed, |device| self.init(device))
+    }
+
+    /// Builds the network with burn's / PyG's default initialisation.
+    pub fn init(&self, device: &Device) -> Result<PickNet3d> {
+        if self.gat_layers == 0 || self.in_channels < 3 || !self.input_scale.is_normal() {
+            return Err(NetsError::Config {
+                model: "PickNet3d",
+                reason: format!(
+                    "need at least one GAT layer, 3 input channels (xyz first) and a normal input scale, got {self:?}"
+                ),
+            });
+        }
+        let width = self.heads * self.head_channels;
+        let mut gats = Vec::with_capacity(self.gat_layers);
+        let mut channels = self.in_channels;
+        for _ in 0..self.gat_layers {
+            gats.push(
+                GatConvConfig::new(channels, self.head_channels)
+                    .with_heads(self.heads)
+                    .init(device)?,
+            );
+            channels = width;
+        }
+        let head = MlpConfig::new(vec![width, self.mlp_hidden, 1])
+            .with_norm(MlpNorm::None)
+            .init(device)?;
+        Ok(PickNet3d { gats, head, in_channels: self.in_channels, input_scale: self.input_scale })
+    }
+}
+
+/// 3DPickNet: `GAT → ReLU` × L, then a per-node MLP to one logit per node.
+///
+/// Input `[B, N, C]` node features whose first three channels are xyz in metres (each cloud is
+/// centred on its centroid inside the network), the rest flow (m) and, for PickNet2, the
+/// Gaussian channel; `edges` is the batched graph over the `B·N` rows ([`GraphEdges::repeat`]).
+/// Output: logits `[B, N]` (use [`PickNet3d::probabilities`] at inference; train with
+/// weighted BCE on the logits).
+#[derive(Module, Debug)]
+pub struct PickNet3d {
+    /// The GATConv layers.
+    pub gats: Vec<GatConv>,
+    /// The per-node head (2 linear layers).
+    pub head: Mlp,
+    in_channels: usize,
+    input_scale: f32,
+}
+
+impl PickNet3d {
+    /// Per-node logits `[B, N]`.
+    pub fn forward(&self, features: Tensor<3>, edges: &GraphEdges) -> Result<Tensor<2>> {
+        let [b, n] = check_cloud("PickNet3d node features", &features, self.in_channels)?;
+        check_graph("PickNet3d graph", edges, b, n)?;
+        let c = self.in_channels;
+        let xyz = features.clone().narrow(2, 0, 3);
+        let rest = features.narrow(2, 3, c - 3);
+        let (xyz, _) = centre(xyz);
+        let mut h: Tensor<2> =
+            (Tensor::cat(vec![xyz, rest], 2) * self.input_scale).reshape([b * n, c]);
+        for gat in &self.gats {
+            h = relu(gat.forward(h, edges)?);
+        }
+        Ok(self.head.forward(h)?.reshape([b, n]))
+    }
+
+    /// Per-node pick probabilities `[B, N]` (sigmoid of the logits).
+    pub fn probabilities(&self, features: Tensor<3>, edges: &GraphEdges) -> Result<Tensor<2>> {
+        Ok(sigmoid(self.forward(features, edges)?))
+    }
+}
+
+impl SavedModel for PickNet3d {
+    type Config = PickNet3dConfig;
+    const KIND: &'static str = "PickNet3d";
+    fn from_config(config: &Self::Config, device: &Device) -> Result<Self> {
+        config.init(device)
+    }
+}
