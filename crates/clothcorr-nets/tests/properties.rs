@@ -386,3 +386,64 @@ fn loss_gradients_match_finite_differences() {
         "Gaussian heatmap",
     );
 }
+
+#[test]
+fn wrong_shapes_are_errors_not_panics() {
+    let device = device(false);
+    let zeros = |shape: [usize; 2]| Tensor::<2>::zeros(shape, &device);
+    let mlp = MlpConfig::new(vec![4, 8]).init(&device).unwrap();
+    assert!(mlp.forward(zeros([5, 3])).is_err());
+    assert!(MlpConfig::new(vec![4]).init(&device).is_err());
+
+    let conv = GatConvConfig::new(4, 2).init(&device).unwrap();
+    let graph = GraphEdges::with_self_loops(5, &[[0, 1]], &device).unwrap();
+    assert!(conv.forward(zeros([5, 3]), &graph).is_err());
+    assert!(conv.forward(zeros([6, 4]), &graph).is_err());
+
+    let knn = NeighbourIndex::new(&[0, 1, 1, 0], 2, 2, &device).unwrap();
+    let net = DgcnnConfig::new().with_channels(vec![4, 4, 4, 4]).with_emb_dims(8);
+    let net = net.init(&device).unwrap();
+    assert!(net.forward(Tensor::zeros([1, 2, 2], &device), &knn).is_err());
+    assert!(net.forward(Tensor::zeros([1, 3, 3], &device), &knn).is_err());
+    assert!(
+        EdgeConvConfig::new(3, vec![4])
+            .init(&device)
+            .unwrap()
+            .forward(zeros([3, 3]), &knn)
+            .is_err()
+    );
+
+    let block = CrossAttentionBlockConfig::new(8).init(&device).unwrap();
+    let cloud = |b: usize, d: usize| Tensor::<3>::zeros([b, 3, d], &device);
+    assert!(block.forward(cloud(1, 8), cloud(1, 4)).is_err());
+    assert!(block.forward(cloud(1, 8), cloud(2, 8)).is_err());
+    assert!(block.decoder_cross_attn.forward(cloud(1, 8), cloud(2, 8)).is_err());
+    assert!(CrossAttentionBlockConfig::new(6).init(&device).is_err());
+
+    let sa = SetAbstractionConfig::new(vec![2 + 3, 4]).init(&device).unwrap();
+    let groups = NeighbourIndex::new(&[0, 1], 2, 2, &device).unwrap();
+    let index = SetAbstractionIndex::new(&[0], groups.clone(), &device).unwrap();
+    assert!(sa.forward(Some(zeros([2, 3])), zeros([2, 3]), &index).is_err());
+    assert!(sa.forward(None, zeros([2, 3]), &index).is_err());
+    assert!(sa.forward(Some(zeros([2, 2])), zeros([3, 3]), &index).is_err());
+    assert!(SetAbstractionIndex::new(&[0, 1], groups.clone(), &device).is_err());
+    assert!(SetAbstractionIndex::new(&[5], groups, &device).is_err());
+
+    let fp = FeaturePropagationConfig::new(vec![4 + 2, 4]).init(&device).unwrap();
+    let near = NeighbourIndex::new(&[0, 1, 1, 0], 2, 2, &device).unwrap();
+    let interp = InterpolationIndex::inverse_square_distance(near.clone(), &[1.0; 4], &device);
+    let interp = interp.unwrap();
+    assert!(fp.forward(zeros([3, 4]), Some(zeros([2, 2])), &interp).is_err());
+    assert!(fp.forward(zeros([2, 4]), Some(zeros([2, 3])), &interp).is_err());
+    assert!(InterpolationIndex::inverse_square_distance(near.clone(), &[1.0; 3], &device).is_err());
+    assert!(InterpolationIndex::inverse_square_distance(near, &[f32::NAN; 4], &device).is_err());
+
+    let w = Tensor::<1>::ones([3], &device);
+    assert!(weighted_mse(zeros([3, 2]), zeros([3, 3]), w.clone()).is_err());
+    assert!(weighted_mse(zeros([2, 2]), zeros([2, 2]), w.clone()).is_err());
+    let v = Tensor::<1>::zeros([2], &device);
+    assert!(weighted_bce_with_logits(v.clone(), v.clone(), w).is_err());
+    let points = Tensor::<3>::zeros([1, 3, 3], &device);
+    assert!(gaussian_heatmap(points.clone(), zeros([2, 3]), 0.1).is_err());
+    assert!(gaussian_heatmap(points, zeros([1, 3]), 0.0).is_err());
+}

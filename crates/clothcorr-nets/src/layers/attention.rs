@@ -31,14 +31,15 @@ impl DcpLayerNorm {
     }
 
     /// Normalises `x` `[B, N, d]` over `d`.
-    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+    pub fn forward(&self, x: Tensor<3>) -> Result<Tensor<3>, LayerError> {
         let d = x.dims()[2];
+        check_width("layer norm input", &x, self.gamma.dims()[0])?;
         let mean = x.clone().mean_dim(2);
         let centred = x - mean;
         let variance = centred.clone().square().sum_dim(2) / (d.max(2) - 1) as f64;
         let std = variance.sqrt() + self.epsilon;
-        centred / std * self.gamma.val().unsqueeze_dims::<3>(&[0, 1])
-            + self.beta.val().unsqueeze_dims::<3>(&[0, 1])
+        Ok(centred / std * self.gamma.val().unsqueeze_dims::<3>(&[0, 1])
+            + self.beta.val().unsqueeze_dims::<3>(&[0, 1]))
     }
 }
 
@@ -66,9 +67,24 @@ impl MultiHeadAttention {
 
     /// Attends from `queries` `[B, N, d]` to `context` `[B, M, d]`; returns the output
     /// `[B, N, d]` and the attention weights `[B, H, N, M]` (rows sum to 1).
-    pub fn forward(&self, queries: Tensor<3>, context: Tensor<3>) -> (Tensor<3>, Tensor<4>) {
+    pub fn forward(
+        &self,
+        queries: Tensor<3>,
+        context: Tensor<3>,
+    ) -> Result<(Tensor<3>, Tensor<4>), LayerError> {
+        let width = self.query.weight.dims()[0];
+        check_width("attention queries", &queries, width)?;
+        check_width("attention context", &context, width)?;
         let [b, n, d] = queries.dims();
-        let m = context.dims()[1];
+        let [b_context, m, _] = context.dims();
+        if b != b_context {
+            return Err(LayerError::Shape {
+                what: "attention context",
+                expected: format!("batch size {b}"),
+                got: context.dims().to_vec(),
+                fix: "queries and context need the same batch size",
+            });
+        }
         let h = self.heads;
         let d_k = d / h;
         let split =
@@ -79,7 +95,7 @@ impl MultiHeadAttention {
         let scores = q.matmul(k.swap_dims(2, 3)) / (d_k as f64).sqrt(); // [B, H, N, M]
         let attention = softmax_last_dim(scores);
         let mixed = attention.clone().matmul(v).swap_dims(1, 2).reshape([b, n, d]);
-        (self.output.forward(mixed), attention)
+        Ok((self.output.forward(mixed), attention))
     }
 }
 
@@ -94,8 +110,9 @@ pub struct FeedForward {
 
 impl FeedForward {
     /// Applies the feed-forward to `x` `[B, N, d]`.
-    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        self.w_2.forward(relu(self.w_1.forward(x)))
+    pub fn forward(&self, x: Tensor<3>) -> Result<Tensor<3>, LayerError> {
+        check_width("feed-forward input", &x, self.w_1.weight.dims()[0])?;
+        Ok(self.w_2.forward(relu(self.w_1.forward(x))))
     }
 }
 
@@ -216,22 +233,34 @@ impl CrossAttentionBlock {
                 fix: "both clouds need the block's embedding width and the same batch size",
             });
         }
-        let memory = self.encode(other);
-        let normed = self.decoder_norm_self.forward(own.clone());
-        let x = own + self.decoder_self_attn.forward(normed.clone(), normed).0;
+        let memory = self.encode(other)?;
+        let normed = self.decoder_norm_self.forward(own.clone())?;
+        let x = own + self.decoder_self_attn.forward(normed.clone(), normed)?.0;
         let (cross, attention) =
-            self.decoder_cross_attn.forward(self.decoder_norm_cross.forward(x.clone()), memory);
+            self.decoder_cross_attn.forward(self.decoder_norm_cross.forward(x.clone())?, memory)?;
         let x = x + cross;
         let x = x.clone()
-            + self.decoder_feed_forward.forward(self.decoder_norm_feed_forward.forward(x));
-        Ok(AttentionOutput { embedding: self.decoder_norm.forward(x), attention })
+            + self.decoder_feed_forward.forward(self.decoder_norm_feed_forward.forward(x)?)?;
+        Ok(AttentionOutput { embedding: self.decoder_norm.forward(x)?, attention })
     }
 
-    fn encode(&self, other: Tensor<3>) -> Tensor<3> {
-        let normed = self.encoder_norm_self.forward(other.clone());
-        let e = other + self.encoder_self_attn.forward(normed.clone(), normed).0;
+    fn encode(&self, other: Tensor<3>) -> Result<Tensor<3>, LayerError> {
+        let normed = self.encoder_norm_self.forward(other.clone())?;
+        let e = other + self.encoder_self_attn.forward(normed.clone(), normed)?.0;
         let e = e.clone()
-            + self.encoder_feed_forward.forward(self.encoder_norm_feed_forward.forward(e));
+            + self.encoder_feed_forward.forward(self.encoder_norm_feed_forward.forward(e)?)?;
         self.encoder_norm.forward(e)
     }
+}
+
+fn check_width(what: &'static str, x: &Tensor<3>, width: usize) -> Result<(), LayerError> {
+    if x.dims()[2] != width {
+        return Err(LayerError::Shape {
+            what,
+            expected: format!("[B, N, {width}]"),
+            got: x.dims().to_vec(),
+            fix: "the last dimension must be the embedding width",
+        });
+    }
+    Ok(())
 }
