@@ -1,2 +1,35 @@
-//! Goal generators, named benchmark suites, metrics (particle distance, coverage, NI) and
-//! datasets on disk.
+//! Goal generators, named benchmark suites, metrics (particle distance, coverage, NI), the
+//! [`Policy`] trait with its episode runner and evaluation, and datasets on disk.
+//!
+//! ```no_run
+//! use clothcorr_tasks::{load_or_generate, default_suite_root};
+//!
+//! let (suite, _status) = load_or_generate(&default_suite_root(), "fold-aligned")?;
+//! assert_eq!(suite.cases.len(), 40);
+//! # Ok::<(), clothcorr_tasks::TaskError>(())
+//! ```
+//!
+//! Conventions are the simulator's: right-handed, z up, table z = 0, metres, f32; distances are
+//! reported in mm.
+
+mod error;
+pub mod goals;
+pub mod metrics;
+mod policy;
+mod suite;
+
+pub use error::TaskError;
+pub use metrics::{
+    EpisodeMetrics, JudgedOn, SUCCESS_THRESHOLDS_MM, Stats, grid_symmetries,
+    particle_distance_aligned_mm, particle_distance_mm, particle_distance_sym_mm,
+};
+pub use policy::{
+    CaseResult, Decision, Episode, EpisodeOptions, Evaluation, Observation, Policy, SuccessRates,
+    Summary, case_seed, evaluate, run_episode,
+};
+pub use suite::{
+    CacheStatus, Case, GENERATOR_VERSION, SUITES, Suite, SuiteKind, SuiteSpec, default_suite_root,
+    fingerprint, fold_goal, generate_suite, load_or_generate, load_or_generate_with, load_suite,
+    save_suite, suite_spec,
+};
+pub mod dataset;

@@ -4,8 +4,17 @@ use clap::{Parser, Subcommand};
 
 mod cmd;
 
+// Large tensor temporaries otherwise cost an mmap and page faults each (ARCHITECTURE.md §5:
+// a FlowNet training step 305 → 205 ms).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[derive(Parser)]
-#[command(name = "clothcorr", version, about = "Goal-conditioned cloth manipulation with point correspondences")]
+#[command(
+    name = "clothcorr",
+    version,
+    about = "Goal-conditioned cloth manipulation with point correspondences"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -22,6 +31,18 @@ enum Command {
     Render(cmd::vision::RenderArgs),
     /// Covered area of a state file (SoftGym's), with normalized coverage and improvement.
     Coverage(cmd::vision::CoverageArgs),
+    /// Benchmark suites: list them, show one's cases, render them.
+    #[command(subcommand)]
+    Suite(cmd::suite::SuiteCommand),
+    /// Evaluate a policy on a suite: metrics table, PNG grid, JSON.
+    Eval(cmd::eval::EvalArgs),
+    /// Generate a training dataset of (observation, goal, action) samples in .npz shards.
+    Gen(cmd::r#gen::GenArgs),
+    /// Train FFAN's networks (3DFlowNet, 3DPickNet1/2) from `gen` data; resumable.
+    #[command(subcommand)]
+    Train(cmd::train::TrainCommand),
+    /// The main job: the best policy on a few folding and smoothing cases, pictures in out/demo/.
+    Demo(cmd::demo::DemoArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -38,5 +59,10 @@ fn main() -> anyhow::Result<()> {
         Command::Observe(a) => cmd::vision::run_observe(a),
         Command::Render(a) => cmd::vision::run_render(a),
         Command::Coverage(a) => cmd::vision::run_coverage(a),
+        Command::Suite(c) => cmd::suite::run(c),
+        Command::Eval(a) => cmd::eval::run(a),
+        Command::Gen(a) => cmd::r#gen::run(a),
+        Command::Demo(a) => cmd::demo::run(a),
+        Command::Train(c) => cmd::train::run(c),
     }
 }

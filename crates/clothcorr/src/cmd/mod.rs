@@ -1,3 +1,8 @@
 //! One module per subcommand group.
+pub mod demo;
+pub mod eval;
+pub mod r#gen;
 pub mod sim;
+pub mod suite;
 pub mod vision;
+pub mod train;

@@ -1,0 +1,40 @@
+//! Policies of clothcorr, each a [`clothcorr_tasks::Policy`]:
+//!
+//! - [`OracleFlow`] (`oracle-flow`): given the ground-truth flow (goal − current, per particle),
+//!   picks the way FabricFlowNet/FFAN would and places each pick at pick + flow;
+//! - [`OracleReplay`] (`oracle-replay`): replays the actions that made the goal;
+//! - [`RandomPolicy`] (`random`): a seeded random pick-and-place, the floor.
+//!
+//! [`make_policy`] builds one by name; [`BEST_POLICY`] is what `clothcorr demo` runs.
+
+pub mod ffan;
+mod oracle;
+mod random;
+
+pub use oracle::{OracleFlow, OracleFlowParams, OracleReplay};
+pub use random::RandomPolicy;
+
+use clothcorr_tasks::{Policy, TaskError};
+
+/// The policy names [`make_policy`] knows.
+pub const POLICY_NAMES: [&str; 4] = ["ffan", "oracle-flow", "oracle-replay", "random"];
+
+/// The best policy available, run by `clothcorr demo`. (FFAN replaces it once trained.)
+pub const BEST_POLICY: &str = "oracle-flow";
+
+/// A fresh policy called `name`.
+pub fn make_policy(name: &str) -> Result<Box<dyn Policy>, TaskError> {
+    Ok(match name {
+        "oracle-flow" => Box::new(OracleFlow::new(OracleFlowParams::default())),
+        "oracle-replay" => Box::new(OracleReplay),
+        "random" => Box::new(RandomPolicy::new(0)),
+        // `ffan` or `ffan:flow=gt,iters=K,align=off` (see `ffan::FfanSpec`).
+        ffan_name if ffan_name == "ffan" || ffan_name.starts_with("ffan:") => Box::new(ffan::make_ffan(ffan_name)?),
+        _ => {
+            return Err(TaskError::Policy {
+                policy: name.to_owned(),
+                problem: format!("no such policy; the policies are {}", POLICY_NAMES.join(", ")),
+            });
+        }
+    })
+}

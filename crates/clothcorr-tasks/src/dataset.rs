@@ -1,0 +1,333 @@
+//! Training datasets of (observation, goal, action) samples, written in `.npz` shards that numpy
+//! reads with `np.load`.
+//!
+//! Sample `i` is a pure function of (settings, seed, i), and shard `k` holds samples
+//! `k·S .. min((k+1)·S, count)` (S = shard size) in a file `shard_KKKKK.npz` written
+//! atomically; so an interrupted run resumes by skipping the shards that exist, and the result is
+//! the same bits as one uninterrupted run. `manifest.json` records the settings; a folder made
+//! with other settings is refused.
+//!
+//! Keys of a shard (B samples, N particles, E mesh edges):
+//! - `obs_positions` (B,N,3) f32, m: the full observed state;
+//! - `obs_visible` (B,N) bool: the particles the FabricFlowNet camera sees (vision's default
+//!   rule: SoftGym's 0.01 m depth test, and the surface seen must be the particle's own);
+//! - `goal_positions` (B,N,3) f32, m; `goal_visible` (B,N) bool;
+//! - `pick_index` (B,2) i32: the picked particle of each arm, −1 for an unused arm;
+//! - `pick_positions`, `place_positions` (B,2,3) f32, m (zeros for an unused arm);
+//! - `arms` (B,) i32: arms used (1 or 2);
+//! - `goal_rotation_deg` (B,) f32: how far the goal was turned about z after the action;
+//! - `sample_index` (B,) i64; `edges` (E,2) i32 (the mesh edges); `rows`, `cols` i32 scalars.
+
+use std::path::{Path, PathBuf};
+
+use clothcorr_sim::{ClothMesh, ClothSim, ClothState, SimParams, TowelParams, scene};
+use clothcorr_vision::{PinholeCamera, VisibilityRule, render_depth, visible_particles};
+use ndarray::{Array0, Array1, Array2, Array3};
+use ndarray_npy::{NpzReader, NpzWriter};
+use rand::Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::{TaskError, goals};
+
+/// What the observations are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DatasetKind {
+    /// Observation: the flat towel (50 %) or the flat towel after one random fold (50 %); action:
+    /// a random corner-biased fold ([`goals::random_fold_action`]); goal: its result.
+    Fold,
+    /// Observation: a crumpled towel (VCD's recipe, 50 %) or one with small random folds,
+    /// displaced and turned (50 %); action: a random corner-biased fold; goal: its result.
+    Smooth,
+}
+
+/// The settings of a dataset; stored in `manifest.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetSpec {
+    pub kind: DatasetKind,
+    pub count: usize,
+    pub seed: u64,
+    pub shard_size: usize,
+    /// Share of samples whose goal is turned about z by U(0°, 360°) and moved by U(±0.05 m) in
+    /// x and y after the action (unaligned pairs for the flow network).
+    pub rotate_fraction: f32,
+    pub towel: TowelParams,
+    pub params: SimParams,
+}
+
+impl DatasetSpec {
+    pub fn new(kind: DatasetKind, count: usize, seed: u64) -> Self {
+        Self {
+            kind,
+            count,
+            seed,
+            shard_size: 256,
+            rotate_fraction: 0.0,
+            towel: TowelParams::default(),
+            params: SimParams::default(),
+        }
+    }
+
+    /// Number of shards.
+    pub fn shards(&self) -> usize {
+        self.count.div_ceil(self.shard_size.max(1))
+    }
+
+    /// The sample indices of shard `k`.
+    pub fn shard_range(&self, k: usize) -> std::ops::Range<usize> {
+        let a = k * self.shard_size;
+        a.min(self.count)..((k + 1) * self.shard_size).min(self.count)
+    }
+
+    fn validate(&self) -> Result<(), TaskError> {
+        let bad = |problem: &str| Err(TaskError::InvalidDataset { problem: problem.to_owned() });
+        if self.count == 0 {
+            return bad("--count must be at least 1");
+        }
+        if self.shard_size == 0 {
+            return bad("the shard size must be at least 1");
+        }
+        if !(0.0..=1.0).contains(&self.rotate_fraction) {
+            return bad("the rotate fraction must be between 0 and 1");
+        }
+        self.params.validate()?;
+        self.towel.mesh()?;
+        Ok(())
+    }
+}
+
+/// One (observation, goal, action) sample.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sample {
+    pub obs: ClothState,
+    pub obs_visible: Vec<bool>,
+    pub goal: ClothState,
+    pub goal_visible: Vec<bool>,
+    pub pick_index: [i32; 2],
+    pub pick_positions: [[f32; 3]; 2],
+    pub place_positions: [[f32; 3]; 2],
+    pub arms: i32,
+    pub goal_rotation_deg: f32,
+}
+
+fn visible(
+    camera: &PinholeCamera,
+    mesh: &ClothMesh,
+    state: &ClothState,
+) -> Result<Vec<bool>, TaskError> {
+    let depth = render_depth(camera, mesh, state)?;
+    Ok(visible_particles(camera, &depth, mesh, state, VisibilityRule::default())?)
+}
+
+/// Sample `index` of `spec`: a pure function of the two.
+pub fn make_sample(spec: &DatasetSpec, index: usize) -> Result<Sample, TaskError> {
+    let towel = &spec.towel;
+    let params = &spec.params;
+    let mesh = towel.mesh()?;
+    let mut rng = goals::rng(spec.seed, index as u64);
+    let flat = scene::flat(&mesh, params);
+    let obs = match spec.kind {
+        DatasetKind::Fold if rng.random_bool(0.5) => flat,
+        DatasetKind::Fold => {
+            let a = goals::random_fold_action(&mesh, &flat, params, &mut rng);
+            goals::apply_actions(towel, params, &flat, &[a])?
+        }
+        DatasetKind::Smooth if rng.random_bool(0.5) => scene::crumple(towel, params, rng.random())?,
+        DatasetKind::Smooth => goals::align_start(towel, params, &mut rng)?,
+    };
+    let (action, picked) = goals::random_fold_action_indexed(&mesh, &obs, params, &mut rng);
+    let mut sim = ClothSim::new(mesh.clone(), towel.mass, params.clone(), &obs)?;
+    sim.pick_place(&action)?;
+    let mut goal = sim.state();
+    let mut goal_rotation_deg = 0.0;
+    if spec.rotate_fraction > 0.0 && rng.random::<f32>() < spec.rotate_fraction {
+        goal_rotation_deg = rng.random_range(0.0..360.0f32);
+        let offset = nalgebra::Vector3::new(
+            rng.random_range(-0.05..0.05),
+            rng.random_range(-0.05..0.05),
+            0.0,
+        );
+        goal =
+            scene::translate(&scene::rotate_about_z(&goal, goal_rotation_deg.to_radians()), offset);
+    }
+    let camera = PinholeCamera::fabricflownet();
+    let mut s = Sample {
+        obs_visible: visible(&camera, &mesh, &obs)?,
+        goal_visible: visible(&camera, &mesh, &goal)?,
+        obs,
+        goal,
+        pick_index: [-1; 2],
+        pick_positions: [[0.0; 3]; 2],
+        place_positions: [[0.0; 3]; 2],
+        arms: action.arms.len() as i32,
+        goal_rotation_deg,
+    };
+    for (k, (arm, &p)) in action.arms.iter().zip(&picked).enumerate() {
+        s.pick_index[k] = p as i32;
+        s.pick_positions[k] = [arm.pick.x, arm.pick.y, arm.pick.z];
+        s.place_positions[k] = [arm.place.x, arm.place.y, arm.place.z];
+    }
+    Ok(s)
+}
+
+/// The path of shard `k` in `dir`.
+pub fn shard_path(dir: &Path, k: usize) -> PathBuf {
+    dir.join(format!("shard_{k:05}.npz"))
+}
+
+fn npz_err(e: impl std::fmt::Display) -> std::io::Error {
+    std::io::Error::other(e.to_string())
+}
+
+/// Writes samples `first ..` of `samples` as a shard file, atomically.
+fn write_shard(
+    path: &Path,
+    mesh: &ClothMesh,
+    first: usize,
+    samples: &[Sample],
+) -> Result<(), TaskError> {
+    let (b, n) = (samples.len(), mesh.len());
+    let vec3 = |f: &dyn Fn(&Sample) -> &ClothState| {
+        Array3::from_shape_fn((b, n, 3), |(s, i, a)| f(&samples[s]).positions[i][a])
+    };
+    let obs = vec3(&|s| &s.obs);
+    let goal = vec3(&|s| &s.goal);
+    let mask =
+        |f: &dyn Fn(&Sample) -> &[bool]| Array2::from_shape_fn((b, n), |(s, i)| f(&samples[s])[i]);
+    let obs_visible = mask(&|s| &s.obs_visible);
+    let goal_visible = mask(&|s| &s.goal_visible);
+    let pick_index = Array2::from_shape_fn((b, 2), |(s, k)| samples[s].pick_index[k]);
+    let picks = Array3::from_shape_fn((b, 2, 3), |(s, k, a)| samples[s].pick_positions[k][a]);
+    let places = Array3::from_shape_fn((b, 2, 3), |(s, k, a)| samples[s].place_positions[k][a]);
+    let arms: Array1<i32> = samples.iter().map(|s| s.arms).collect();
+    let rot: Array1<f32> = samples.iter().map(|s| s.goal_rotation_deg).collect();
+    let index: Array1<i64> = (first..first + b).map(|i| i as i64).collect();
+    let edges = Array2::from_shape_fn((mesh.edges.len(), 2), |(e, a)| mesh.edges[e][a] as i32);
+    clothcorr_sim::io::write_atomic(path, |file| {
+        let mut npz = NpzWriter::new(file);
+        npz.add_array("obs_positions", &obs).map_err(npz_err)?;
+        npz.add_array("obs_visible", &obs_visible).map_err(npz_err)?;
+        npz.add_array("goal_positions", &goal).map_err(npz_err)?;
+        npz.add_array("goal_visible", &goal_visible).map_err(npz_err)?;
+        npz.add_array("pick_index", &pick_index).map_err(npz_err)?;
+        npz.add_array("pick_positions", &picks).map_err(npz_err)?;
+        npz.add_array("place_positions", &places).map_err(npz_err)?;
+        npz.add_array("arms", &arms).map_err(npz_err)?;
+        npz.add_array("goal_rotation_deg", &rot).map_err(npz_err)?;
+        npz.add_array("sample_index", &index).map_err(npz_err)?;
+        npz.add_array("edges", &edges).map_err(npz_err)?;
+        npz.add_array("rows", &Array0::from_elem((), mesh.rows as i32)).map_err(npz_err)?;
+        npz.add_array("cols", &Array0::from_elem((), mesh.cols as i32)).map_err(npz_err)?;
+        npz.finish().map_err(npz_err)?;
+        Ok(())
+    })
+    .map_err(|e| TaskError::io("write", path, e))
+}
+
+/// The sample indices stored in a shard file (`None` if it is missing or unreadable).
+pub fn read_shard_indices(path: &Path) -> Option<Vec<i64>> {
+    let file = std::fs::File::open(path).ok()?;
+    let mut npz = NpzReader::new(file).ok()?;
+    let a: Array1<i64> = npz.by_name("sample_index").ok()?;
+    Some(a.to_vec())
+}
+
+/// What [`generate_dataset`] did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GenReport {
+    /// Shards written by this run.
+    pub shards_written: usize,
+    /// Shards found complete and skipped.
+    pub shards_skipped: usize,
+    /// Samples made by this run.
+    pub samples_made: usize,
+    pub seconds: f64,
+}
+
+/// Which shards this process makes: `index` of `of` (shard k is ours when k % of == index).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ShardSelection {
+    pub index: usize,
+    pub of: usize,
+}
+
+impl Default for ShardSelection {
+    fn default() -> Self {
+        Self { index: 0, of: 1 }
+    }
+}
+
+/// Writes the dataset `spec` into `dir`: the manifest, then this process's shards that are not
+/// complete yet, each shard's samples made in parallel. `max_shards` stops after writing that
+/// many (to simulate an interruption in tests); `on_sample` is called once per sample made.
+pub fn generate_dataset(
+    dir: &Path,
+    spec: &DatasetSpec,
+    selection: ShardSelection,
+    max_shards: Option<usize>,
+    on_sample: &(dyn Fn() + Sync),
+) -> Result<GenReport, TaskError> {
+    spec.validate()?;
+    if selection.of == 0 || selection.index >= selection.of {
+        return Err(TaskError::InvalidDataset {
+            problem: format!(
+                "--shard {}/{}: pass I/K with 0 <= I < K",
+                selection.index, selection.of
+            ),
+        });
+    }
+    let t = std::time::Instant::now();
+    let manifest = dir.join("manifest.json");
+    let text = serde_json::to_string_pretty(spec)
+        .map_err(|e| TaskError::InvalidDataset { problem: e.to_string() })?;
+    match std::fs::read_to_string(&manifest) {
+        Ok(old) => {
+            let old: DatasetSpec = serde_json::from_str(&old).map_err(|e| {
+                TaskError::Malformed { path: manifest.clone(), problem: e.to_string() }
+            })?;
+            if &old != spec {
+                return Err(TaskError::DatasetMismatch {
+                    dir: dir.to_owned(),
+                    problem: format!("{:?} count {} seed {} there", old.kind, old.count, old.seed),
+                });
+            }
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            clothcorr_sim::io::write_atomic(&manifest, |f| {
+                std::io::Write::write_all(f, text.as_bytes())
+            })
+            .map_err(|e| TaskError::io("write", &manifest, e))?;
+        }
+        Err(e) => return Err(TaskError::io("read", &manifest, e)),
+    }
+    let mesh = spec.towel.mesh()?;
+    let mut report =
+        GenReport { shards_written: 0, shards_skipped: 0, samples_made: 0, seconds: 0.0 };
+    for k in (0..spec.shards()).filter(|k| k % selection.of == selection.index) {
+        let range = spec.shard_range(k);
+        let path = shard_path(dir, k);
+        let expected: Vec<i64> = range.clone().map(|i| i as i64).collect();
+        if read_shard_indices(&path).as_deref() == Some(&expected[..]) {
+            report.shards_skipped += 1;
+            continue;
+        }
+        if max_shards.is_some_and(|m| report.shards_written >= m) {
+            break;
+        }
+        let samples = range
+            .clone()
+            .into_par_iter()
+            .map(|i| {
+                let s = make_sample(spec, i);
+                on_sample();
+                s
+            })
+            .collect::<Result<Vec<_>, TaskError>>()?;
+        write_shard(&path, &mesh, range.start, &samples)?;
+        report.shards_written += 1;
+        report.samples_made += samples.len();
+    }
+    report.seconds = t.elapsed().as_secs_f64();
+    Ok(report)
+}

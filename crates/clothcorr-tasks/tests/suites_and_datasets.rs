@@ -1,0 +1,188 @@
+//! Suites are deterministic and cached faithfully; datasets resume without losing or duplicating
+//! samples. Small towels and few cases keep this fast.
+
+use clothcorr_sim::{ClothState, SimParams, TowelParams};
+use clothcorr_tasks::dataset::{
+    DatasetKind, DatasetSpec, ShardSelection, generate_dataset, shard_path,
+};
+use clothcorr_tasks::{
+    Suite, SuiteSpec, TaskError, generate_suite, load_suite, particle_distance_mm, save_suite,
+    suite_spec,
+};
+use ndarray::{Array1, Array2, Array3};
+use ndarray_npy::NpzReader;
+
+fn bits(s: &ClothState) -> Vec<u32> {
+    let p =
+        s.positions.iter().flat_map(|p| p.coords.iter().map(|c| c.to_bits()).collect::<Vec<_>>());
+    let v = s.velocities.iter().flat_map(|v| v.iter().map(|c| c.to_bits()).collect::<Vec<_>>());
+    p.chain(v).collect()
+}
+
+fn suite_bits(s: &Suite) -> Vec<(String, Vec<u32>, Vec<u32>)> {
+    s.cases.iter().map(|c| (c.id.clone(), bits(&c.start), bits(&c.goal))).collect()
+}
+
+fn small(name: &str, count: usize) -> SuiteSpec {
+    SuiteSpec { count, ..*suite_spec(name).unwrap() }
+}
+
+const SMALL_TOWEL: TowelParams = TowelParams { rows: 16, cols: 16, spacing: 0.00625, mass: 0.0054 };
+
+#[test]
+fn suites_are_bitwise_identical_across_runs() {
+    let params = SimParams::default();
+    let towel = TowelParams::default();
+    let spec = small("fold-aligned", 2);
+    let a = generate_suite(&spec, &towel, &params, None).unwrap();
+    let b = generate_suite(&spec, &towel, &params, None).unwrap();
+    assert_eq!(suite_bits(&a), suite_bits(&b));
+    for c in &a.cases {
+        // Every goal is a real fold: it moved the towel.
+        assert!(particle_distance_mm(&a.mesh, &c.start, &c.goal).unwrap() >= 10.0);
+        assert_eq!(c.goal_actions.len(), 1);
+    }
+    // The rotated suites turn the same goals and keep their shape.
+    let hard = generate_suite(&small("fold-hard", 2), &towel, &params, Some(&a)).unwrap();
+    for (h, c) in hard.cases.iter().zip(&a.cases) {
+        assert!((0.0..360.0).contains(&h.goal_rotation_deg));
+        let d = clothcorr_tasks::particle_distance_aligned_mm(&a.mesh, &h.goal, &c.goal).unwrap();
+        assert!(d < 1e-3, "a rotated goal aligns back onto its original: {d} mm");
+    }
+    for name in ["smooth-crumpled", "smooth-flipped", "smooth-align"] {
+        let spec = small(name, 1);
+        let a = generate_suite(&spec, &SMALL_TOWEL, &params, None).unwrap();
+        let b = generate_suite(&spec, &SMALL_TOWEL, &params, None).unwrap();
+        assert_eq!(suite_bits(&a), suite_bits(&b), "{name}");
+        let c = &a.cases[0];
+        assert!(
+            particle_distance_mm(&a.mesh, &c.start, &c.goal).unwrap() > 5.0,
+            "{name}: start is not the goal"
+        );
+    }
+}
+
+#[test]
+fn named_multistep_goal_on_a_small_towel() {
+    let params = SimParams::default();
+    let (actions, goal) =
+        clothcorr_tasks::goals::named_multistep_goal("double-triangle", &SMALL_TOWEL, &params)
+            .unwrap()
+            .unwrap();
+    assert_eq!(actions.len(), 2);
+    let mesh = SMALL_TOWEL.mesh().unwrap();
+    let flat = ClothState::flat(&mesh, params.table_offset);
+    let area =
+        clothcorr_vision::covered_area(&goal.positions, clothcorr_sim::PARTICLE_RADIUS).unwrap();
+    let flat_area =
+        clothcorr_vision::covered_area(&flat.positions, clothcorr_sim::PARTICLE_RADIUS).unwrap();
+    // Two diagonal folds leave about a quarter of the towel's area; SoftGym's grid marks a
+    // particle radius around each particle, a wide border on a 16-particle towel.
+    assert!(area < 0.6 * flat_area, "area {area} of {flat_area}");
+    assert!(
+        clothcorr_tasks::goals::named_multistep_goal("no-such", &SMALL_TOWEL, &params)
+            .unwrap()
+            .is_none()
+    );
+}
+
+#[test]
+fn suite_cache_round_trip_and_staleness() {
+    let dir = tempfile::tempdir().unwrap();
+    let params = SimParams::default();
+    let spec = small("smooth-align", 2);
+    let suite = generate_suite(&spec, &SMALL_TOWEL, &params, None).unwrap();
+    save_suite(dir.path(), &suite).unwrap();
+    let loaded = load_suite(dir.path(), &spec, &SMALL_TOWEL, &params).unwrap().unwrap();
+    assert_eq!(suite_bits(&loaded), suite_bits(&suite));
+    // Other simulator parameters: a stale cache, not used.
+    let other = SimParams { damping: 3.0, ..params.clone() };
+    assert!(load_suite(dir.path(), &spec, &SMALL_TOWEL, &other).unwrap().is_none());
+    // A broken index is an error naming the file, not a panic.
+    std::fs::write(dir.path().join("index.json"), "{ not json").unwrap();
+    let err = load_suite(dir.path(), &spec, &SMALL_TOWEL, &params).unwrap_err();
+    assert!(matches!(err, TaskError::Malformed { .. }), "{err}");
+    assert!(suite_spec("fold-sideways").is_err());
+}
+
+fn read_all(dir: &std::path::Path, shards: usize) -> Vec<Vec<u8>> {
+    (0..shards).map(|k| std::fs::read(shard_path(dir, k)).unwrap()).collect()
+}
+
+#[test]
+fn gen_resumed_after_a_kill_gives_the_same_samples() {
+    let mut spec = DatasetSpec::new(DatasetKind::Fold, 5, 42);
+    spec.shard_size = 2;
+    spec.towel = SMALL_TOWEL;
+    spec.rotate_fraction = 0.5;
+    let whole = tempfile::tempdir().unwrap();
+    let r = generate_dataset(whole.path(), &spec, ShardSelection::default(), None, &|| {}).unwrap();
+    assert_eq!((r.shards_written, r.samples_made), (3, 5));
+
+    let resumed = tempfile::tempdir().unwrap();
+    // Killed after two shards…
+    let r = generate_dataset(resumed.path(), &spec, ShardSelection::default(), Some(2), &|| {})
+        .unwrap();
+    assert_eq!(r.shards_written, 2);
+    // …and the second one lost (a kill during its write leaves no file: writes are atomic).
+    std::fs::remove_file(shard_path(resumed.path(), 1)).unwrap();
+    let r =
+        generate_dataset(resumed.path(), &spec, ShardSelection::default(), None, &|| {}).unwrap();
+    assert_eq!((r.shards_written, r.shards_skipped, r.samples_made), (2, 1, 3));
+    assert_eq!(read_all(whole.path(), 3), read_all(resumed.path(), 3));
+    // A complete folder: nothing to do.
+    let r =
+        generate_dataset(resumed.path(), &spec, ShardSelection::default(), None, &|| {}).unwrap();
+    assert_eq!((r.shards_written, r.shards_skipped), (0, 3));
+    // Sharded across two processes: the same files again.
+    let split = tempfile::tempdir().unwrap();
+    for index in 0..2 {
+        generate_dataset(split.path(), &spec, ShardSelection { index, of: 2 }, None, &|| {})
+            .unwrap();
+    }
+    assert_eq!(read_all(whole.path(), 3), read_all(split.path(), 3));
+    // Other settings into the same folder are refused.
+    let other = DatasetSpec { seed: 43, ..spec.clone() };
+    let err = generate_dataset(whole.path(), &other, ShardSelection::default(), None, &|| {})
+        .unwrap_err();
+    assert!(matches!(err, TaskError::DatasetMismatch { .. }), "{err}");
+
+    // The keys and shapes the README documents.
+    let mut npz =
+        NpzReader::new(std::fs::File::open(shard_path(whole.path(), 2)).unwrap()).unwrap();
+    let obs: Array3<f32> = npz.by_name("obs_positions").unwrap();
+    assert_eq!(obs.dim(), (1, 256, 3));
+    let vis: Array2<bool> = npz.by_name("obs_visible").unwrap();
+    assert_eq!(vis.dim(), (1, 256));
+    assert!(vis.iter().any(|&v| v));
+    let pick: Array2<i32> = npz.by_name("pick_index").unwrap();
+    let arms: Array1<i32> = npz.by_name("arms").unwrap();
+    assert!((1..=2).contains(&arms[0]));
+    assert!(pick[[0, 0]] >= 0 && (arms[0] == 2) == (pick[[0, 1]] >= 0));
+    let index: Array1<i64> = npz.by_name("sample_index").unwrap();
+    assert_eq!(index.to_vec(), vec![4]);
+    let edges: Array2<i32> = npz.by_name("edges").unwrap();
+    assert_eq!(edges.dim(), (SMALL_TOWEL.mesh().unwrap().edges.len(), 2));
+    // The recorded pick is where the picked particle was.
+    let pos: Array3<f32> = npz.by_name("pick_positions").unwrap();
+    let k = pick[[0, 0]] as usize;
+    // (The pick height is clamped to the table, z >= 0.)
+    assert_eq!(pos[[0, 0, 0]], obs[[0, k, 0]]);
+    assert_eq!(pos[[0, 0, 1]], obs[[0, k, 1]]);
+    assert_eq!(pos[[0, 0, 2]], obs[[0, k, 2]].max(0.0));
+}
+
+#[test]
+fn bad_dataset_requests_are_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = DatasetSpec::new(DatasetKind::Smooth, 0, 1);
+    assert!(matches!(
+        generate_dataset(dir.path(), &spec, ShardSelection::default(), None, &|| {}),
+        Err(TaskError::InvalidDataset { .. })
+    ));
+    let spec = DatasetSpec::new(DatasetKind::Smooth, 3, 1);
+    assert!(
+        generate_dataset(dir.path(), &spec, ShardSelection { index: 2, of: 2 }, None, &|| {})
+            .is_err()
+    );
+}

@@ -1,0 +1,46 @@
+//! `clothcorr demo`: the main job for a new user. Runs the best available policy on a few cases
+//! of `fold-aligned` and `smooth-crumpled`, prints the metrics and writes pictures to `out/demo/`.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+use clothcorr_tasks::EpisodeOptions;
+use clothcorr_vision::{PinholeCamera, save_episode_gif};
+
+#[derive(Args)]
+pub struct DemoArgs {
+    /// Cases per suite.
+    #[arg(long, default_value_t = 4)]
+    pub cases: usize,
+    /// The policy (default: the best available one).
+    #[arg(long, default_value = clothcorr_agents::BEST_POLICY)]
+    pub policy: String,
+    #[arg(long, default_value = "out/demo")]
+    pub out: PathBuf,
+    /// Folder the suites are cached in.
+    #[arg(long, default_value = "data/suites")]
+    pub data: PathBuf,
+}
+
+pub fn run(args: DemoArgs) -> anyhow::Result<()> {
+    let camera = PinholeCamera::fabricflownet();
+    for name in ["fold-aligned", "smooth-crumpled"] {
+        let suite = super::suite::load(&args.data, name)?;
+        let options =
+            EpisodeOptions { keep_states: true, camera: camera.clone(), ..Default::default() };
+        let eval = super::eval::run_policy(&suite, &args.policy, &options, Some(args.cases))?;
+        super::eval::print_table(&eval, true);
+        let grid = args.out.join(format!("{name}.png"));
+        super::eval::write_picture(&grid, &suite, &eval, args.cases)?;
+        let gif = args.out.join(format!("{name}_{}.gif", suite.cases[0].id));
+        save_episode_gif(&gif, &camera, &suite.mesh, &eval.episodes[0].states, 700)
+            .with_context(|| format!("writing {}", gif.display()))?;
+        println!(
+            "wrote {} (rows: start with actions | goal | achieved) and {}\n",
+            grid.display(),
+            gif.display()
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,225 @@
+//! `clothcorr eval --policy P --suite S [--horizon H] [--json OUT]`: a policy on a suite.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use clap::Args;
+use clothcorr_sim::ClothMesh;
+use clothcorr_tasks::{EpisodeOptions, Evaluation, Stats, Suite, evaluate};
+use clothcorr_vision::{PickPlaceMark, PinholeCamera, ReportRow, render_report, save_png};
+
+#[derive(Args)]
+pub struct EvalArgs {
+    /// The policy: ffan, oracle-flow, oracle-replay or random.
+    #[arg(long)]
+    pub policy: String,
+    /// The suite (`clothcorr suite list`).
+    #[arg(long)]
+    pub suite: String,
+    /// Most actions per episode (default: the suite's).
+    #[arg(long)]
+    pub horizon: Option<usize>,
+    /// Write the per-case results and summary as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Print one row per case.
+    #[arg(long)]
+    pub verbose: bool,
+    /// Run only the first N cases.
+    #[arg(long)]
+    pub cases: Option<usize>,
+    /// Base seed of the policies' per-episode seeds.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Folder the suites are cached in.
+    #[arg(long, default_value = "data/suites")]
+    pub data: PathBuf,
+    /// Where the PNG grid of observation | goal | achieved goes (default:
+    /// out/eval/SUITE_POLICY.png).
+    #[arg(long)]
+    pub picture: Option<PathBuf>,
+    /// Skip the picture.
+    #[arg(long)]
+    pub no_picture: bool,
+    /// FFAN only: where the flow comes from, `net` (3DFlowNet) or `gt` (ground truth).
+    #[arg(long)]
+    pub flow: Option<String>,
+    /// FFAN only: passes of iterative flow estimation K.
+    #[arg(long)]
+    pub iters: Option<usize>,
+    /// FFAN only: skip the RANSAC alignment of the goal.
+    #[arg(long)]
+    pub no_align: bool,
+}
+
+/// `--policy ffan --flow gt --iters 1 --no-align` → `ffan:flow=gt,iters=1,align=off`.
+fn policy_name(args: &EvalArgs) -> anyhow::Result<String> {
+    let mut opts = Vec::new();
+    if let Some(f) = &args.flow {
+        opts.push(format!("flow={f}"));
+    }
+    if let Some(k) = args.iters {
+        opts.push(format!("iters={k}"));
+    }
+    if args.no_align {
+        opts.push("align=off".to_owned());
+    }
+    if opts.is_empty() {
+        return Ok(args.policy.clone());
+    }
+    if !args.policy.starts_with("ffan") {
+        anyhow::bail!("--flow, --iters and --no-align apply to --policy ffan only");
+    }
+    let sep = if args.policy.contains(':') { "," } else { ":" };
+    Ok(format!("{}{sep}{}", args.policy, opts.join(",")))
+}
+
+pub fn run(args: EvalArgs) -> anyhow::Result<()> {
+    let suite = super::suite::load(&args.data, &args.suite)?;
+    let options = EpisodeOptions {
+        horizon: args.horizon,
+        seed: args.seed,
+        keep_states: false,
+        ..Default::default()
+    };
+    let policy = policy_name(&args)?;
+    let eval = run_policy(&suite, &policy, &options, args.cases)?;
+    print_table(&eval, args.verbose);
+    if let Some(path) = &args.json {
+        write_json(path, &eval)?;
+        println!("wrote {}", path.display());
+    }
+    if !args.no_picture {
+        let path = args.picture.clone().unwrap_or_else(|| {
+            PathBuf::from(format!("out/eval/{}_{}.png", eval.suite, eval.policy))
+        });
+        write_picture(&path, &suite, &eval, 10)?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+/// Evaluates the policy called `policy` on `suite`.
+pub fn run_policy(
+    suite: &Suite,
+    policy: &str,
+    options: &EpisodeOptions,
+    cases: Option<usize>,
+) -> anyhow::Result<Evaluation> {
+    let make = |name: &str| clothcorr_agents::make_policy(name);
+    make(policy).with_context(|| format!("making policy {policy}"))?;
+    evaluate(suite, &|| make(policy), options, cases)
+        .with_context(|| format!("evaluating {policy} on {}", suite.spec.name))
+}
+
+fn fmt_stats(s: &Stats, precision: usize) -> String {
+    format!("{:>9.p$} ± {:<8.p$} {:>9.p$}", s.mean, s.std, s.median, p = precision)
+}
+
+/// Prints the summary table (and per-case rows with `verbose`).
+pub fn print_table(eval: &Evaluation, verbose: bool) {
+    let s = &eval.summary;
+    println!(
+        "{} on {} ({} cases, horizon {}, {:.1} s wall on {} threads)",
+        eval.policy,
+        eval.suite,
+        eval.cases.len(),
+        eval.horizon,
+        eval.wall_s,
+        rayon::current_num_threads()
+    );
+    if verbose {
+        println!(
+            "{:<22} {:>9} {:>9} {:>9} {:>7} {:>7} {:>7} {:>9} {:>9}",
+            "case",
+            "dist mm",
+            "sym mm",
+            "align mm",
+            "ni",
+            "cover",
+            "actions",
+            "policy ms",
+            "sim ms"
+        );
+        for c in &eval.cases {
+            println!(
+                "{:<22} {:>9.2} {:>9.2} {:>9.2} {:>7.3} {:>7.3} {:>7} {:>9.1} {:>9.1}",
+                c.id,
+                c.particle_distance_mm,
+                c.particle_distance_sym_mm,
+                c.particle_distance_aligned_mm,
+                c.ni,
+                c.coverage,
+                c.actions,
+                c.policy_ms,
+                c.sim_ms
+            );
+        }
+    }
+    println!("{:<30} {:>9}   {:<8} {:>9}", "metric", "mean", "std", "median");
+    let rows: [(&str, &Stats, usize); 8] = [
+        ("particle_distance_mm", &s.particle_distance_mm, 2),
+        ("particle_distance_sym_mm", &s.particle_distance_sym_mm, 2),
+        ("particle_distance_aligned_mm", &s.particle_distance_aligned_mm, 2),
+        ("ni", &s.ni, 3),
+        ("coverage", &s.coverage, 3),
+        ("actions", &s.actions, 2),
+        ("policy_ms", &s.policy_ms, 1),
+        ("sim_ms", &s.sim_ms, 1),
+    ];
+    for (name, stats, p) in rows {
+        println!("{:<30} {}", name, fmt_stats(stats, p));
+    }
+    println!(
+        "success on {:?}: {:.0} % at 5 mm, {:.0} % at 10 mm, {:.0} % at 20 mm",
+        s.success.judged_on,
+        100.0 * s.success.at_5mm,
+        100.0 * s.success.at_10mm,
+        100.0 * s.success.at_20mm
+    );
+}
+
+/// Writes `eval` as pretty JSON, atomically.
+pub fn write_json(path: &Path, eval: &Evaluation) -> anyhow::Result<()> {
+    let text = serde_json::to_string_pretty(eval)?;
+    clothcorr_sim::io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// Renders the first `max_rows` cases as rows of start (with the actions) | goal | achieved.
+pub fn write_picture(
+    path: &Path,
+    suite: &Suite,
+    eval: &Evaluation,
+    max_rows: usize,
+) -> anyhow::Result<()> {
+    let camera = PinholeCamera::fabricflownet();
+    let marks: Vec<Vec<PickPlaceMark>> = eval
+        .episodes
+        .iter()
+        .map(|e| {
+            e.actions
+                .iter()
+                .flat_map(|a| {
+                    a.arms.iter().map(|arm| PickPlaceMark { pick: arm.pick, place: arm.place })
+                })
+                .collect()
+        })
+        .collect();
+    let rows: Vec<ReportRow<'_>> = suite
+        .cases
+        .iter()
+        .zip(&eval.episodes)
+        .zip(&marks)
+        .take(max_rows)
+        .map(|((c, e), m)| ReportRow {
+            observation: &c.start,
+            goal: &c.goal,
+            achieved: &e.achieved,
+            actions: m,
+        })
+        .collect();
+    let mesh: &ClothMesh = &suite.mesh;
+    let img = render_report(&camera, mesh, &rows)?;
+    save_png(path, &img).with_context(|| format!("writing {}", path.display()))
+}

@@ -1,0 +1,82 @@
+//! `clothcorr gen --kind fold|smooth --count N --seed S --out DIR [--shard I/K]`: training data.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use clap::{Args, ValueEnum};
+use clothcorr_tasks::dataset::{DatasetKind, DatasetSpec, ShardSelection, generate_dataset};
+use indicatif::{ProgressBar, ProgressStyle};
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum Kind {
+    Fold,
+    Smooth,
+}
+
+#[derive(Args)]
+pub struct GenArgs {
+    #[arg(long, value_enum)]
+    pub kind: Kind,
+    /// Number of samples.
+    #[arg(long)]
+    pub count: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output folder (manifest.json + shard_KKKKK.npz). Rerunning resumes.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Make only shards k with k % K == I ("I/K"), e.g. to run K processes.
+    #[arg(long)]
+    pub shard: Option<String>,
+    /// Samples per shard.
+    #[arg(long, default_value_t = 256)]
+    pub shard_size: usize,
+    /// Share of samples whose goal is turned about z (U(0, 360)°) and moved (±0.05 m).
+    #[arg(long, default_value_t = 0.0)]
+    pub rotate_fraction: f32,
+}
+
+fn parse_shard(s: &str) -> anyhow::Result<ShardSelection> {
+    let Some((i, k)) = s.split_once('/') else { bail!("--shard {s}: expected I/K, e.g. 0/4") };
+    let index: usize =
+        i.trim().parse().with_context(|| format!("--shard {s}: I is not a number"))?;
+    let of: usize = k.trim().parse().with_context(|| format!("--shard {s}: K is not a number"))?;
+    Ok(ShardSelection { index, of })
+}
+
+pub fn run(args: GenArgs) -> anyhow::Result<()> {
+    let kind = match args.kind {
+        Kind::Fold => DatasetKind::Fold,
+        Kind::Smooth => DatasetKind::Smooth,
+    };
+    let mut spec = DatasetSpec::new(kind, args.count, args.seed);
+    spec.shard_size = args.shard_size;
+    spec.rotate_fraction = args.rotate_fraction;
+    let selection = match &args.shard {
+        Some(s) => parse_shard(s)?,
+        None => ShardSelection::default(),
+    };
+    let mine: usize = (0..spec.shards())
+        .filter(|k| k % selection.of.max(1) == selection.index)
+        .map(|k| spec.shard_range(k).len())
+        .sum();
+    let bar = ProgressBar::new(mine as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} samples, {per_sec}, eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let report = generate_dataset(&args.out, &spec, selection, None, &|| bar.inc(1))
+        .with_context(|| format!("generating into {}", args.out.display()))?;
+    bar.finish_and_clear();
+    println!(
+        "{}: {} shards written, {} already complete (skipped); {} samples in {:.1} s = {:.2} samples/s on {} threads",
+        args.out.display(),
+        report.shards_written,
+        report.shards_skipped,
+        report.samples_made,
+        report.seconds,
+        report.samples_made as f64 / report.seconds.max(1e-9),
+        rayon::current_num_threads()
+    );
+    Ok(())
+}

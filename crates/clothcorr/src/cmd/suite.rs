@@ -1,0 +1,130 @@
+//! `clothcorr suite list|show NAME|render NAME --out DIR`: the named benchmark suites.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Subcommand;
+use clothcorr_tasks::{
+    CacheStatus, EpisodeMetrics, SUITES, Suite, load_or_generate, particle_distance_mm,
+};
+use clothcorr_vision::{PinholeCamera, render_rgb, save_png, tile};
+
+#[derive(Subcommand)]
+pub enum SuiteCommand {
+    /// List the suites: cases, default horizon, the distance each is judged on, cache state.
+    List {
+        /// Folder the suites are cached in.
+        #[arg(long, default_value = "data/suites")]
+        data: PathBuf,
+    },
+    /// Show one suite's cases (generating and caching it first if needed).
+    Show {
+        name: String,
+        #[arg(long, default_value = "data/suites")]
+        data: PathBuf,
+    },
+    /// Render every case of a suite (start | goal) into DIR, and one grid of all goals.
+    Render {
+        name: String,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = "data/suites")]
+        data: PathBuf,
+    },
+}
+
+/// Loads (or generates and caches) a suite, telling the user which.
+pub fn load(data: &std::path::Path, name: &str) -> anyhow::Result<Suite> {
+    let t = std::time::Instant::now();
+    let (suite, status) = load_or_generate(data, name)
+        .with_context(|| format!("loading suite {name} from {}", data.display()))?;
+    if status == CacheStatus::Generated {
+        eprintln!(
+            "generated suite {name} ({} cases) in {:.1} s, cached in {}",
+            suite.cases.len(),
+            t.elapsed().as_secs_f64(),
+            data.join(name).display()
+        );
+    }
+    Ok(suite)
+}
+
+pub fn run(command: SuiteCommand) -> anyhow::Result<()> {
+    match command {
+        SuiteCommand::List { data } => {
+            println!(
+                "{:<16} {:>5} {:>7} {:<18} {:<7} description",
+                "suite", "cases", "horizon", "judged on", "cached"
+            );
+            for s in &SUITES {
+                let cached = data.join(s.name).join("index.json").exists();
+                println!(
+                    "{:<16} {:>5} {:>7} {:<18} {:<7} {}",
+                    s.name,
+                    s.count,
+                    s.horizon,
+                    format!("{:?}", s.judged_on),
+                    if cached { "yes" } else { "no" },
+                    s.description
+                );
+            }
+            Ok(())
+        }
+        SuiteCommand::Show { name, data } => {
+            let suite = load(&data, &name)?;
+            println!("{}: {}", suite.spec.name, suite.spec.description);
+            println!(
+                "towel {} x {} at {} m, {} cases, horizon {}, judged on {:?}",
+                suite.towel.rows,
+                suite.towel.cols,
+                suite.towel.spacing,
+                suite.cases.len(),
+                suite.spec.horizon,
+                suite.spec.judged_on
+            );
+            println!(
+                "{:<22} {:>7} {:>8} {:>16} {:>14} {:>13}",
+                "case", "actions", "arms", "goal rot (deg)", "start→goal mm", "start cover"
+            );
+            for c in &suite.cases {
+                let arms: Vec<String> =
+                    c.goal_actions.iter().map(|a| a.arms.len().to_string()).collect();
+                let d = particle_distance_mm(&suite.mesh, &c.start, &c.goal)?;
+                let m = EpisodeMetrics::measure(&suite.mesh, &c.start, &c.start, &c.goal)?;
+                println!(
+                    "{:<22} {:>7} {:>8} {:>16.1} {:>14.1} {:>13.3}",
+                    c.id,
+                    c.goal_actions.len(),
+                    if arms.is_empty() { "-".to_owned() } else { arms.join(",") },
+                    c.goal_rotation_deg,
+                    d,
+                    m.coverage
+                );
+            }
+            Ok(())
+        }
+        SuiteCommand::Render { name, out, data } => {
+            let suite = load(&data, &name)?;
+            let camera = PinholeCamera::fabricflownet();
+            let mut goals = Vec::new();
+            for c in &suite.cases {
+                let start = render_rgb(&camera, &suite.mesh, &c.start)?;
+                let goal = render_rgb(&camera, &suite.mesh, &c.goal)?;
+                let path = out.join(format!("{}_{}.png", suite.spec.name, c.id));
+                save_png(&path, &tile(&[vec![start.clone(), goal.clone()]])?)
+                    .with_context(|| format!("writing {}", path.display()))?;
+                goals.push(if suite.spec.name.starts_with("smooth") { start } else { goal });
+            }
+            let grid: Vec<Vec<_>> = goals.chunks(10).map(|r| r.to_vec()).collect();
+            let path = out.join(format!("{}.png", suite.spec.name));
+            save_png(&path, &tile(&grid)?)
+                .with_context(|| format!("writing {}", path.display()))?;
+            println!(
+                "wrote {} case pictures (start | goal) and {}",
+                suite.cases.len(),
+                path.display()
+            );
+            Ok(())
+        }
+    }
+}
