@@ -177,8 +177,43 @@ fn bench_corrnet(filter: &str, n: usize, batch: usize) {
     }
 }
 
+/// Where the dense attention's time goes at N = M = 1600, 4 heads of 16 channels: the batched
+/// 4-D matmul as the layer writes it, the same product on 3-D `[B·H, N, d]` tensors, and the
+/// softmax over the scores.
+fn bench_attention_parts(filter: &str) {
+    if !"probe/attention".contains(filter) {
+        return;
+    }
+    let device = Device::default();
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let (h, n, d) = (4, 1600, 16);
+    let q4: Tensor<4> = random_tensor(&mut rng, [h, n, d], 1.0, &device).unsqueeze_dim(0);
+    let k4: Tensor<4> = random_tensor(&mut rng, [h, n, d], 1.0, &device).unsqueeze_dim(0);
+    let t = time_ms(|| {
+        let _ = m_sync(q4.clone().matmul(k4.clone().swap_dims(2, 3)));
+    });
+    report("probe/attention/scores-matmul-4d", t);
+    let q3: Tensor<3> = q4.clone().reshape([h, n, d]);
+    let k3t: Tensor<3> = k4.clone().reshape([h, n, d]).swap_dims(1, 2);
+    let t = time_ms(|| {
+        let _ = m_sync(q3.clone().matmul(k3t.clone()));
+    });
+    report("probe/attention/scores-matmul-3d", t);
+    let k3c: Tensor<3> = k3t.clone() * 1.0; // materialised transpose
+    let t = time_ms(|| {
+        let _ = m_sync(q3.clone().matmul(k3c.clone()));
+    });
+    report("probe/attention/scores-matmul-3d-contig", t);
+    let scores = q3.matmul(k3t);
+    let t = time_ms(|| {
+        let _ = m_sync(burn::tensor::activation::softmax(scores.clone(), 2));
+    });
+    report("probe/attention/softmax", t);
+}
+
 fn main() {
     let filter = std::env::args().skip(1).find(|a| !a.starts_with('-')).unwrap_or_default();
+    bench_attention_parts(&filter);
     for batch in [1, 8] {
         bench_flownet(&filter, 40, batch);
         bench_flownet(&filter, 48, batch);

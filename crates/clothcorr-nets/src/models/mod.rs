@@ -18,3 +18,90 @@ pub use hac::{
     ActorMap, CriticMap, HacMapConfig, PointNet2Config, PointNet2Index, PointNet2Segmentation,
 };
 pub use picknet::{PickNet3d, PickNet3dConfig};
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::NetsError;
+    use crate::weights::{load_model, save_model};
+    use burn::tensor::{Device, Tensor, TensorData};
+
+    fn small_towel(device: &Device) -> (Tensor<3>, Tensor<3>, crate::layers::GraphEdges) {
+        let mesh = clothcorr_sim::ClothMesh::grid(4, 4, 0.00625).unwrap();
+        let graph = mesh_graph(&mesh, device).unwrap();
+        let obs: Vec<f32> = (0..48).map(|i| (i as f32 * 0.37).sin() * 0.05).collect();
+        let goal: Vec<f32> = obs.iter().map(|v| v + 0.01).collect();
+        let t = |v: Vec<f32>| Tensor::<3>::from_data(TensorData::new(v, [1, 16, 3]), device);
+        (t(obs), t(goal), graph)
+    }
+
+    #[test]
+    fn flownet_round_trips_through_a_file_with_identical_output() {
+        let device = Device::default();
+        let (obs, goal, graph) = small_towel(&device);
+        let config = FlowNet3dConfig::new().with_gat_head_channels(4);
+        let model = config.init_seeded(&device, 9).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("flownet.safetensors");
+        save_model(&model, &config, &path).unwrap();
+        let (loaded, loaded_config) = load_model::<FlowNet3d>(&path, &device).unwrap();
+        assert_eq!(loaded_config, config);
+        let a: Vec<f32> = model
+            .forward(obs.clone(), goal.clone(), &graph)
+            .unwrap()
+            .into_data()
+            .try_to_vec()
+            .unwrap();
+        let b: Vec<f32> =
+            loaded.forward(obs, goal, &graph).unwrap().into_data().try_to_vec().unwrap();
+        assert_eq!(a, b);
+        // A PickNet3d must not load from a FlowNet3d file.
+        assert!(matches!(
+            load_model::<PickNet3d>(&path, &device),
+            Err(NetsError::WrongModel { .. })
+        ));
+    }
+
+    #[test]
+    fn same_seed_same_weights() {
+        let device = Device::default();
+        let (obs, goal, graph) = small_towel(&device);
+        let config = FlowNet3dConfig::new().with_gat_head_channels(4);
+        let run = |seed| -> Vec<f32> {
+            let model = config.init_seeded(&device, seed).unwrap();
+            let out = model.forward(obs.clone(), goal.clone(), &graph).unwrap();
+            out.into_data().try_to_vec().unwrap()
+        };
+        assert_eq!(run(3), run(3));
+        assert_ne!(run(3), run(4));
+    }
+
+    #[test]
+    fn bad_inputs_are_errors_not_panics() {
+        let device = Device::default();
+        let (obs, goal, graph) = small_towel(&device);
+        let model = FlowNet3dConfig::new().with_gat_head_channels(4).init(&device).unwrap();
+        let mut values: Vec<f32> = obs.to_data().try_to_vec().unwrap();
+        values[5] = f32::NAN;
+        let nan = Tensor::<3>::from_data(TensorData::new(values, [1, 16, 3]), &device);
+        assert!(matches!(
+            model.forward(nan, goal.clone(), &graph),
+            Err(NetsError::NonFinite { index: 5, .. })
+        ));
+        let short = obs.clone().narrow(1, 0, 8);
+        assert!(matches!(
+            model.forward(short.clone(), short, &graph),
+            Err(NetsError::Shape { .. })
+        ));
+        let empty = Tensor::<3>::zeros([1, 0, 3], &device);
+        assert!(matches!(
+            model.forward(empty.clone(), empty, &graph),
+            Err(NetsError::Empty { .. })
+        ));
+        let pick = PickNet3dConfig::picknet2().init(&device).unwrap();
+        let six = Tensor::cat(vec![obs.clone(), goal], 2);
+        let err = pick.forward(six, &graph).unwrap_err();
+        assert!(err.to_string().contains("7"), "{err}");
+        assert!(FlowNet3dConfig::new().with_attention_heads(3).init(&device).is_err());
+    }
+}
