@@ -5,6 +5,8 @@ use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::{Initializer, Linear, LinearConfig};
 use burn::tensor::activation::relu;
+use burn::tensor::module::attention;
+use burn::tensor::ops::AttentionModuleOptions;
 use burn::tensor::{Device, Tensor};
 
 use super::{LayerError, softmax_last_dim};
@@ -42,6 +44,9 @@ impl DcpLayerNorm {
             + self.beta.val().unsqueeze_dims::<3>(&[0, 1]))
     }
 }
+
+/// Score-matrix size above which inference uses the fused attention kernel.
+const FUSED_MIN_SCORES: usize = 512 * 512;
 
 /// Multi-head scaled dot-product attention (DCP's `MultiHeadedAttention`, dropout off):
 /// `Q = q W_q, K = kv W_k, V = kv W_v` split into `H` heads of `d_k = d / H`,
@@ -96,6 +101,46 @@ impl MultiHeadAttention {
         let attention = softmax_last_dim(scores);
         let mixed = attention.clone().matmul(v).swap_dims(1, 2).reshape([b, n, d]);
         Ok((self.output.forward(mixed), attention))
+    }
+
+    /// Like [`MultiHeadAttention::forward`] without returning the weights. Without autodiff
+    /// (inference) and for more than 512² scores this takes burn's fused attention kernel
+    /// (flash-style tiles on flex: the `N × M` matrix is never materialised); otherwise it is
+    /// the same computation as `forward`.
+    pub fn forward_values(
+        &self,
+        queries: Tensor<3>,
+        context: Tensor<3>,
+    ) -> Result<Tensor<3>, LayerError> {
+        // Measured on flex (medians, interleaved): the fused kernel is slower than the explicit
+        // path while its naive branch runs (≤ 256 K scores), ~27 % faster at 2000 × 2000.
+        let scores = queries.dims()[1] * context.dims()[1];
+        if queries.is_tracked() || context.is_tracked() || scores <= FUSED_MIN_SCORES {
+            return Ok(self.forward(queries, context)?.0);
+        }
+        let width = self.query.weight.dims()[0];
+        check_width("attention queries", &queries, width)?;
+        check_width("attention context", &context, width)?;
+        let [b, n, d] = queries.dims();
+        let [b_context, m, _] = context.dims();
+        if b != b_context {
+            return Err(LayerError::Shape {
+                what: "attention context",
+                expected: format!("batch size {b}"),
+                got: context.dims().to_vec(),
+                fix: "queries and context need the same batch size",
+            });
+        }
+        let h = self.heads;
+        let d_k = d / h;
+        let split =
+            |x: Tensor<3>, len: usize| -> Tensor<4> { x.reshape([b, len, h, d_k]).swap_dims(1, 2) };
+        let q = split(self.query.forward(queries), n);
+        let k = split(self.key.forward(context.clone()), m);
+        let v = split(self.value.forward(context), m);
+        let options = AttentionModuleOptions { scale: None, softcap: None, is_causal: false };
+        let mixed = attention(q, k, v, None, None, options).swap_dims(1, 2).reshape([b, n, d]);
+        Ok(self.output.forward(mixed))
     }
 }
 
@@ -235,7 +280,7 @@ impl CrossAttentionBlock {
         }
         let memory = self.encode(other)?;
         let normed = self.decoder_norm_self.forward(own.clone())?;
-        let x = own + self.decoder_self_attn.forward(normed.clone(), normed)?.0;
+        let x = own + self.decoder_self_attn.forward_values(normed.clone(), normed)?;
         let (cross, attention) =
             self.decoder_cross_attn.forward(self.decoder_norm_cross.forward(x.clone())?, memory)?;
         let x = x + cross;
@@ -246,7 +291,7 @@ impl CrossAttentionBlock {
 
     fn encode(&self, other: Tensor<3>) -> Result<Tensor<3>, LayerError> {
         let normed = self.encoder_norm_self.forward(other.clone())?;
-        let e = other + self.encoder_self_attn.forward(normed.clone(), normed)?.0;
+        let e = other + self.encoder_self_attn.forward_values(normed.clone(), normed)?;
         let e = e.clone()
             + self.encoder_feed_forward.forward(self.encoder_norm_feed_forward.forward(e)?)?;
         self.encoder_norm.forward(e)
@@ -263,4 +308,30 @@ fn check_width(what: &'static str, x: &Tensor<3>, width: usize) -> Result<(), La
         });
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::Distribution;
+
+    #[test]
+    fn inference_with_the_fused_kernel_equals_the_training_path() {
+        let train = Device::flex().autodiff();
+        let block = CrossAttentionBlockConfig::new(16).init(&train).unwrap();
+        let own = Tensor::<3>::random([1, 520, 16], Distribution::Default, &train);
+        let other = Tensor::<3>::random([1, 600, 16], Distribution::Default, &train);
+        // 520 × 600 scores exceed flex's naive budget: this checks its flash path.
+        let trained = block.forward(own.clone(), other.clone()).unwrap();
+        let plain = Device::flex();
+        let inference = block
+            .valid()
+            .forward(own.without_autodiff().to_device(&plain), other.without_autodiff())
+            .unwrap();
+        let difference = (trained.embedding.without_autodiff() - inference.embedding)
+            .abs()
+            .max()
+            .into_scalar::<f32>();
+        assert!(difference < 1e-5, "fused and explicit attention differ by {difference:e}");
+    }
 }
