@@ -21,10 +21,31 @@ fn folded_towel() -> (ClothMesh, ClothState) {
     (mesh, state)
 }
 
+/// Minimum and median of 2000 single renders: on a shared machine the minimum is the figure
+/// least disturbed by other processes, criterion's median the typical one.
+fn print_min_and_median(mesh: &ClothMesh, state: &ClothState) {
+    let cam = PinholeCamera::fabricflownet();
+    let mut img = DepthImage::new(200, 200);
+    let mut renderer = DepthRenderer::new();
+    let mut times: Vec<f64> = (0..2000)
+        .map(|_| {
+            let t = std::time::Instant::now();
+            renderer.render_into(&cam, mesh, black_box(state), &mut img).unwrap();
+            t.elapsed().as_secs_f64() * 1e6
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    println!(
+        "depth 200x200 48x48 folded, 2000 renders: min {:.0} us, median {:.0} us",
+        times[0], times[1000]
+    );
+}
+
 fn bench(c: &mut Criterion) {
     let mesh = ClothMesh::grid(48, 48, 0.00625).unwrap();
     let flat = ClothState::flat(&mesh, 0.00625);
     let (_, folded) = folded_towel();
+    print_min_and_median(&mesh, &folded);
     let mut renderer = DepthRenderer::new();
     for (name, size) in [("200", 200), ("720", 720)] {
         let cam = PinholeCamera::fabricflownet().with_resolution(size, size).unwrap();
