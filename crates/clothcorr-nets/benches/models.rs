@@ -24,22 +24,42 @@ fn reps() -> usize {
     std::env::var("BENCH_REPS").ok().and_then(|s| s.parse().ok()).unwrap_or(5)
 }
 
-/// Median and minimum wall time of `f` in ms over `reps()` calls, after one warm-up call.
-fn time_ms(mut f: impl FnMut()) -> (f64, f64) {
-    f();
-    let mut times: Vec<f64> = (0..reps())
-        .map(|_| {
-            let start = Instant::now();
-            f();
-            start.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
-    times.sort_by(f64::total_cmp);
-    (times[times.len() / 2], times[0])
+/// Nanoseconds this thread has run on a CPU (Linux `/proc/thread-self/schedstat`), so that a
+/// figure measured while other jobs share the cores still says what one call costs; `None`
+/// elsewhere. burn flex runs single-threaded here, so the thread's time is the call's.
+fn thread_cpu_ns() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    text.split_whitespace().next()?.parse().ok()
 }
 
-fn report(name: &str, (median, min): (f64, f64)) {
-    println!("{name:<40} {median:>10.1} ms/call (median of {}, min {min:.1})", reps());
+/// Median wall time, median CPU time and minimum wall time of `f` in ms over `reps()` calls,
+/// after one warm-up call.
+fn time_ms(mut f: impl FnMut()) -> [f64; 3] {
+    f();
+    let mut wall = Vec::with_capacity(reps());
+    let mut cpu = Vec::with_capacity(reps());
+    for _ in 0..reps() {
+        let cpu_start = thread_cpu_ns();
+        let start = Instant::now();
+        f();
+        wall.push(start.elapsed().as_secs_f64() * 1e3);
+        if let (Some(a), Some(b)) = (cpu_start, thread_cpu_ns()) {
+            cpu.push((b - a) as f64 * 1e-6);
+        }
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+    };
+    let min = wall.iter().copied().fold(f64::INFINITY, f64::min);
+    [median(&mut wall), median(&mut cpu), min]
+}
+
+fn report(name: &str, [wall, cpu, min]: [f64; 3]) {
+    println!(
+        "{name:<42} {wall:>9.1} ms wall  {cpu:>9.1} ms cpu  (median of {}, min wall {min:.1})",
+        reps()
+    );
 }
 
 fn random_tensor(rng: &mut ChaCha8Rng, dims: [usize; 3], scale: f32, device: &Device) -> Tensor<3> {
