@@ -25,6 +25,8 @@ pub(crate) struct CellGrid {
     dims: [usize; 3],
     cell_start: Vec<u32>,
     sorted: Vec<u32>,
+    /// Positions in `sorted` order, so the pair search reads memory contiguously.
+    sorted_pos: Vec<[f32; 3]>,
     cell_of: Vec<u32>,
 }
 
@@ -73,6 +75,8 @@ impl CellGrid {
             self.sorted[fill[c] as usize] = i as u32;
             fill[c] += 1;
         }
+        self.sorted_pos.clear();
+        self.sorted_pos.extend(self.sorted.iter().map(|&i| positions(i as usize)));
     }
 
     fn cell_coords(&self, p: [f32; 3]) -> [usize; 3] {
@@ -89,11 +93,12 @@ impl CellGrid {
         (c[2] * self.dims[1] + c[1]) * self.dims[0] + c[0]
     }
 
-    /// Calls `visit(i, j)` once for every unordered pair of particles in the same or adjacent
-    /// cells (the cell and its 13 "forward" neighbours), in a deterministic order.
-    pub(crate) fn for_each_candidate_pair(&self, mut visit: impl FnMut(u32, u32)) {
+    /// Calls `visit(i, j, d²)` once for every unordered pair of particles closer than
+    /// `sqrt(r2)` that lie in the same or adjacent cells (the cell and its 13 "forward"
+    /// neighbours), in a deterministic order. Complete when `r2` ≤ (cell size)².
+    pub(crate) fn for_each_pair_within(&self, r2: f32, mut visit: impl FnMut(u32, u32, f32)) {
         let [nx, ny, nz] = self.dims;
-        // Own cell plus the 13 neighbours that come later in (z, y, x) order.
+        // The 13 neighbours that come later in (z, y, x) order.
         const FORWARD: [[i32; 3]; 13] = [
             [1, 0, 0],
             [-1, 1, 0],
@@ -109,18 +114,22 @@ impl CellGrid {
             [0, 1, 1],
             [1, 1, 1],
         ];
+        let range = |c: usize| self.cell_start[c] as usize..self.cell_start[c + 1] as usize;
         for cz in 0..nz {
             for cy in 0..ny {
                 for cx in 0..nx {
-                    let c = (cz * ny + cy) * nx + cx;
-                    let own =
-                        &self.sorted[self.cell_start[c] as usize..self.cell_start[c + 1] as usize];
+                    let own = range((cz * ny + cy) * nx + cx);
                     if own.is_empty() {
                         continue;
                     }
-                    for (k, &i) in own.iter().enumerate() {
-                        for &j in &own[k + 1..] {
-                            visit(i, j);
+                    for a in own.clone() {
+                        let pa = self.sorted_pos[a];
+                        for b in a + 1..own.end {
+                            let pb = self.sorted_pos[b];
+                            let d2 = dist2(pa, pb);
+                            if d2 < r2 {
+                                visit(self.sorted[a], self.sorted[b], d2);
+                            }
                         }
                     }
                     for d in FORWARD {
@@ -128,12 +137,18 @@ impl CellGrid {
                         if x < 0 || y < 0 || x >= nx as i32 || y >= ny as i32 || z >= nz as i32 {
                             continue;
                         }
-                        let o = (z as usize * ny + y as usize) * nx + x as usize;
-                        let other = &self.sorted
-                            [self.cell_start[o] as usize..self.cell_start[o + 1] as usize];
-                        for &i in own {
-                            for &j in other {
-                                visit(i, j);
+                        let other = range((z as usize * ny + y as usize) * nx + x as usize);
+                        if other.is_empty() {
+                            continue;
+                        }
+                        let others = &self.sorted_pos[other.clone()];
+                        for a in own.clone() {
+                            let pa = self.sorted_pos[a];
+                            for (k, &pb) in others.iter().enumerate() {
+                                let d2 = dist2(pa, pb);
+                                if d2 < r2 {
+                                    visit(self.sorted[a], self.sorted[other.start + k], d2);
+                                }
                             }
                         }
                     }
@@ -141,6 +156,12 @@ impl CellGrid {
             }
         }
     }
+}
+
+#[inline]
+fn dist2(a: [f32; 3], b: [f32; 3]) -> f32 {
+    let d = [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
 }
 
 /// The smallest distance between two particles that are not rest-pose grid neighbours (the 8
@@ -161,12 +182,11 @@ pub fn min_distance_between_non_neighbours(
     let cols = mesh.cols as u32;
     let mut best: Option<(f32, usize, usize)> = None;
     let r2 = search_radius * search_radius;
-    grid.for_each_candidate_pair(|i, j| {
+    grid.for_each_pair_within(r2, |i, j, d2| {
         if are_grid_neighbours(i, j, cols) {
             return;
         }
-        let d2 = (positions[i as usize] - positions[j as usize]).norm_squared();
-        if d2 < r2 && best.is_none_or(|b| d2 < b.0 * b.0) {
+        if best.is_none_or(|b| d2 < b.0 * b.0) {
             let (a, b) = if i < j { (i, j) } else { (j, i) };
             best = Some((d2.sqrt(), a as usize, b as usize));
         }

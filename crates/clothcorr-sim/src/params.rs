@@ -73,11 +73,21 @@ pub struct SimParams {
     /// Long-range attachments (Kim et al. 2012): while grasped, no particle may be farther from
     /// a grasped particle than their rest distance. Keeps the hanging stretch low at few substeps.
     pub long_range_attachments: bool,
+    /// Only particles higher than this above their table contact height are tethered, m: a
+    /// particle lying on or near the table is held by friction, and tethering it drags the
+    /// towel towards a lifted corner regardless of friction.
+    pub attachment_min_height: f32,
     /// Particle–particle self-collision on or off.
     pub self_collision: bool,
     /// Minimum distance kept between two particles that are not grid neighbours, m (FleX's
     /// particle collision distance: 0.005). It is also the layer thickness of a fold.
     pub collision_distance: f32,
+    /// Pairs within this many grid steps in both directions in the rest pose are not collided
+    /// (FleX's SelfCollideFilter, by grid distance). 1 filters the 8 stretch/shear partners; 2
+    /// (the default) also the bend partners and the knight's-move pairs, 12.5–17.7 mm apart at
+    /// rest, which bending and stretch keep apart anyway. Their exclusion leaves no pair of a
+    /// flat layer within the search radius, so the pair list holds cross-layer pairs only.
+    pub collision_filter_ring: usize,
     /// Extra search radius of the cached self-collision pair list, m (a Verlet skin). The list is
     /// rebuilt once any particle has moved more than half of it relative to the others.
     pub collision_skin: f32,
@@ -93,9 +103,14 @@ pub struct SimParams {
     /// Speed clamp, m/s, so that no particle moves more than `max_speed · h` per substep:
     /// nothing tunnels through the table or a cloth layer, and the pair list stays valid.
     pub max_speed: f32,
-    /// Picker radius, m (SoftGym: 0.005). A grasp takes the particles within
-    /// `picker_radius + PARTICLE_RADIUS`.
+    /// Picker radius, m (SoftGym: 0.005). A grasp takes the nearest particle within
+    /// `picker_radius + PARTICLE_RADIUS` (or all of them, see `grasp_all_in_reach`).
     pub picker_radius: f32,
+    /// false (SoftGym's default picker): a grasp holds the one nearest particle in reach. true
+    /// (SoftGym's `large_grasp`): every particle in reach. A held patch keeps its orientation
+    /// while the cloth turns over in a fold, which twists the cloth and throws the corner up on
+    /// release (measured here: the corner landed 26 mm beyond the place point).
+    pub grasp_all_in_reach: bool,
     /// The farthest a picker moves in one step, m (FabricFlowNet: 0.005).
     pub picker_step: f32,
     /// Height the pickers hover at before and after an action, m (FabricFlowNet: 0.10).
@@ -126,17 +141,20 @@ impl Default for SimParams {
             damping: 2.0,
             stretch_compliance: 0.0,
             shear_compliance: 1.0,
-            bend_compliance: 10.0,
+            bend_compliance: 1000.0,
             long_range_attachments: true,
+            attachment_min_height: 0.02,
             self_collision: true,
             collision_distance: 0.005,
+            collision_filter_ring: 1,
             collision_skin: 0.007,
             self_friction: 1.0,
             table_offset: 0.0025,
             table_static_friction: 0.9,
             table_dynamic_friction: 0.75,
-            max_speed: 1.0,
+            max_speed: 0.6,
             picker_radius: 0.005,
+            grasp_all_in_reach: false,
             picker_step: 0.005,
             hover_height: 0.10,
             lift_height: 0.075,
@@ -174,7 +192,8 @@ impl SimParams {
                 });
             }
         }
-        let non_negative: [(&'static str, f32); 12] = [
+        let non_negative: [(&'static str, f32); 13] = [
+            ("attachment_min_height", self.attachment_min_height),
             ("gravity", self.gravity),
             ("damping", self.damping),
             ("stretch_compliance", self.stretch_compliance),

@@ -87,6 +87,20 @@ pub fn crumple(towel: &TowelParams, params: &SimParams, seed: u64) -> Result<Clo
     Ok(translate(&state, -c.coords))
 }
 
+/// A seeded single-arm fold of one corner towards the towel's centre: a random corner of
+/// `state` is picked and placed 40–90 % of the way to the xy centroid. Used to make "flipped"
+/// starts (fold, then [`flip`]) whose folds lie underneath.
+pub fn random_corner_fold(mesh: &ClothMesh, state: &ClothState, seed: u64) -> crate::PickPlace {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let corners = [0, mesh.cols - 1, (mesh.rows - 1) * mesh.cols, mesh.rows * mesh.cols - 1];
+    let corner = state.positions[corners[rng.random_range(0..4)]];
+    let t: f32 = rng.random_range(0.4..0.9);
+    let c = xy_centroid(state);
+    let pick = Point3::new(corner.x, corner.y, 0.0);
+    let place = Point3::new(corner.x + (c.x - corner.x) * t, corner.y + (c.y - corner.y) * t, 0.0);
+    crate::PickPlace::one_arm(pick, place)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

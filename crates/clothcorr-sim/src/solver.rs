@@ -6,7 +6,7 @@
 
 use nalgebra::{Point3, Vector3};
 
-use crate::collision::{CellGrid, are_grid_neighbours};
+use crate::collision::CellGrid;
 use crate::{ClothMesh, ClothState, PARTICLE_RADIUS, SimError, SimParams, TowelParams};
 
 /// Number of pickers (robot arms) a simulation has.
@@ -49,12 +49,15 @@ pub struct ClothSim {
     prev: Vec<[f32; 3]>,
     pub(crate) v: Vec<[f32; 3]>,
     inv_mass: f32,
-    stretch: Vec<Distance>,
-    shear: Vec<Distance>,
-    bend: Vec<Distance>,
+    stretch: ConstraintSet,
+    shear: ConstraintSet,
+    bend: ConstraintSet,
     pickers: [Picker; MAX_PICKERS],
     grid: CellGrid,
     pairs: Vec<[u32; 2]>,
+    /// (row, column) of each particle in the rest grid.
+    grid_rc: Vec<[u16; 2]>,
+    contacts: Vec<Contact>,
     x_at_build: Vec<[f32; 3]>,
     pairs_valid: bool,
     max_speed_sq: f32,
@@ -109,6 +112,11 @@ impl ClothSim {
                 }
             }
         }
+        let (stretch, shear, bend) = (
+            ConstraintSet::new(stretch, n),
+            ConstraintSet::new(shear, n),
+            ConstraintSet::new(bend, n),
+        );
         let mut sim = Self {
             mesh,
             params,
@@ -122,6 +130,8 @@ impl ClothSim {
             pickers: Default::default(),
             grid: CellGrid::default(),
             pairs: Vec::new(),
+            grid_rc: (0..n).map(|k| [(k / cols) as u16, (k % cols) as u16]).collect(),
+            contacts: Vec::new(),
             x_at_build: Vec::new(),
             pairs_valid: false,
             max_speed_sq: 0.0,
@@ -240,31 +250,29 @@ impl ClothSim {
         Ok(())
     }
 
-    /// Grasps with picker `index`: every free particle within `picker_radius + PARTICLE_RADIUS`
-    /// becomes kinematic and follows the picker. Returns how many particles it holds.
+    /// Grasps with picker `index`: the nearest free particle within
+    /// `picker_radius + PARTICLE_RADIUS` (all of them with `grasp_all_in_reach`) becomes
+    /// kinematic and follows the picker. Returns how many particles it holds.
     pub fn grasp(&mut self, index: usize) -> Result<usize, SimError> {
         Self::check_picker(index)?;
-        let reach = self.params.picker_radius + PARTICLE_RADIUS;
+        let reach2 = (self.params.picker_radius + PARTICLE_RADIUS).powi(2);
         let p = self.pickers[index].position;
-        let mut anchor: Option<(f32, u32)> = None;
-        for (i, xi) in self.x.iter_mut().enumerate() {
-            if xi[3] == 0.0 {
-                continue;
-            }
-            let off = [xi[0] - p.x, xi[1] - p.y, xi[2] - p.z];
-            let d2 = norm_sq(off);
-            if d2 <= reach * reach {
-                xi[3] = 0.0;
-                self.v[i] = [0.0; 3];
-                self.pickers[index].grasped.push((i as u32, off));
-                if anchor.is_none_or(|(best, _)| d2 < best) {
-                    anchor = Some((d2, i as u32));
-                }
-            }
-        }
-        if let Some((_, a)) = anchor {
-            self.pickers[index].anchor.get_or_insert(a);
-        }
+        let dist2 = |xi: &[f32; 4]| norm_sq([xi[0] - p.x, xi[1] - p.y, xi[2] - p.z]);
+        let in_reach = |xi: &[f32; 4]| xi[3] > 0.0 && dist2(xi) <= reach2;
+        let chosen: Vec<usize> = if self.params.grasp_all_in_reach {
+            (0..self.x.len()).filter(|&i| in_reach(&self.x[i])).collect()
+        } else {
+            // Ties go to the lower index, so the choice is deterministic.
+            (0..self.x.len())
+                .filter(|&i| in_reach(&self.x[i]))
+                .min_by(|&a, &b| dist2(&self.x[a]).total_cmp(&dist2(&self.x[b])))
+                .into_iter()
+                .collect()
+        };
+        // The nearest grasped particle anchors the long-range attachments.
+        let mut by_distance = chosen.clone();
+        by_distance.sort_by(|&a, &b| dist2(&self.x[a]).total_cmp(&dist2(&self.x[b])));
+        self.grasp_particles(index, &by_distance)?;
         Ok(self.pickers[index].grasped.len())
     }
 
@@ -318,7 +326,7 @@ impl ClothSim {
             let t = (s + 1) as f32 / n as f32;
             let now: [Point3<f32>; MAX_PICKERS] =
                 std::array::from_fn(|k| starts[k] + (targets[k] - starts[k]) * t);
-            self.substep(h, &now, s % 2 == 1);
+            self.substep(h, &now);
         }
         for picker in &mut self.pickers {
             picker.position = picker.target;
@@ -326,7 +334,7 @@ impl ClothSim {
         self.counters.steps += 1;
     }
 
-    fn substep(&mut self, h: f32, pickers_now: &[Point3<f32>; MAX_PICKERS], reverse: bool) {
+    fn substep(&mut self, h: f32, pickers_now: &[Point3<f32>; MAX_PICKERS]) {
         let p = &self.params;
         let gh = p.gravity * h;
         let vmax2 = p.max_speed * p.max_speed;
@@ -365,27 +373,27 @@ impl ClothSim {
             (&self.bend, p.bend_compliance),
         ] {
             let alpha = compliance * inv_h2;
-            // Alternating the sweep direction keeps Gauss–Seidel from favouring one side.
-            if reverse {
-                solve_distances(&mut self.x, cons.iter().rev(), alpha);
-            } else {
-                solve_distances(&mut self.x, cons.iter(), alpha);
-            }
+            cons.project(&mut self.x, alpha);
         }
         if p.long_range_attachments {
             for picker in &self.pickers {
                 if let Some(a) = picker.anchor {
-                    solve_long_range(&mut self.x, a, self.mesh.cols, self.mesh.spacing);
+                    solve_long_range(
+                        &mut self.x,
+                        a,
+                        self.mesh.cols,
+                        self.mesh.spacing,
+                        p.table_offset + p.attachment_min_height,
+                    );
                 }
             }
         }
         if p.self_collision {
             solve_self_collisions(
                 &mut self.x,
-                &self.prev,
                 &self.pairs,
                 p.collision_distance,
-                p.self_friction,
+                &mut self.contacts,
             );
         }
         solve_table(
@@ -401,6 +409,10 @@ impl ClothSim {
         for ((xi, pi), vi) in self.x.iter().zip(&self.prev).zip(&mut self.v) {
             *vi = [(xi[0] - pi[0]) * damp, (xi[1] - pi[1]) * damp, (xi[2] - pi[2]) * damp];
             max2 = max2.max(norm_sq(*vi));
+        }
+        if p.self_collision && p.self_friction > 0.0 {
+            apply_contact_friction(&self.x, &mut self.v, &self.contacts, p.self_friction, h);
+            max2 = self.v.iter().map(|v| norm_sq(*v)).fold(0.0, f32::max);
         }
         self.max_speed_sq = max2;
         self.counters.substeps += 1;
@@ -438,14 +450,14 @@ impl ClothSim {
         let radius = self.params.collision_distance + self.params.collision_skin;
         let x = &self.x;
         self.grid.build(|i| [x[i][0], x[i][1], x[i][2]], x.len(), radius);
-        let cols = self.mesh.cols as u32;
         let r2 = radius * radius;
+        let ring = self.params.collision_filter_ring as u16;
+        let grid_rc = &self.grid_rc;
         let pairs = &mut self.pairs;
         pairs.clear();
-        self.grid.for_each_candidate_pair(|i, j| {
-            let (a, b) = (x[i as usize], x[j as usize]);
-            let d2 = norm_sq([a[0] - b[0], a[1] - b[1], a[2] - b[2]]);
-            if d2 < r2 && !are_grid_neighbours(i, j, cols) {
+        self.grid.for_each_pair_within(r2, |i, j, _| {
+            let (ga, gb) = (grid_rc[i as usize], grid_rc[j as usize]);
+            if ga[0].abs_diff(gb[0]) > ring || ga[1].abs_diff(gb[1]) > ring {
                 pairs.push([i.min(j), i.max(j)]);
             }
         });
@@ -461,38 +473,129 @@ impl ClothSim {
     }
 }
 
+/// Distance constraints ordered by a greedy graph colouring: within one colour no two
+/// constraints share a particle, so a colour can be projected in any order, and in SIMD lanes,
+/// with the result of a sequential Gauss–Seidel sweep over it.
+#[derive(Debug, Clone, Default)]
+struct ConstraintSet {
+    cons: Vec<Distance>,
+    /// End index in `cons` of each colour.
+    colour_ends: Vec<usize>,
+}
+
+impl ConstraintSet {
+    fn new(cons: Vec<Distance>, n_particles: usize) -> Self {
+        // Bit c of used[p]: colour c already touches particle p.
+        let mut used = vec![0u64; n_particles];
+        let mut keyed: Vec<(u32, usize, Distance)> = Vec::with_capacity(cons.len());
+        for (k, c) in cons.iter().enumerate() {
+            let taken = used[c.a as usize] | used[c.b as usize];
+            let colour = (!taken).trailing_zeros();
+            assert!(colour < 64, "grid constraints need far fewer than 64 colours");
+            used[c.a as usize] |= 1 << colour;
+            used[c.b as usize] |= 1 << colour;
+            keyed.push((colour, k, *c));
+        }
+        keyed.sort_by_key(|&(colour, k, _)| (colour, k));
+        let mut colour_ends = Vec::new();
+        for (k, w) in keyed.windows(2).enumerate() {
+            if w[0].0 != w[1].0 {
+                colour_ends.push(k + 1);
+            }
+        }
+        colour_ends.push(keyed.len());
+        Self { cons: keyed.into_iter().map(|(_, _, c)| c).collect(), colour_ends }
+    }
+
+    /// One XPBD projection of every constraint with scaled compliance `alpha` (α / h²).
+    fn project(&self, x: &mut [[f32; 4]], alpha: f32) {
+        let mut start = 0;
+        for &end in &self.colour_ends {
+            let colour = &self.cons[start..end];
+            let mut chunks = colour.chunks_exact(LANES);
+            for chunk in &mut chunks {
+                project_lanes(x, chunk.try_into().expect("chunk of LANES"), alpha);
+            }
+            for c in chunks.remainder() {
+                project_one(x, c, alpha);
+            }
+            start = end;
+        }
+    }
+}
+
+const LANES: usize = 8;
+
+/// Projects `LANES` independent constraints: gather, lane-wise arithmetic (vectorised by the
+/// compiler), scatter.
+#[inline]
+fn project_lanes(x: &mut [[f32; 4]], cons: &[Distance; LANES], alpha: f32) {
+    let mut d = [[0.0f32; LANES]; 3];
+    let mut wa = [0.0f32; LANES];
+    let mut wb = [0.0f32; LANES];
+    let mut rest = [0.0f32; LANES];
+    for (l, c) in cons.iter().enumerate() {
+        let (pa, pb) = (x[c.a as usize], x[c.b as usize]);
+        for k in 0..3 {
+            d[k][l] = pb[k] - pa[k];
+        }
+        wa[l] = pa[3];
+        wb[l] = pb[3];
+        rest[l] = c.rest;
+    }
+    let mut sa = [0.0f32; LANES];
+    let mut sb = [0.0f32; LANES];
+    for l in 0..LANES {
+        let len = (d[0][l] * d[0][l] + d[1][l] * d[1][l] + d[2][l] * d[2][l]).sqrt();
+        let w = wa[l] + wb[l];
+        let denom = (w + alpha) * len;
+        // Both ends kinematic or coincident particles: no defined correction.
+        let s = if denom > 1e-12 && w > 0.0 { (len - rest[l]) / denom } else { 0.0 };
+        sa[l] = s * wa[l];
+        sb[l] = s * wb[l];
+    }
+    for (l, c) in cons.iter().enumerate() {
+        let (a, b) = (c.a as usize, c.b as usize);
+        for k in 0..3 {
+            x[a][k] += sa[l] * d[k][l];
+            x[b][k] -= sb[l] * d[k][l];
+        }
+    }
+}
+
+#[inline]
+fn project_one(x: &mut [[f32; 4]], c: &Distance, alpha: f32) {
+    let (a, b) = (c.a as usize, c.b as usize);
+    let (pa, pb) = (x[a], x[b]);
+    let w = pa[3] + pb[3];
+    let d = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]];
+    let len = norm_sq(d).sqrt();
+    let denom = (w + alpha) * len;
+    if denom <= 1e-12 || w == 0.0 {
+        return;
+    }
+    let s = (len - c.rest) / denom;
+    let (sa, sb) = (s * pa[3], s * pb[3]);
+    for k in 0..3 {
+        x[a][k] += sa * d[k];
+        x[b][k] -= sb * d[k];
+    }
+}
+
 #[inline]
 fn norm_sq(v: [f32; 3]) -> f32 {
     v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
 }
 
-fn solve_distances<'a>(x: &mut [[f32; 4]], cons: impl Iterator<Item = &'a Distance>, alpha: f32) {
-    for c in cons {
-        let (a, b) = (c.a as usize, c.b as usize);
-        let (pa, pb) = (x[a], x[b]);
-        let w = pa[3] + pb[3];
-        if w == 0.0 {
-            continue;
-        }
-        let d = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]];
-        let len = norm_sq(d).sqrt();
-        if len < 1e-9 {
-            continue;
-        }
-        let s = (len - c.rest) / ((w + alpha) * len);
-        let (sa, sb) = (s * pa[3], s * pb[3]);
-        x[a] = [pa[0] + sa * d[0], pa[1] + sa * d[1], pa[2] + sa * d[2], pa[3]];
-        x[b] = [pb[0] - sb * d[0], pb[1] - sb * d[1], pb[2] - sb * d[2], pb[3]];
-    }
-}
-
 /// Long-range attachments: a free particle may be no farther from the anchor than their rest
-/// (grid) distance, which on a flat rest sheet is also the geodesic distance.
-fn solve_long_range(x: &mut [[f32; 4]], anchor: u32, cols: usize, spacing: f32) {
+/// (grid) distance, which on a flat rest sheet is also the geodesic distance. Only particles
+/// above `min_z` are tethered: one lying on the table is held by friction, and tethering it
+/// would drag the whole towel towards a lifted corner regardless of friction.
+fn solve_long_range(x: &mut [[f32; 4]], anchor: u32, cols: usize, spacing: f32, min_z: f32) {
     let xa = x[anchor as usize];
     let (ra, ca) = ((anchor as usize / cols) as f32, (anchor as usize % cols) as f32);
     for (i, xi) in x.iter_mut().enumerate() {
-        if xi[3] == 0.0 {
+        if xi[3] == 0.0 || xi[2] <= min_z {
             continue;
         }
         let (di, dj) = ((i / cols) as f32 - ra, (i % cols) as f32 - ca);
@@ -508,19 +611,27 @@ fn solve_long_range(x: &mut [[f32; 4]], anchor: u32, cols: usize, spacing: f32) 
     }
 }
 
-/// Pushes apart pairs closer than `dist`, then removes up to `mu × penetration` of their
-/// relative tangential motion in this substep (position-based friction, Macklin et al. 2014).
+/// One self-collision contact of a substep, for the velocity-level friction.
+#[derive(Debug, Clone, Copy)]
+struct Contact {
+    i: u32,
+    j: u32,
+    normal: [f32; 3],
+    depth: f32,
+}
+
+/// Pushes apart pairs closer than `dist` and records each contact.
 fn solve_self_collisions(
     x: &mut [[f32; 4]],
-    prev: &[[f32; 3]],
     pairs: &[[u32; 2]],
     dist: f32,
-    mu: f32,
+    contacts: &mut Vec<Contact>,
 ) {
+    contacts.clear();
     let dist2 = dist * dist;
     for &[i, j] in pairs {
-        let (i, j) = (i as usize, j as usize);
-        let (pi, pj) = (x[i], x[j]);
+        let (iu, ju) = (i as usize, j as usize);
+        let (pi, pj) = (x[iu], x[ju]);
         let w = pi[3] + pj[3];
         if w == 0.0 {
             continue;
@@ -532,28 +643,45 @@ fn solve_self_collisions(
         }
         let len = d2.sqrt();
         let n = [d[0] / len, d[1] / len, d[2] / len];
-        let pen = dist - len;
-        let (si, sj) = (pen * pi[3] / w, pen * pj[3] / w);
-        let mut qi = [pi[0] + n[0] * si, pi[1] + n[1] * si, pi[2] + n[2] * si];
-        let mut qj = [pj[0] - n[0] * sj, pj[1] - n[1] * sj, pj[2] - n[2] * sj];
-        let (ai, aj) = (prev[i], prev[j]);
-        let dr = [
-            (qi[0] - ai[0]) - (qj[0] - aj[0]),
-            (qi[1] - ai[1]) - (qj[1] - aj[1]),
-            (qi[2] - ai[2]) - (qj[2] - aj[2]),
-        ];
-        let dn = dr[0] * n[0] + dr[1] * n[1] + dr[2] * n[2];
-        let t = [dr[0] - dn * n[0], dr[1] - dn * n[1], dr[2] - dn * n[2]];
-        let lt = norm_sq(t).sqrt();
-        if lt > 1e-12 {
-            let f = (mu * pen / lt).min(1.0) / w;
-            for a in 0..3 {
-                qi[a] -= t[a] * f * pi[3];
-                qj[a] += t[a] * f * pj[3];
-            }
+        let depth = dist - len;
+        let (si, sj) = (depth * pi[3] / w, depth * pj[3] / w);
+        x[iu] = [pi[0] + n[0] * si, pi[1] + n[1] * si, pi[2] + n[2] * si, pi[3]];
+        x[ju] = [pj[0] - n[0] * sj, pj[1] - n[1] * sj, pj[2] - n[2] * sj, pj[3]];
+        contacts.push(Contact { i, j, normal: n, depth });
+    }
+}
+
+/// Coulomb friction between touching particles, on velocities (Macklin et al. 2019): the
+/// relative tangential velocity shrinks by at most `mu × (normal push / h)`. It only ever removes
+/// relative motion, so it cannot add energy (position-level friction here made resting folds
+/// jitter at 0.1 m/s).
+fn apply_contact_friction(
+    x: &[[f32; 4]],
+    v: &mut [[f32; 3]],
+    contacts: &[Contact],
+    mu: f32,
+    h: f32,
+) {
+    for c in contacts {
+        let (i, j) = (c.i as usize, c.j as usize);
+        let (wi, wj) = (x[i][3], x[j][3]);
+        let w = wi + wj;
+        if w == 0.0 {
+            continue;
         }
-        x[i] = [qi[0], qi[1], qi[2], pi[3]];
-        x[j] = [qj[0], qj[1], qj[2], pj[3]];
+        let n = c.normal;
+        let dv = [v[i][0] - v[j][0], v[i][1] - v[j][1], v[i][2] - v[j][2]];
+        let vn = dv[0] * n[0] + dv[1] * n[1] + dv[2] * n[2];
+        let t = [dv[0] - vn * n[0], dv[1] - vn * n[1], dv[2] - vn * n[2]];
+        let vt = norm_sq(t).sqrt();
+        if vt < 1e-12 {
+            continue;
+        }
+        let f = (mu * c.depth / (h * vt)).min(1.0) / w;
+        for a in 0..3 {
+            v[i][a] -= t[a] * f * wi;
+            v[j][a] += t[a] * f * wj;
+        }
     }
 }
 
@@ -589,9 +717,20 @@ mod tests {
             SimParams::default(),
         )
         .unwrap();
-        assert_eq!(sim.stretch.len(), 5 * 3 + 4 * 4);
-        assert_eq!(sim.shear.len(), 2 * 4 * 3);
-        assert_eq!(sim.bend.len(), 5 * 2 + 3 * 4);
+        assert_eq!(sim.stretch.cons.len(), 5 * 3 + 4 * 4);
+        assert_eq!(sim.shear.cons.len(), 2 * 4 * 3);
+        assert_eq!(sim.bend.cons.len(), 5 * 2 + 3 * 4);
+        // Within a colour no two constraints share a particle.
+        for set in [&sim.stretch, &sim.shear, &sim.bend] {
+            let mut start = 0;
+            for &end in &set.colour_ends {
+                let mut seen = std::collections::HashSet::new();
+                for c in &set.cons[start..end] {
+                    assert!(seen.insert(c.a) && seen.insert(c.b));
+                }
+                start = end;
+            }
+        }
     }
 
     #[test]
@@ -600,26 +739,43 @@ mod tests {
         let mesh = ClothMesh::grid(4, 4, 0.00625).unwrap();
         let state = ClothState::flat(&mesh, 0.5);
         let mut sim = ClothSim::new(mesh, 0.001, params, &state).unwrap();
-        for _ in 0..10 {
+        for _ in 0..5 {
             sim.step();
         }
         // Symplectic Euler: z drop after k substeps of h is g h² k(k+1)/2.
-        let (h, k) = (0.0025f32, 40.0f32);
+        let (h, k) = (0.0025f32, 20.0f32);
         let want = 9.81 * h * h * k * (k + 1.0) / 2.0;
         let z = sim.state().positions[5].z;
         assert!(((0.5 - z) - want).abs() < 1e-5, "drop {} want {want}", 0.5 - z);
-        assert!((sim.max_speed() - 9.81 * 0.1).abs() < 1e-3);
+        assert!((sim.max_speed() - 9.81 * 0.05).abs() < 1e-3);
+        // Past the speed clamp the fall no longer accelerates.
+        for _ in 0..10 {
+            sim.step();
+        }
+        assert!((sim.max_speed() - sim.params().max_speed).abs() < 1e-4, "{}", sim.max_speed());
     }
 
     #[test]
     fn grasp_takes_particles_within_reach() {
-        let mut sim = ClothSim::flat(&TowelParams::default(), SimParams::default()).unwrap();
+        let params = SimParams { grasp_all_in_reach: true, ..SimParams::default() };
+        let mut sim = ClothSim::flat(&TowelParams::default(), params).unwrap();
         let corner = sim.state().positions[0];
         sim.set_picker_position(0, Point3::new(corner.x, corner.y, 0.0)).unwrap();
         let n = sim.grasp(0).unwrap();
         // Reach 11.25 mm from a point 2.5 mm below the corner: (0,0), (0,1), (1,0), (1,1).
         assert_eq!(n, 4);
-        assert_eq!(sim.grasped(0).unwrap(), vec![0, 1, 48, 49]);
+        let mut held = sim.grasped(0).unwrap();
+        held.sort();
+        assert_eq!(held, vec![0, 1, 48, 49]);
+        sim.release(0).unwrap();
+        // The default grasp takes the nearest particle only.
+        let mut sim = ClothSim::flat(&TowelParams::default(), SimParams::default()).unwrap();
+        sim.set_picker_position(0, Point3::new(corner.x + 0.006, corner.y, 0.0)).unwrap();
+        assert_eq!(sim.grasp(0).unwrap(), 1);
+        assert_eq!(sim.grasped(0).unwrap(), vec![1]);
+        // Nothing in reach: nothing held.
+        sim.set_picker_position(1, Point3::new(0.0, 0.0, 0.05)).unwrap();
+        assert_eq!(sim.grasp(1).unwrap(), 0);
         sim.release(0).unwrap();
         assert!(sim.grasped(0).unwrap().is_empty());
         assert!(sim.grasp(2).is_err());
