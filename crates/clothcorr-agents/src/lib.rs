@@ -10,6 +10,7 @@
 pub mod ffan;
 mod oracle;
 mod random;
+pub mod train;
 
 pub use oracle::{OracleFlow, OracleFlowParams, OracleReplay};
 pub use random::RandomPolicy;

@@ -10,7 +10,7 @@
 //! The particles' positions are the clouds, as in the thesis (SoftGym particles, and the mesh
 //! graph the networks run on is the simulator's: privileged information, see the README).
 
-// pub mod net;
+pub mod net;
 
 use clothcorr_geom::{RansacConfig, ransac_rigid_from_flow};
 use clothcorr_sim::{Arm, ClothMesh, PickPlace};
@@ -161,16 +161,23 @@ pub fn make_ffan(name: &str) -> Result<Ffan, TaskError> {
     Ok(Ffan::new(spec.name(), estimator, picks, params))
 }
 
-fn net_flow(name: &str) -> Result<Box<dyn FlowEstimator>, TaskError> {
-    Err(TaskError::Policy {
-        policy: name.to_owned(),
-        problem: "3DFlowNet is not available in this build yet; pass flow=gt (eval --flow gt)"
-            .into(),
-    })
+fn net_flow(_name: &str) -> Result<Box<dyn FlowEstimator>, TaskError> {
+    Ok(Box::new(net::NetFlow::load(&net::flownet_path(&net::models_dir()))?))
 }
 
-fn net_picks(_name: &str, _required: bool) -> Result<Option<Box<dyn PickSelector>>, TaskError> {
-    Ok(None)
+fn net_picks(name: &str, required: bool) -> Result<Option<Box<dyn PickSelector>>, TaskError> {
+    let dir = net::models_dir();
+    match net::NetPicks::load(&dir)? {
+        Some(p) => Ok(Some(Box::new(p))),
+        None if required => Err(TaskError::Policy {
+            policy: name.to_owned(),
+            problem: format!(
+                "no 3DPickNet weights in {}; train them with `clothcorr train picknet` or pass picks=rule",
+                dir.display()
+            ),
+        }),
+        None => Ok(None),
+    }
 }
 
 /// Checks that two clouds are non-empty, finite and of the same length.

@@ -1,0 +1,621 @@
+//! Training loops of FFAN's networks (`clothcorr train flownet|picknet`): 3DFlowNet with the
+//! thesis' weighted L2 on the mesh graph, 3DPickNet1/2 with weighted BCE, Adam, a validation
+//! split, atomic safetensors checkpoints, loss curves as CSV and PNG, resumable runs.
+//!
+//! The loops live here rather than in a crate of their own because they need exactly what the
+//! FFAN policy needs (datasets, nets, the pick rule); a separate crate would only re-export it.
+//!
+//! Determinism: the sample of step `s` is drawn from a `ChaCha8Rng` seeded by (seed, s), so a
+//! resumed run sees the samples an uninterrupted run would. What a resume does not restore is
+//! Adam's moment estimates (they restart from zero), so resumed weights are close to, not the
+//! same bits as, an uninterrupted run's.
+//!
+//! Privileged information: the networks run on the simulator's mesh graph (its edges), as the
+//! thesis does; a real camera gives no such graph.
+
+mod data;
+mod plot;
+
+pub use clothcorr_nets::models::FlowNet3dConfig;
+pub use data::{FoldData, FoldSample};
+pub use plot::write_loss_png;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::{Device, Tensor, TensorData};
+use clothcorr_nets::NetsError;
+use clothcorr_nets::layers::GraphEdges;
+use clothcorr_nets::models::{
+    FlowNet3d, PickNet3d, PickNet3dConfig, mesh_graph, weighted_flow_loss,
+};
+use clothcorr_nets::weights::{load_model, save_model};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+/// σ of PickNet2's Gaussian channel around the first pick and of the soft pick labels, m
+/// (FabricFlowNet's 5 px at 0.65 m with a 45° view ≈ 1.3 cm).
+pub const PICK_SIGMA_M: f32 = 0.013;
+
+/// Errors of training: each names the file or setting and the fix.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error("training data {path}: {problem}")]
+    Data { path: PathBuf, problem: String },
+    #[error(transparent)]
+    Nets(#[from] NetsError),
+    #[error("invalid training setting: {0}")]
+    Config(String),
+    #[error("cannot write {path}: {source}")]
+    Write {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("checkpoint {path}: {problem}; delete the output folder to start afresh")]
+    Checkpoint { path: PathBuf, problem: String },
+}
+
+/// Settings of a training run (stored with every checkpoint).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    /// Total optimiser steps (a resumed run stops here too).
+    pub steps: usize,
+    /// Samples per step.
+    pub batch: usize,
+    /// Adam learning rate (thesis: 1e-3).
+    pub lr: f64,
+    /// Loss weight of the ground-truth pick particles relative to the others.
+    pub pick_weight: f32,
+    /// Share of the samples held out for validation (the last ones).
+    pub val_fraction: f32,
+    /// Validation samples scored at each evaluation (the first of the held-out ones).
+    pub val_samples: usize,
+    /// Evaluate and write a checkpoint every this many steps.
+    pub checkpoint_every: usize,
+    pub seed: u64,
+    /// Use at most this many samples of the dataset.
+    pub limit: Option<usize>,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            steps: 2000,
+            batch: 1,
+            lr: 1e-3,
+            pick_weight: 10.0,
+            val_fraction: 0.1,
+            val_samples: 16,
+            checkpoint_every: 100,
+            seed: 0,
+            limit: None,
+        }
+    }
+}
+
+impl TrainConfig {
+    fn validate(&self) -> Result<(), TrainError> {
+        let bad = |s: &str| Err(TrainError::Config(s.to_owned()));
+        if self.steps == 0 || self.batch == 0 || self.checkpoint_every == 0 || self.val_samples == 0
+        {
+            return bad(
+                "--steps, --batch, --checkpoint-every and --val-samples must be at least 1",
+            );
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return bad("--lr must be finite and positive");
+        }
+        if !(self.pick_weight.is_finite() && self.pick_weight >= 1.0) {
+            return bad("--pick-weight must be finite and at least 1");
+        }
+        if !(0.0..0.9).contains(&self.val_fraction) {
+            return bad("--val-fraction must be in [0, 0.9)");
+        }
+        Ok(())
+    }
+}
+
+/// One row of a loss curve.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LossRow {
+    pub step: usize,
+    /// Mean training loss over the steps since the previous row.
+    pub train: f64,
+    /// Validation loss (the same loss, unweighted for the flow net).
+    pub val: f64,
+    /// Validation score in words of the task: mean flow end-point error, mm (flow net), or
+    /// mean distance of the predicted first pick to the nearest true pick, mm (pick nets).
+    pub val_mm: f64,
+    /// Seconds of training so far.
+    pub seconds: f64,
+}
+
+/// The state a checkpoint records next to its weights.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainState {
+    pub step: usize,
+    pub config: TrainConfig,
+    pub data: PathBuf,
+    pub train_samples: usize,
+    pub val_samples: usize,
+    pub curve: Vec<LossRow>,
+    pub seconds: f64,
+}
+
+/// What a training run reports per step (for a progress bar).
+pub struct Progress {
+    pub step: usize,
+    pub steps: usize,
+    pub loss: f64,
+    pub last: Option<LossRow>,
+}
+
+fn write_err(path: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
+    move |source| TrainError::Write { path: path.to_owned(), source }
+}
+
+fn tensor3(values: Vec<f32>, dims: [usize; 3], device: &Device) -> Tensor<3> {
+    Tensor::from_data(TensorData::new(values, dims), device)
+}
+
+fn tensor2(values: Vec<f32>, dims: [usize; 2], device: &Device) -> Tensor<2> {
+    Tensor::from_data(TensorData::new(values, dims), device)
+}
+
+fn host(t: Tensor<3>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default()
+}
+
+fn host2(t: Tensor<2>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default()
+}
+
+/// The samples of step `step`: drawn from `range` by a generator seeded by (seed, step).
+fn step_samples(
+    seed: u64,
+    step: usize,
+    batch: usize,
+    range: &std::ops::Range<usize>,
+) -> Vec<usize> {
+    let mut rng =
+        ChaCha8Rng::seed_from_u64(seed ^ (step as u64 + 1).wrapping_mul(0x9e37_79b9_7f4a_7c15));
+    (0..batch).map(|_| rng.random_range(range.clone())).collect()
+}
+
+/// Per-particle loss weights: 1, and `pick_weight` on the picked particles.
+fn pick_weights(sample: &FoldSample, n: usize, pick_weight: f32) -> Vec<f32> {
+    let mut w = vec![1.0; n];
+    for &p in &sample.picks {
+        w[p] = pick_weight;
+    }
+    w
+}
+
+/// The paths of a run's files in `out`: weights, state, CSV, PNG.
+pub fn run_files(out: &Path, name: &str) -> [PathBuf; 4] {
+    [
+        out.join(format!("{name}.safetensors")),
+        out.join(format!("{name}_state.json")),
+        out.join(format!("{name}_loss.csv")),
+        out.join(format!("{name}_loss.png")),
+    ]
+}
+
+fn save_state(path: &Path, state: &TrainState) -> Result<(), TrainError> {
+    let text =
+        serde_json::to_string_pretty(state).map_err(|e| TrainError::Config(e.to_string()))?;
+    clothcorr_sim::io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
+        .map_err(write_err(path))
+}
+
+fn load_state(path: &Path) -> Result<Option<TrainState>, TrainError> {
+    match std::fs::read_to_string(path) {
+        Ok(t) => serde_json::from_str(&t)
+            .map(Some)
+            .map_err(|e| TrainError::Checkpoint { path: path.to_owned(), problem: e.to_string() }),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(TrainError::Checkpoint { path: path.to_owned(), problem: e.to_string() }),
+    }
+}
+
+fn write_csv(path: &Path, curve: &[LossRow]) -> Result<(), TrainError> {
+    let mut text = String::from("step,train_loss,val_loss,val_mm,seconds\n");
+    for r in curve {
+        text.push_str(&format!(
+            "{},{:.6e},{:.6e},{:.4},{:.1}\n",
+            r.step, r.train, r.val, r.val_mm, r.seconds
+        ));
+    }
+    clothcorr_sim::io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
+        .map_err(write_err(path))
+}
+
+/// Resumes `state` from `state_path` if there is one made with the same data and settings
+/// (other than `steps`); else a fresh state.
+fn resume_or_start(
+    state_path: &Path,
+    config: &TrainConfig,
+    data: &FoldData,
+    train: usize,
+    val: usize,
+) -> Result<TrainState, TrainError> {
+    if let Some(old) = load_state(state_path)? {
+        let same = TrainConfig { steps: config.steps, ..old.config.clone() } == *config;
+        if !same || old.data != data.dir {
+            return Err(TrainError::Checkpoint {
+                path: state_path.to_owned(),
+                problem: format!(
+                    "made with other settings or data ({:?} on {}); use another --out",
+                    old.config,
+                    old.data.display()
+                ),
+            });
+        }
+        return Ok(TrainState { config: config.clone(), ..old });
+    }
+    Ok(TrainState {
+        step: 0,
+        config: config.clone(),
+        data: data.dir.clone(),
+        train_samples: train,
+        val_samples: val,
+        curve: Vec::new(),
+        seconds: 0.0,
+    })
+}
+
+/// Trains 3DFlowNet on `data` into `out` (`flownet.safetensors`, `flownet_state.json`,
+/// `flownet_loss.csv`, `flownet_loss.png`); resumes from them when present.
+pub fn train_flownet(
+    data: &FoldData,
+    out: &Path,
+    config: &TrainConfig,
+    model_config: &FlowNet3dConfig,
+    on_step: &mut dyn FnMut(&Progress),
+) -> Result<TrainState, TrainError> {
+    config.validate()?;
+    std::fs::create_dir_all(out).map_err(write_err(out))?;
+    let [weights_path, state_path, csv_path, png_path] = run_files(out, "flownet");
+    let (train, val) = data.split(config.val_fraction);
+    let mut state = resume_or_start(&state_path, config, data, train.len(), val.len())?;
+    let device = Device::default().autodiff();
+    let mut model: FlowNet3d = if state.step > 0 {
+        load_model::<FlowNet3d>(&weights_path, &device)?.0
+    } else {
+        model_config.init(&device)?
+    };
+    let n = data.mesh.len();
+    let graph = mesh_graph(&data.mesh, &device)?
+        .repeat(config.batch)
+        .map_err(|e| TrainError::Config(e.to_string()))?;
+    let val_graph = mesh_graph(&data.mesh, &Device::default())?;
+    let val_idx: Vec<usize> = val.clone().take(config.val_samples).collect();
+    let mut optim = AdamConfig::new().init();
+    let started = Instant::now();
+    let base_seconds = state.seconds;
+    let (mut sum, mut count) = (0.0f64, 0usize);
+    while state.step < config.steps {
+        let picks = step_samples(config.seed, state.step, config.batch, &train);
+        let (mut obs, mut goal, mut flow, mut w) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for &k in &picks {
+            let s = &data.samples[k];
+            obs.extend_from_slice(&s.obs);
+            goal.extend_from_slice(&s.goal);
+            flow.extend(s.flow());
+            w.extend(pick_weights(s, n, config.pick_weight));
+        }
+        let b = config.batch;
+        let pred = model.forward(
+            tensor3(obs, [b, n, 3], &device),
+            tensor3(goal, [b, n, 3], &device),
+            &graph,
+        )?;
+        let loss = weighted_flow_loss(
+            pred,
+            tensor3(flow, [b, n, 3], &device),
+            tensor2(w, [b, n], &device),
+        )?;
+        let value = f64::from(loss.clone().into_scalar::<f32>());
+        if !value.is_finite() {
+            return Err(TrainError::Config(format!(
+                "the loss became {value} at step {}; lower --lr",
+                state.step
+            )));
+        }
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        model = optim.step(config.lr, model, grads);
+        state.step += 1;
+        sum += value;
+        count += 1;
+        let mut last = None;
+        if state.step % config.checkpoint_every == 0 || state.step == config.steps {
+            let valid = model.valid();
+            let (val_loss, val_mm) = flow_error(&valid, data, &val_idx, &val_graph, 1)?;
+            let row = LossRow {
+                step: state.step,
+                train: sum / count.max(1) as f64,
+                val: val_loss,
+                val_mm,
+                seconds: base_seconds + started.elapsed().as_secs_f64(),
+            };
+            tracing::info!(
+                step = row.step,
+                train = row.train,
+                val = row.val,
+                val_mm = row.val_mm,
+                "flownet"
+            );
+            (sum, count) = (0.0, 0);
+            state.curve.push(row);
+            state.seconds = row.seconds;
+            save_model(&valid, model_config, &weights_path)?;
+            save_state(&state_path, &state)?;
+            write_csv(&csv_path, &state.curve)?;
+            write_loss_png(&png_path, &state.curve).map_err(write_err(&png_path))?;
+            last = Some(row);
+        }
+        on_step(&Progress { step: state.step, steps: config.steps, loss: value, last });
+    }
+    Ok(state)
+}
+
+/// Mean squared flow error per coordinate (the thesis' unweighted Eq. 4.1 divided by 3N) and
+/// the mean end-point error in mm of `model` with `k` iterations on the samples `idx`.
+pub fn flow_error(
+    model: &FlowNet3d,
+    data: &FoldData,
+    idx: &[usize],
+    graph: &GraphEdges,
+    k: usize,
+) -> Result<(f64, f64), TrainError> {
+    let device = Device::default();
+    let n = data.mesh.len();
+    let (mut mse, mut epe) = (0.0f64, 0.0f64);
+    for &i in idx {
+        let s = &data.samples[i];
+        let pred = model.forward_iterative(
+            tensor3(s.obs.clone(), [1, n, 3], &device),
+            tensor3(s.goal.clone(), [1, n, 3], &device),
+            graph,
+            k,
+        )?;
+        let pred = host(pred);
+        let truth = s.flow();
+        let mut sq = 0.0f64;
+        let mut ep = 0.0f64;
+        for p in 0..n {
+            let d: f64 =
+                (0..3).map(|a| f64::from(pred[3 * p + a] - truth[3 * p + a]).powi(2)).sum();
+            sq += d;
+            ep += d.sqrt();
+        }
+        mse += sq / (3 * n) as f64;
+        epe += ep / n as f64 * 1e3;
+    }
+    let m = idx.len().max(1) as f64;
+    Ok((mse / m, epe / m))
+}
+
+/// The soft pick labels of `picks` on `points`: the largest Gaussian (σ = [`PICK_SIGMA_M`]/2)
+/// of the distance to a pick.
+fn soft_labels(points: &[nalgebra::Point3<f32>], picks: &[usize]) -> Vec<f32> {
+    let s2 = 2.0 * (PICK_SIGMA_M / 2.0).powi(2);
+    points
+        .iter()
+        .map(|p| {
+            picks.iter().map(|&k| (-(p - points[k]).norm_squared() / s2).exp()).fold(0.0, f32::max)
+        })
+        .collect()
+}
+
+fn points(flat: &[f32]) -> Vec<nalgebra::Point3<f32>> {
+    flat.chunks_exact(3).map(|c| nalgebra::Point3::new(c[0], c[1], c[2])).collect()
+}
+
+/// PickNet2's input channel: the Gaussian of σ = [`PICK_SIGMA_M`] around particle `first`.
+pub fn first_pick_channel(pts: &[nalgebra::Point3<f32>], first: usize) -> Vec<f32> {
+    clothcorr_geom::gaussian_heatmap(pts, &pts[first], PICK_SIGMA_M)
+        .unwrap_or_else(|_| vec![0.0; pts.len()])
+}
+
+/// Node features `[xyz, flow]` (and the Gaussian channel), flattened `N × C`.
+pub fn pick_features(obs: &[f32], flow: &[f32], gaussian: Option<&[f32]>) -> Vec<f32> {
+    let n = obs.len() / 3;
+    let mut f = Vec::with_capacity(n * 7);
+    for p in 0..n {
+        f.extend_from_slice(&obs[3 * p..3 * p + 3]);
+        f.extend_from_slice(&flow[3 * p..3 * p + 3]);
+        if let Some(g) = gaussian {
+            f.push(g[p]);
+        }
+    }
+    f
+}
+
+fn weighted_bce(logits: Tensor<2>, labels: Tensor<2>, weights: Tensor<2>) -> Tensor<1> {
+    let l =
+        logits.clone().clamp_min(0.0) - logits.clone() * labels + logits.abs().neg().exp().log1p();
+    (l * weights.clone()).sum() / weights.sum()
+}
+
+fn argmax(v: &[f32]) -> usize {
+    v.iter()
+        .enumerate()
+        .fold((0, f32::NEG_INFINITY), |b, (k, &x)| if x > b.1 { (k, x) } else { b })
+        .0
+}
+
+/// Trains 3DPickNet1 and 3DPickNet2 together on ground-truth flow: PickNet1 on [xyz, flow] to
+/// the picked particles (soft labels), PickNet2 on [xyz, flow, Gaussian of PickNet1's current
+/// first pick] to the other arm's pick (none for one-arm samples). Files `picknet1.*`,
+/// `picknet2.*` in `out` (state and curves under `picknet`).
+pub fn train_picknet(
+    data: &FoldData,
+    out: &Path,
+    config: &TrainConfig,
+    on_step: &mut dyn FnMut(&Progress),
+) -> Result<TrainState, TrainError> {
+    config.validate()?;
+    if config.batch != 1 {
+        return Err(TrainError::Config("picknet training runs at --batch 1".into()));
+    }
+    std::fs::create_dir_all(out).map_err(write_err(out))?;
+    let [_, state_path, csv_path, png_path] = run_files(out, "picknet");
+    let [w1_path, ..] = run_files(out, "picknet1");
+    let [w2_path, ..] = run_files(out, "picknet2");
+    let (c1, c2) = (PickNet3dConfig::picknet1(), PickNet3dConfig::picknet2());
+    let (train, val) = data.split(config.val_fraction);
+    let mut state = resume_or_start(&state_path, config, data, train.len(), val.len())?;
+    let device = Device::default().autodiff();
+    let (mut net1, mut net2): (PickNet3d, PickNet3d) = if state.step > 0 {
+        (
+            load_model::<PickNet3d>(&w1_path, &device)?.0,
+            load_model::<PickNet3d>(&w2_path, &device)?.0,
+        )
+    } else {
+        (c1.init(&device)?, c2.init(&device)?)
+    };
+    let n = data.mesh.len();
+    let graph = mesh_graph(&data.mesh, &device)?;
+    let val_graph = mesh_graph(&data.mesh, &Device::default())?;
+    let val_idx: Vec<usize> = val.clone().take(config.val_samples).collect();
+    let (mut opt1, mut opt2) = (AdamConfig::new().init(), AdamConfig::new().init());
+    let started = Instant::now();
+    let base_seconds = state.seconds;
+    let (mut sum, mut count) = (0.0f64, 0usize);
+    let bump = config.pick_weight - 1.0;
+    while state.step < config.steps {
+        let k = step_samples(config.seed, state.step, 1, &train)[0];
+        let s = &data.samples[k];
+        let pts = points(&s.obs);
+        let flow = s.flow();
+        let y1 = soft_labels(&pts, &s.picks);
+        let w1: Vec<f32> = y1.iter().map(|y| 1.0 + bump * y).collect();
+        let logits1 =
+            net1.forward(tensor3(pick_features(&s.obs, &flow, None), [1, n, 6], &device), &graph)?;
+        let first = argmax(&host2(logits1.clone().detach()));
+        let loss1 =
+            weighted_bce(logits1, tensor2(y1, [1, n], &device), tensor2(w1, [1, n], &device));
+        // The second pick is whichever true pick is farther from the predicted first.
+        let second: Vec<usize> = if s.picks.len() == 2 {
+            let d = |p: usize| (pts[p] - pts[first]).norm();
+            vec![if d(s.picks[0]) > d(s.picks[1]) { s.picks[0] } else { s.picks[1] }]
+        } else {
+            Vec::new()
+        };
+        let y2 = soft_labels(&pts, &second);
+        let w2: Vec<f32> = y2.iter().map(|y| 1.0 + bump * y).collect();
+        let g = first_pick_channel(&pts, first);
+        let logits2 = net2
+            .forward(tensor3(pick_features(&s.obs, &flow, Some(&g)), [1, n, 7], &device), &graph)?;
+        let loss2 =
+            weighted_bce(logits2, tensor2(y2, [1, n], &device), tensor2(w2, [1, n], &device));
+        let value =
+            f64::from(loss1.clone().into_scalar::<f32>() + loss2.clone().into_scalar::<f32>());
+        if !value.is_finite() {
+            return Err(TrainError::Config(format!(
+                "the loss became {value} at step {}; lower --lr",
+                state.step
+            )));
+        }
+        let g1 = GradientsParams::from_grads(loss1.backward(), &net1);
+        net1 = opt1.step(config.lr, net1, g1);
+        let g2 = GradientsParams::from_grads(loss2.backward(), &net2);
+        net2 = opt2.step(config.lr, net2, g2);
+        state.step += 1;
+        sum += value;
+        count += 1;
+        let mut last = None;
+        if state.step % config.checkpoint_every == 0 || state.step == config.steps {
+            let (v1, v2) = (net1.valid(), net2.valid());
+            let (val_loss, val_mm) =
+                pick_error(&v1, &v2, data, &val_idx, &val_graph, config.pick_weight)?;
+            let row = LossRow {
+                step: state.step,
+                train: sum / count.max(1) as f64,
+                val: val_loss,
+                val_mm,
+                seconds: base_seconds + started.elapsed().as_secs_f64(),
+            };
+            tracing::info!(
+                step = row.step,
+                train = row.train,
+                val = row.val,
+                val_mm = row.val_mm,
+                "picknet"
+            );
+            (sum, count) = (0.0, 0);
+            state.curve.push(row);
+            state.seconds = row.seconds;
+            save_model(&v1, &c1, &w1_path)?;
+            save_model(&v2, &c2, &w2_path)?;
+            save_state(&state_path, &state)?;
+            write_csv(&csv_path, &state.curve)?;
+            write_loss_png(&png_path, &state.curve).map_err(write_err(&png_path))?;
+            last = Some(row);
+        }
+        on_step(&Progress { step: state.step, steps: config.steps, loss: value, last });
+    }
+    Ok(state)
+}
+
+/// PickNet1's validation BCE and the mean distance, mm, of its first pick to the nearest true
+/// pick, on ground-truth flow.
+pub fn pick_error(
+    net1: &PickNet3d,
+    _net2: &PickNet3d,
+    data: &FoldData,
+    idx: &[usize],
+    graph: &GraphEdges,
+    pick_weight: f32,
+) -> Result<(f64, f64), TrainError> {
+    let device = Device::default();
+    let n = data.mesh.len();
+    let (mut bce, mut mm) = (0.0f64, 0.0f64);
+    for &i in idx {
+        let s = &data.samples[i];
+        let pts = points(&s.obs);
+        let logits = net1
+            .forward(tensor3(pick_features(&s.obs, &s.flow(), None), [1, n, 6], &device), graph)?;
+        let y = soft_labels(&pts, &s.picks);
+        let w: Vec<f32> = y.iter().map(|y| 1.0 + (pick_weight - 1.0) * y).collect();
+        let first = argmax(&host2(logits.clone()));
+        bce += f64::from(
+            weighted_bce(logits, tensor2(y, [1, n], &device), tensor2(w, [1, n], &device))
+                .into_scalar::<f32>(),
+        );
+        mm += s
+            .picks
+            .iter()
+            .map(|&p| f64::from((pts[p] - pts[first]).norm()))
+            .fold(f64::INFINITY, f64::min)
+            * 1e3;
+    }
+    let m = idx.len().max(1) as f64;
+    Ok((bce / m, mm / m))
+}
+
+/// [`flow_error`] of `model` on samples `idx` for each K in `ks`: `(K, mse, epe_mm)`.
+pub fn flow_error_vs_k(
+    model: &FlowNet3d,
+    data: &FoldData,
+    idx: &[usize],
+    ks: &[usize],
+) -> Result<Vec<(usize, f64, f64)>, TrainError> {
+    let graph = mesh_graph(&data.mesh, &Device::default())?;
+    ks.iter().map(|&k| flow_error(model, data, idx, &graph, k).map(|(m, e)| (k, m, e))).collect()
+}
+
+/// Loads a trained 3DFlowNet for inference.
+pub fn load_flownet(path: &Path) -> Result<FlowNet3d, TrainError> {
+    Ok(load_model::<FlowNet3d>(path, &Device::default())?.0)
+}
+
+/// Number of parameters of a module (for the manifest).
+pub fn parameter_count<M: Module>(m: &M) -> usize {
+    m.num_params()
+}

@@ -1,0 +1,155 @@
+//! `clothcorr train flownet|picknet|flow-error`: FFAN's networks from `clothcorr gen --kind fold`
+//! data, into `models/` by default (resumable: rerun the same command to continue).
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Args, Subcommand};
+use clothcorr_agents::train::{
+    FlowNet3dConfig, FoldData, Progress, TrainConfig, flow_error_vs_k, load_flownet, train_flownet,
+    train_picknet,
+};
+use indicatif::{ProgressBar, ProgressStyle};
+
+#[derive(Subcommand)]
+pub enum TrainCommand {
+    /// 3DFlowNet: weighted L2 to the ground-truth flow on the mesh graph, Adam.
+    Flownet(TrainArgs),
+    /// 3DPickNet1 and 3DPickNet2: weighted BCE to the picked particles, on ground-truth flow.
+    Picknet(TrainArgs),
+    /// Flow error of trained 3DFlowNet weights against the number of iterations K (thesis
+    /// Fig. 4.10), on the validation split.
+    FlowError(FlowErrorArgs),
+}
+
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Dataset folder from `clothcorr gen --kind fold`.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Output folder (weights, state, loss CSV and PNG). Rerunning resumes.
+    #[arg(long, default_value = "models")]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 2000)]
+    pub steps: usize,
+    #[arg(long, default_value_t = 1)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    /// Loss weight of the ground-truth pick particles.
+    #[arg(long, default_value_t = 10.0)]
+    pub pick_weight: f32,
+    /// Share of samples held out for validation (the last ones).
+    #[arg(long, default_value_t = 0.1)]
+    pub val_fraction: f32,
+    /// Validation samples scored at each checkpoint.
+    #[arg(long, default_value_t = 16)]
+    pub val_samples: usize,
+    #[arg(long, default_value_t = 100)]
+    pub checkpoint_every: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Use at most this many samples.
+    #[arg(long)]
+    pub limit: Option<usize>,
+}
+
+#[derive(Args)]
+pub struct FlowErrorArgs {
+    #[arg(long)]
+    pub data: PathBuf,
+    #[arg(long, default_value = "models/flownet.safetensors")]
+    pub weights: PathBuf,
+    /// The values of K.
+    #[arg(long, value_delimiter = ',', default_value = "1,2,3,4")]
+    pub ks: Vec<usize>,
+    /// Validation samples scored.
+    #[arg(long, default_value_t = 32)]
+    pub samples: usize,
+    #[arg(long, default_value_t = 0.1)]
+    pub val_fraction: f32,
+}
+
+pub fn run(command: TrainCommand) -> anyhow::Result<()> {
+    match command {
+        TrainCommand::Flownet(a) => train(a, "flownet"),
+        TrainCommand::Picknet(a) => train(a, "picknet"),
+        TrainCommand::FlowError(a) => run_flow_error(a),
+    }
+}
+
+fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
+    let data = FoldData::load(&args.data, args.limit)
+        .with_context(|| format!("loading {}", args.data.display()))?;
+    let config = TrainConfig {
+        steps: args.steps,
+        batch: args.batch,
+        lr: args.lr,
+        pick_weight: args.pick_weight,
+        val_fraction: args.val_fraction,
+        val_samples: args.val_samples,
+        checkpoint_every: args.checkpoint_every,
+        seed: args.seed,
+        limit: args.limit,
+    };
+    let (train_range, val_range) = data.split(config.val_fraction);
+    println!(
+        "{which}: {} training and {} validation samples from {}, {} particles, to {}",
+        train_range.len(),
+        val_range.len(),
+        args.data.display(),
+        data.mesh.len(),
+        args.out.display()
+    );
+    let bar = ProgressBar::new(config.steps as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} steps, {per_sec}, eta {eta} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let mut on_step = |p: &Progress| {
+        bar.set_position(p.step as u64);
+        if let Some(r) = p.last {
+            bar.set_message(format!(
+                "train {:.3e} val {:.3e} ({:.2} mm)",
+                r.train, r.val, r.val_mm
+            ));
+        }
+    };
+    let state = if which == "flownet" {
+        let model_config = FlowNet3dConfig::new();
+        train_flownet(&data, &args.out, &config, &model_config, &mut on_step)
+    } else {
+        train_picknet(&data, &args.out, &config, &mut on_step)
+    }
+    .with_context(|| format!("training {which} into {}", args.out.display()))?;
+    bar.finish_and_clear();
+    if let Some(r) = state.curve.last() {
+        println!(
+            "{which}: step {} of {}, {:.0} s of training ({:.3} s/step), train loss {:.4e}, val loss {:.4e}, val {:.2} mm",
+            state.step,
+            config.steps,
+            state.seconds,
+            state.seconds / state.step.max(1) as f64,
+            r.train,
+            r.val,
+            r.val_mm
+        );
+    }
+    println!("wrote {}/{which}*", args.out.display());
+    Ok(())
+}
+
+fn run_flow_error(args: FlowErrorArgs) -> anyhow::Result<()> {
+    let data = FoldData::load(&args.data, None)
+        .with_context(|| format!("loading {}", args.data.display()))?;
+    let model = load_flownet(&args.weights)
+        .with_context(|| format!("loading {}", args.weights.display()))?;
+    let (_, val) = data.split(args.val_fraction);
+    let idx: Vec<usize> = val.take(args.samples).collect();
+    println!("flow error on {} validation samples of {}", idx.len(), args.data.display());
+    println!("{:>3} {:>14} {:>12}", "K", "mse (m^2)", "epe (mm)");
+    for (k, mse, epe) in flow_error_vs_k(&model, &data, &idx, &args.ks)? {
+        println!("{k:>3} {mse:>14.4e} {epe:>12.2}");
+    }
+    Ok(())
+}
