@@ -75,3 +75,30 @@ fn missing_or_empty_data_is_an_error() {
     std::fs::write(tmp.path().join("manifest.json"), "{").unwrap();
     assert!(FoldData::load(tmp.path(), None).is_err());
 }
+
+/// The shipped 3DPickNet weights load and, on ground-truth flow, beat `random` by a wide margin
+/// on the first 4 `fold-aligned` cases.
+#[test]
+fn shipped_pick_nets_beat_random() {
+    use clothcorr_agents::ffan::{Ffan, FfanParams, GroundTruthFlow, net};
+    use clothcorr_tasks::{EpisodeOptions, Policy, evaluate, load_or_generate};
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let models = root.join("models");
+    let (suite, _) = load_or_generate(&root.join("data/suites"), "fold-aligned").unwrap();
+    let ffan = || -> Result<Box<dyn Policy>, clothcorr_tasks::TaskError> {
+        let picks =
+            net::NetPicks::load(&models)?.expect("models/picknet{1,2}.safetensors are shipped");
+        Ok(Box::new(Ffan::new(
+            "ffan",
+            Box::new(GroundTruthFlow),
+            Box::new(picks),
+            FfanParams::default(),
+        )))
+    };
+    let options = EpisodeOptions::default();
+    let ours = evaluate(&suite, &ffan, &options, Some(4)).unwrap();
+    let random =
+        evaluate(&suite, &|| clothcorr_agents::make_policy("random"), &options, Some(4)).unwrap();
+    let (a, b) = (ours.summary.particle_distance_mm.mean, random.summary.particle_distance_mm.mean);
+    assert!(a * 3.0 < b, "ffan with pick nets {a} mm vs random {b} mm");
+}
