@@ -1,0 +1,13 @@
+#!/bin/sh
+# FFAN with ground-truth flow on the folding suites, with and without RANSAC alignment, beside
+# oracle-flow and random; one JSON per run under out/ffan/. Run from the repository root.
+set -e
+cargo build --release
+B=target/release/clothcorr
+mkdir -p out/ffan
+for s in fold-aligned fold-easy fold-medium fold-hard; do
+  $B eval --policy ffan --flow gt --suite $s --no-picture --json out/ffan/eval_${s}_gt.json
+  $B eval --policy ffan --flow gt --no-align --suite $s --no-picture --json out/ffan/eval_${s}_gt_noalign.json
+  $B eval --policy oracle-flow --suite $s --no-picture --json out/ffan/eval_${s}_oracle.json
+  $B eval --policy random --suite $s --no-picture --json out/ffan/eval_${s}_random.json
+done
