@@ -30,7 +30,9 @@ pub fn make_policy(name: &str) -> Result<Box<dyn Policy>, TaskError> {
         "oracle-replay" => Box::new(OracleReplay),
         "random" => Box::new(RandomPolicy::new(0)),
         // `ffan` or `ffan:flow=gt,iters=K,align=off` (see `ffan::FfanSpec`).
-        ffan_name if ffan_name == "ffan" || ffan_name.starts_with("ffan:") => Box::new(ffan::make_ffan(ffan_name)?),
+        ffan_name if ffan_name == "ffan" || ffan_name.starts_with("ffan:") => {
+            Box::new(ffan::make_ffan(ffan_name)?)
+        }
         _ => {
             return Err(TaskError::Policy {
                 policy: name.to_owned(),

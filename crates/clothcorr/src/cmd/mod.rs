@@ -4,5 +4,5 @@ pub mod eval;
 pub mod r#gen;
 pub mod sim;
 pub mod suite;
-pub mod vision;
 pub mod train;
+pub mod vision;
