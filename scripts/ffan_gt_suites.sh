@@ -8,6 +8,8 @@ mkdir -p out/ffan
 for s in fold-aligned fold-easy fold-medium fold-hard; do
   $B eval --policy ffan --flow gt --suite $s --no-picture --json out/ffan/eval_${s}_gt.json
   $B eval --policy ffan --flow gt --no-align --suite $s --no-picture --json out/ffan/eval_${s}_gt_noalign.json
+  $B eval --policy ffan:picks=rule --flow gt --suite $s --no-picture --json out/ffan/eval_${s}_gt_rule.json
+  $B eval --policy ffan:picks=rule --flow gt --no-align --suite $s --no-picture --json out/ffan/eval_${s}_gt_noalign_rule.json
   $B eval --policy oracle-flow --suite $s --no-picture --json out/ffan/eval_${s}_oracle.json
   $B eval --policy random --suite $s --no-picture --json out/ffan/eval_${s}_random.json
 done
