@@ -205,6 +205,22 @@ pub fn run_files(out: &Path, name: &str) -> [PathBuf; 4] {
     ]
 }
 
+/// Adds a checkpoint's row to the curve and rewrites the run's state, CSV and PNG beside the
+/// weights (which the caller has just saved), so a resumed run and a reader see the same curve.
+fn record_checkpoint(
+    state: &mut TrainState,
+    row: LossRow,
+    state_path: &Path,
+    csv_path: &Path,
+    png_path: &Path,
+) -> Result<(), TrainError> {
+    state.curve.push(row);
+    state.seconds = row.seconds;
+    save_state(state_path, state)?;
+    write_csv(csv_path, &state.curve)?;
+    write_loss_png(png_path, &state.curve).map_err(write_err(png_path))
+}
+
 fn save_state(path: &Path, state: &TrainState) -> Result<(), TrainError> {
     let text =
         serde_json::to_string_pretty(state).map_err(|e| TrainError::Config(e.to_string()))?;
@@ -350,12 +366,8 @@ pub fn train_flownet(
                 "flownet"
             );
             (sum, count) = (0.0, 0);
-            state.curve.push(row);
-            state.seconds = row.seconds;
             save_model(&valid, model_config, &weights_path)?;
-            save_state(&state_path, &state)?;
-            write_csv(&csv_path, &state.curve)?;
-            write_loss_png(&png_path, &state.curve).map_err(write_err(&png_path))?;
+            record_checkpoint(&mut state, row, &state_path, &csv_path, &png_path)?;
             last = Some(row);
         }
         on_step(&Progress { step: state.step, steps: config.steps, loss: value, last });
@@ -549,13 +561,9 @@ pub fn train_picknet(
                 "picknet"
             );
             (sum, count) = (0.0, 0);
-            state.curve.push(row);
-            state.seconds = row.seconds;
             save_model(&v1, &c1, &w1_path)?;
             save_model(&v2, &c2, &w2_path)?;
-            save_state(&state_path, &state)?;
-            write_csv(&csv_path, &state.curve)?;
-            write_loss_png(&png_path, &state.curve).map_err(write_err(&png_path))?;
+            record_checkpoint(&mut state, row, &state_path, &csv_path, &png_path)?;
             last = Some(row);
         }
         on_step(&Progress { step: state.step, steps: config.steps, loss: value, last });
