@@ -260,6 +260,25 @@ pub fn settle(sim: &mut ClothSim, max_steps: usize) {
     }
 }
 
+/// A simulator holding the flat towel after 1..=`max_actions` actions drawn by `action` (the count
+/// drawn first, then each action from the state it acts on), as the smoothing starts begin.
+fn flat_sim_after_random_actions(
+    towel: &TowelParams,
+    params: &SimParams,
+    rng: &mut ChaCha8Rng,
+    max_actions: i32,
+    action: fn(&ClothMesh, &ClothState, &SimParams, &mut ChaCha8Rng) -> PickPlace,
+) -> Result<ClothSim, TaskError> {
+    let mesh = towel.mesh()?;
+    let mut sim =
+        ClothSim::new(mesh.clone(), towel.mass, params.clone(), &scene::flat(&mesh, params))?;
+    for _ in 0..rng.random_range(1..=max_actions) {
+        let a = action(&mesh, &sim.state(), params, rng);
+        sim.pick_place(&a)?;
+    }
+    Ok(sim)
+}
+
 /// A flipped smoothing start: one or two random folds of the flat towel, turned over (the folds
 /// end underneath), settled and re-centred.
 pub fn flipped_start(
@@ -267,13 +286,7 @@ pub fn flipped_start(
     params: &SimParams,
     rng: &mut ChaCha8Rng,
 ) -> Result<ClothState, TaskError> {
-    let mesh = towel.mesh()?;
-    let mut sim =
-        ClothSim::new(mesh.clone(), towel.mass, params.clone(), &scene::flat(&mesh, params))?;
-    for _ in 0..rng.random_range(1..=2) {
-        let a = random_fold_action(&mesh, &sim.state(), params, rng);
-        sim.pick_place(&a)?;
-    }
+    let mut sim = flat_sim_after_random_actions(towel, params, rng, 2, random_fold_action)?;
     let flipped = scene::flip(&sim.state());
     let c = scene::xy_centroid(&flipped);
     sim.set_state(&scene::translate(&flipped, -c.coords))?;
@@ -288,13 +301,7 @@ pub fn align_start(
     params: &SimParams,
     rng: &mut ChaCha8Rng,
 ) -> Result<ClothState, TaskError> {
-    let mesh = towel.mesh()?;
-    let mut sim =
-        ClothSim::new(mesh.clone(), towel.mass, params.clone(), &scene::flat(&mesh, params))?;
-    for _ in 0..rng.random_range(1..=3) {
-        let a = random_small_action(&mesh, &sim.state(), params, rng);
-        sim.pick_place(&a)?;
-    }
+    let sim = flat_sim_after_random_actions(towel, params, rng, 3, random_small_action)?;
     let angle = rng.random_range(0.0..std::f32::consts::TAU);
     let offset = Vector3::new(rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1), 0.0);
     Ok(scene::translate(&scene::rotate_about_z(&sim.state(), angle), offset))
