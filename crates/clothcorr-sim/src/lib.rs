@@ -28,7 +28,7 @@ mod state;
 pub use collision::min_distance_between_non_neighbours;
 pub use mesh::ClothMesh;
 pub use npz::{load_state_npz, load_state_npz_with_spacing, save_state_npz};
-pub use params::{SimParams, TowelParams};
+pub use params::{FREE_FALL_DAMPING, SimParams, TowelParams};
 pub use pick_place::{Arm, PickPlace, PickPlaceReport};
 pub use solver::{ClothSim, MAX_PICKERS};
 pub use state::ClothState;

@@ -43,6 +43,11 @@ impl TowelParams {
     }
 }
 
+/// The damping (1/s) that [`crate::scene::crumple`] drops a towel with: a towel falling from a
+/// metre should reach the table in well under a second, not at the manipulation damping's
+/// 0.16 m/s.
+pub const FREE_FALL_DAMPING: f32 = 2.0;
+
 /// Solver, contact, picker and pick-and-place parameters.
 ///
 /// Compliances are XPBD's α (m/N, the inverse of a stiffness). A particle of the default towel
@@ -61,8 +66,15 @@ pub struct SimParams {
     pub substeps: usize,
     /// Gravitational acceleration along −z, m/s².
     pub gravity: f32,
-    /// Linear velocity damping, 1/s: v ← v (1 − damping h) each substep. Stands in for air drag
-    /// and FleX's damping; without it the towel still moves after 20 settle steps.
+    /// Linear velocity damping, 1/s: v ← v (1 − damping h) each substep. Heavy on purpose
+    /// (60): it stands in for air drag on this very light towel (60 g/m²) and for the
+    /// dissipation of FleX's iterative solver. With little damping (2 /s) the layer carried at
+    /// 7.5 cm swings, sags onto the cloth below and rolls the fold line ~2 cm past the middle,
+    /// so the corner lands 18–24 mm (one arm) and 37–43 mm (two arms) beyond its place point;
+    /// at 60 /s the carried layer trails straight and the corner lands within ~2 mm (one arm)
+    /// and ~9 mm (two arms) (`examples/fold_accuracy`). The cost: free fall tends to
+    /// g / damping ≈ 0.16 m/s, so drops are slow, which [`crate::scene::crumple`] avoids by
+    /// dropping with [`FREE_FALL_DAMPING`].
     pub damping: f32,
     /// Stretch (4-neighbour) compliance, m/N. 0: as stiff as the solver converges.
     pub stretch_compliance: f32,
@@ -79,6 +91,10 @@ pub struct SimParams {
     pub attachment_min_height: f32,
     /// Particle–particle self-collision on or off.
     pub self_collision: bool,
+    /// Passes over the self-collision pairs per substep. One pass left pairs of a crumpled
+    /// towel up to 2.8 mm inside the collision distance (pushing one pair apart presses its
+    /// particles into their other contacts); three leave none closer than 3.4 mm.
+    pub collision_iterations: usize,
     /// Minimum distance kept between two particles that are not grid neighbours, m (FleX's
     /// particle collision distance: 0.005). It is also the layer thickness of a fold.
     pub collision_distance: f32,
@@ -138,13 +154,14 @@ impl Default for SimParams {
             dt: 0.01,
             substeps: 4,
             gravity: 9.81,
-            damping: 2.0,
+            damping: 60.0,
             stretch_compliance: 0.0,
             shear_compliance: 1.0,
             bend_compliance: 1000.0,
             long_range_attachments: true,
             attachment_min_height: 0.02,
             self_collision: true,
+            collision_iterations: 3,
             collision_distance: 0.005,
             collision_filter_ring: 1,
             collision_skin: 0.007,
@@ -215,6 +232,13 @@ impl SimParams {
                     hint: "must be finite and not negative",
                 });
             }
+        }
+        if self.collision_iterations > 100 {
+            return Err(SimError::InvalidParam {
+                name: "collision_iterations",
+                value: self.collision_iterations as f64,
+                hint: "must be at most 100",
+            });
         }
         if !(1..=1000).contains(&self.substeps) {
             return Err(SimError::InvalidParam {

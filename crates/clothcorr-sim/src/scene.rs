@@ -58,12 +58,15 @@ pub fn flip(state: &ClothState) -> ClothState {
 
 /// A crumpled towel as VCD makes it: lay it flat, lift one random particle to U(0.5, 1.0) m,
 /// step until every particle is slower than 0.01 m/s (at most 300 steps), release, step again
-/// (at most 300), and re-centre it in xy. Same seed, same bits.
+/// (at most 300), and re-centre it in xy. Same seed, same bits. The drop runs with at most
+/// [`crate::FREE_FALL_DAMPING`], as a falling towel would.
 pub fn crumple(towel: &TowelParams, params: &SimParams, seed: u64) -> Result<ClothState, SimError> {
     const STILL: f32 = 0.01;
     const MAX_STEPS: usize = 300;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut sim = ClothSim::flat(towel, params.clone())?;
+    let drop_params =
+        SimParams { damping: params.damping.min(crate::FREE_FALL_DAMPING), ..params.clone() };
+    let mut sim = ClothSim::flat(towel, drop_params)?;
     let n = sim.mesh().len();
     let particle = rng.random_range(0..n);
     let height: f32 = rng.random_range(0.5..1.0);

@@ -389,12 +389,16 @@ impl ClothSim {
             }
         }
         if p.self_collision {
-            solve_self_collisions(
-                &mut self.x,
-                &self.pairs,
-                p.collision_distance,
-                &mut self.contacts,
-            );
+            self.contacts.clear();
+            for _ in 0..p.collision_iterations {
+                solve_self_collisions(
+                    &mut self.x,
+                    &self.pairs,
+                    p.collision_distance,
+                    p.table_offset,
+                    &mut self.contacts,
+                );
+            }
         }
         solve_table(
             &mut self.x,
@@ -410,8 +414,8 @@ impl ClothSim {
             *vi = [(xi[0] - pi[0]) * damp, (xi[1] - pi[1]) * damp, (xi[2] - pi[2]) * damp];
             max2 = max2.max(norm_sq(*vi));
         }
-        if p.self_collision && p.self_friction > 0.0 {
-            apply_contact_friction(&self.x, &mut self.v, &self.contacts, p.self_friction, h);
+        if p.self_collision {
+            apply_contact_velocities(&self.x, &mut self.v, &self.contacts, p.self_friction, h);
             max2 = self.v.iter().map(|v| norm_sq(*v)).fold(0.0, f32::max);
         }
         self.max_speed_sq = max2;
@@ -620,14 +624,21 @@ struct Contact {
     depth: f32,
 }
 
-/// Pushes apart pairs closer than `dist` and records each contact.
+/// Pushes apart pairs closer than `dist` and records each contact (a pair pushed in several
+/// passes is recorded once a pass: friction's limit grows with the total push, as Coulomb's
+/// does with the normal impulse).
+///
+/// A particle resting on the table (at most 10 µm above `table_z`) that the push would press
+/// down takes none of it: its partner moves the whole way. Splitting the push let the table
+/// undo half of it every substep, and a crumpled towel kept pairs 2.3 mm apart at 5 mm.
 fn solve_self_collisions(
     x: &mut [[f32; 4]],
     pairs: &[[u32; 2]],
     dist: f32,
+    table_z: f32,
     contacts: &mut Vec<Contact>,
 ) {
-    contacts.clear();
+    let resting = table_z + 1e-5;
     let dist2 = dist * dist;
     for &[i, j] in pairs {
         let (iu, ju) = (i as usize, j as usize);
@@ -644,18 +655,24 @@ fn solve_self_collisions(
         let len = d2.sqrt();
         let n = [d[0] / len, d[1] / len, d[2] / len];
         let depth = dist - len;
-        let (si, sj) = (depth * pi[3] / w, depth * pj[3] / w);
+        let wi = if n[2] < 0.0 && pi[2] <= resting { 0.0 } else { pi[3] };
+        let wj = if n[2] > 0.0 && pj[2] <= resting { 0.0 } else { pj[3] };
+        let w = wi + wj;
+        if w == 0.0 {
+            continue;
+        }
+        let (si, sj) = (depth * wi / w, depth * wj / w);
         x[iu] = [pi[0] + n[0] * si, pi[1] + n[1] * si, pi[2] + n[2] * si, pi[3]];
         x[ju] = [pj[0] - n[0] * sj, pj[1] - n[1] * sj, pj[2] - n[2] * sj, pj[3]];
         contacts.push(Contact { i, j, normal: n, depth });
     }
 }
 
-/// Coulomb friction between touching particles, on velocities (Macklin et al. 2019): the
-/// relative tangential velocity shrinks by at most `mu × (normal push / h)`. It only ever removes
-/// relative motion, so it cannot add energy (position-level friction here made resting folds
-/// jitter at 0.1 m/s).
-fn apply_contact_friction(
+/// Velocity response of the substep's contacts: no separating normal velocity (inelastic), and
+/// Coulomb friction (Macklin et al. 2019): the relative tangential velocity shrinks by at most
+/// `mu × (normal push / h)`. Both only ever remove relative motion, so they cannot add energy
+/// (position-level friction here made resting folds jitter at 0.1 m/s).
+fn apply_contact_velocities(
     x: &[[f32; 4]],
     v: &mut [[f32; 3]],
     contacts: &[Contact],
@@ -672,9 +689,18 @@ fn apply_contact_friction(
         let n = c.normal;
         let dv = [v[i][0] - v[j][0], v[i][1] - v[j][1], v[i][2] - v[j][2]];
         let vn = dv[0] * n[0] + dv[1] * n[1] + dv[2] * n[2];
+        if vn > 0.0 {
+            // Cloth does not bounce: the push that resolved the contact moved the pair apart,
+            // and keeping that as a separating velocity made stacked layers jitter at 0.1 m/s.
+            let g = vn / w;
+            for a in 0..3 {
+                v[i][a] -= n[a] * g * wi;
+                v[j][a] += n[a] * g * wj;
+            }
+        }
         let t = [dv[0] - vn * n[0], dv[1] - vn * n[1], dv[2] - vn * n[2]];
         let vt = norm_sq(t).sqrt();
-        if vt < 1e-12 {
+        if vt < 1e-12 || mu == 0.0 {
             continue;
         }
         let f = (mu * c.depth / (h * vt)).min(1.0) / w;

@@ -44,9 +44,8 @@ fn corner_to_opposite_corner_fold() {
             xy_err * 1e3,
             gap * 1e3
         );
-        // Target of the issue: 10 mm. Measured here: 18–24 mm (the excess length of the lifted
-        // layer pushes the free corner out on release); asserted at what is met.
-        assert!(xy_err < 0.03, "run {k}: corner {:.1} mm from the place point", xy_err * 1e3);
+        // The issue's target: within 1 cm (measured 0.8–2.0 mm).
+        assert!(xy_err < 0.01, "run {k}: corner {:.1} mm from the place point", xy_err * 1e3);
         assert!((area - 1.0).abs() < 0.03, "run {k}: area ratio {area}");
         assert!(min_z(&after) >= 0.0, "run {k}: a particle is below the table");
         assert!(gap > 0.5 * SPACING, "run {k}: non-neighbours {:.2} mm apart", gap * 1e3);
@@ -92,8 +91,8 @@ fn two_arm_half_fold() {
             gap * 1e3
         );
         for (e, idx) in errs.iter().zip([0, n]) {
-            // Target of the issue: 10 mm; see the corner fold.
-            assert!(*e < 0.05, "run {k}: corner {idx} {:.1} mm from its place point", e * 1e3);
+            // The issue's target: within 1 cm (measured 4.4–8.7 mm).
+            assert!(*e < 0.01, "run {k}: corner {idx} {:.1} mm from its place point", e * 1e3);
         }
         assert!((area - 1.0).abs() < 0.03, "run {k}: area ratio {area}");
         assert!(min_z(&after) >= 0.0);
@@ -164,10 +163,7 @@ fn crumpled_towel_is_compact_and_not_interpenetrating() {
         eprintln!("seed {seed}: footprint {area:.4} of {flat:.4}, min gap {:.2} mm", gap * 1e3);
         assert!(area < 0.6 * flat, "seed {seed}: footprint {area} vs flat {flat}");
         assert!(min_z(&c) >= 0.0);
-        // Target: half the spacing (3.1 mm). Measured 2.7 and 2.2 mm (seeds 1, 2): no layer
-        // passed through another (that gives ~0), but a tight crumple presses a pair 2–3 mm
-        // inside the 5 mm collision distance. Asserted at what is met.
-        assert!(gap > 0.3 * SPACING, "seed {seed}: non-neighbours {:.2} mm apart", gap * 1e3);
+        assert!(gap > 0.5 * SPACING, "seed {seed}: non-neighbours {:.2} mm apart", gap * 1e3);
         let centre = scene::xy_centroid(&c);
         assert!(centre.coords.norm() < 1e-4, "re-centred");
     }
