@@ -58,6 +58,9 @@ pub struct ClothSim {
     /// (row, column) of each particle in the rest grid.
     grid_rc: Vec<[u16; 2]>,
     contacts: Vec<Contact>,
+    /// The pairs the first collision pass of a substep found touching; later passes revisit
+    /// only these.
+    touching: Vec<[u32; 2]>,
     x_at_build: Vec<[f32; 3]>,
     pairs_valid: bool,
     max_speed_sq: f32,
@@ -132,6 +135,7 @@ impl ClothSim {
             pairs: Vec::new(),
             grid_rc: (0..n).map(|k| [(k / cols) as u16, (k % cols) as u16]).collect(),
             contacts: Vec::new(),
+            touching: Vec::new(),
             x_at_build: Vec::new(),
             pairs_valid: false,
             max_speed_sq: 0.0,
@@ -390,14 +394,22 @@ impl ClothSim {
         }
         if p.self_collision {
             self.contacts.clear();
-            for _ in 0..p.collision_iterations {
+            // Later passes revisit only the pairs the first found touching: a pass over the
+            // whole list (11 600 pairs on a folded towel, most of them a skin apart) cost three
+            // times the constraint projection, and pushes rarely close a gap of a whole skin.
+            for pass in 0..p.collision_iterations {
+                let pairs = if pass == 0 { &self.pairs } else { &self.touching };
                 solve_self_collisions(
                     &mut self.x,
-                    &self.pairs,
+                    pairs,
                     p.collision_distance,
                     p.table_offset,
                     &mut self.contacts,
                 );
+                if pass == 0 {
+                    self.touching.clear();
+                    self.touching.extend(self.contacts.iter().map(|c| [c.i, c.j]));
+                }
             }
         }
         solve_table(
