@@ -58,8 +58,8 @@ pub struct ClothSim {
     /// (row, column) of each particle in the rest grid.
     grid_rc: Vec<[u16; 2]>,
     contacts: Vec<Contact>,
-    /// The pairs the first collision pass of a substep found touching; later passes revisit
-    /// only these.
+    /// The pairs the first collision pass of a substep found touching or nearly so; later
+    /// passes revisit only these.
     touching: Vec<[u32; 2]>,
     x_at_build: Vec<[f32; 3]>,
     pairs_valid: bool,
@@ -394,22 +394,29 @@ impl ClothSim {
         }
         if p.self_collision {
             self.contacts.clear();
-            // Later passes revisit only the pairs the first found touching: a pass over the
+            // Later passes revisit only the pairs the first found within NEAR_MARGIN of
+            // touching: a pass over the
             // whole list (11 600 pairs on a folded towel, most of them a skin apart) cost three
             // times the constraint projection, and pushes rarely close a gap of a whole skin.
-            for pass in 0..p.collision_iterations {
-                let pairs = if pass == 0 { &self.pairs } else { &self.touching };
+            self.touching.clear();
+            let near = (p.collision_distance + NEAR_MARGIN).powi(2);
+            solve_self_collisions(
+                &mut self.x,
+                &self.pairs,
+                p.collision_distance,
+                p.table_offset,
+                &mut self.contacts,
+                Some((&mut self.touching, near)),
+            );
+            for _ in 1..p.collision_iterations {
                 solve_self_collisions(
                     &mut self.x,
-                    pairs,
+                    &self.touching,
                     p.collision_distance,
                     p.table_offset,
                     &mut self.contacts,
+                    None,
                 );
-                if pass == 0 {
-                    self.touching.clear();
-                    self.touching.extend(self.contacts.iter().map(|c| [c.i, c.j]));
-                }
             }
         }
         solve_table(
@@ -542,6 +549,11 @@ impl ConstraintSet {
 
 const LANES: usize = 8;
 
+/// Pairs this much farther apart than the collision distance in a substep's first collision
+/// pass are left out of its later passes, m. Revisiting only the touching pairs let a crumpled
+/// towel keep a pair 2.7 mm apart: pushes close gaps of about a millimetre, rarely more.
+const NEAR_MARGIN: f32 = 0.0015;
+
 /// Projects `LANES` independent constraints: gather, lane-wise arithmetic (vectorised by the
 /// compiler), scatter.
 #[inline]
@@ -649,6 +661,7 @@ fn solve_self_collisions(
     dist: f32,
     table_z: f32,
     contacts: &mut Vec<Contact>,
+    mut near: Option<(&mut Vec<[u32; 2]>, f32)>,
 ) {
     let resting = table_z + 1e-5;
     let dist2 = dist * dist;
@@ -661,6 +674,11 @@ fn solve_self_collisions(
         }
         let d = [pi[0] - pj[0], pi[1] - pj[1], pi[2] - pj[2]];
         let d2 = norm_sq(d);
+        if let Some((list, r2)) = near.as_mut()
+            && d2 < *r2
+        {
+            list.push([i, j]);
+        }
         if d2 >= dist2 || d2 < 1e-18 {
             continue;
         }
