@@ -1,12 +1,17 @@
 #!/usr/bin/env python3
-"""PyTorch / PyG timings of the same layers and sizes as clothcorr-nets' `layers` bench, on CPU,
-median of 9 runs after 2 warm-ups. Run: /work/pyref/bin/python scripts/reference/bench_torch.py"""
+"""PyTorch / PyG timings of the same layers and sizes as clothcorr-nets' `layers` bench and of
+FlowNet3d (`models` bench: forward and forward + backward + Adam step), on CPU, median of 9 runs
+after 2 warm-ups.
 
+Run: /work/pyref/bin/python scripts/reference/bench_torch.py [layers|flownet] [--threads N]
+(default: both; torch's default thread count, 2 on this machine)."""
+
+import sys
 import time
 
 import torch
 
-from make_fixtures import DcpBlock, DcpDgcnn, knn_index
+from make_fixtures import DcpAttention, DcpBlock, DcpDgcnn, DcpFeedForward, DcpLayerNorm, knn_index
 
 torch.manual_seed(0)
 
@@ -41,10 +46,80 @@ def grid_edges(rows, cols):
     return torch.cat([e, e.flip(0)], 1)
 
 
+class CrossBlock(torch.nn.Module):
+    """clothcorr-nets' `BlockKind::Cross` (FlowNet3d's default): mem = LN(other);
+    x = own + CrossAttn(LN(own), mem); x = x + FF(LN(x)); out = LN(x)."""
+
+    def __init__(self, d, h, d_ff):
+        super().__init__()
+        self.attn, self.ff = DcpAttention(h, d), DcpFeedForward(d, d_ff)
+        self.ln = torch.nn.ModuleList([DcpLayerNorm(d) for _ in range(4)])
+
+    def forward(self, own, other):
+        memory = self.ln[0](other)
+        x = own + self.attn(self.ln[1](own), memory, memory)
+        x = x + self.ff(self.ln[2](x))
+        return self.ln[3](x)
+
+
+class FlowNet3d(torch.nn.Module):
+    """clothcorr-nets' FlowNet3d with its defaults: shared GATConv(3 -> 4x16) -> ReLU ->
+    GATConv(64 -> 4x16) on obs and goal, the cross block (4 heads, FFN 128), residual add,
+    MLP 64 -> 64 -> 3; clouds shifted by the obs centroid and scaled by 10."""
+
+    def __init__(self):
+        super().__init__()
+        from torch_geometric.nn import GATConv
+
+        self.gat1, self.gat2 = GATConv(3, 16, heads=4), GATConv(64, 16, heads=4)
+        self.cross = CrossBlock(64, 4, 128)
+        self.head = torch.nn.Sequential(
+            torch.nn.Linear(64, 64), torch.nn.ReLU(), torch.nn.Linear(64, 3))
+
+    def forward(self, obs, goal, edges):
+        """obs, goal [B, N, 3]; edges: the mesh graph batched over the B*N rows."""
+        b, n, _ = obs.shape
+        centroid = obs.mean(1, keepdim=True)
+        embed = lambda x: self.gat2(torch.relu(self.gat1(x.reshape(b * n, 3), edges)), edges)
+        obs_emb = embed((obs - centroid) * 10).reshape(b, n, 64)
+        goal_emb = embed((goal - centroid) * 10).reshape(b, n, 64)
+        return self.head(obs_emb + self.cross(obs_emb, goal_emb)) / 10
+
+
+def bench_flownet():
+    for side, batch in ((40, 1), (48, 1), (40, 8)):
+        n = side * side
+        edges = grid_edges(side, side)
+        edges = torch.cat([edges + i * n for i in range(batch)], 1)
+        net = FlowNet3d()
+        obs, goal = torch.rand(batch, n, 3) * 0.3, torch.rand(batch, n, 3) * 0.3
+        target = torch.rand(batch, n, 3) * 0.05
+        with torch.no_grad():
+            fwd = median_ms(lambda: net(obs, goal, edges))
+        optim = torch.optim.Adam(net.parameters(), lr=1e-3)
+
+        def step():
+            optim.zero_grad()
+            ((net(obs, goal, edges) - target) ** 2).mean().backward()
+            optim.step()
+        print(f"{f'flownet/{side}x{side}/b{batch}':<48} forward {fwd:8.2f} ms   "
+              f"train step {median_ms(step):8.2f} ms")
+
+
 def main():
+    args = sys.argv[1:]
+    if "--threads" in args:
+        torch.set_num_threads(int(args[args.index("--threads") + 1]))
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
+    if "layers" not in args:
+        bench_flownet()
+    if "flownet" not in args:
+        bench_layers()
+
+
+def bench_layers():
     from torch_geometric.nn import GATConv
 
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     n = 48 * 48
     edges = grid_edges(48, 48)
     for cin in (6, 128):

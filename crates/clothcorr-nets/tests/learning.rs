@@ -133,8 +133,10 @@ fn flownet_overfits_fold_flows() {
     let zero = weighted_flow_loss(target.zeros_like(), target.clone(), weights.clone())
         .unwrap()
         .into_scalar::<f32>();
+    // 400 steps: the default (one cross-attention) block reached 3.4e-6 against 1.3e-4 for zero
+    // flow; at 250 steps it sat just above the 20× bar (1.0e-5), DCP's full block below (5.5e-6).
     let model = FlowNet3dConfig::new().init_seeded(&device, 1).unwrap();
-    let (first, last) = overfit(model, 3e-3, 250, |m: &FlowNet3d| {
+    let (first, last) = overfit(model, 3e-3, 400, |m: &FlowNet3d| {
         let flow = m.forward(obs.clone(), goal.clone(), &graph).unwrap();
         weighted_flow_loss(flow, target.clone(), weights.clone()).unwrap()
     });

@@ -264,16 +264,20 @@ fn cross_attention_block_matches_dcp_transformer() {
     let grads = loss.backward();
     fx.assert_close("grad_input.own", own.grad(&grads).unwrap());
     fx.assert_close("grad_input.other", other.grad(&grads).unwrap());
-    check_attention_grads(&fx, "encoder_self_attn", &block.encoder_self_attn, &grads);
-    check_attention_grads(&fx, "decoder_self_attn", &block.decoder_self_attn, &grads);
+    let present = "a full block has every sublayer";
+    let encoder_self_attn = block.encoder_self_attn.as_ref().expect(present);
+    check_attention_grads(&fx, "encoder_self_attn", encoder_self_attn, &grads);
+    let decoder_self_attn = block.decoder_self_attn.as_ref().expect(present);
+    check_attention_grads(&fx, "decoder_self_attn", decoder_self_attn, &grads);
     check_attention_grads(&fx, "decoder_cross_attn", &block.decoder_cross_attn, &grads);
-    check_feed_forward_grads(&fx, "encoder_feed_forward", &block.encoder_feed_forward, &grads);
+    let encoder_feed_forward = block.encoder_feed_forward.as_ref().expect(present);
+    check_feed_forward_grads(&fx, "encoder_feed_forward", encoder_feed_forward, &grads);
     check_feed_forward_grads(&fx, "decoder_feed_forward", &block.decoder_feed_forward, &grads);
     for (name, norm) in [
-        ("encoder_norm_self", &block.encoder_norm_self),
-        ("encoder_norm_feed_forward", &block.encoder_norm_feed_forward),
+        ("encoder_norm_self", block.encoder_norm_self.as_ref().expect(present)),
+        ("encoder_norm_feed_forward", block.encoder_norm_feed_forward.as_ref().expect(present)),
         ("encoder_norm", &block.encoder_norm),
-        ("decoder_norm_self", &block.decoder_norm_self),
+        ("decoder_norm_self", block.decoder_norm_self.as_ref().expect(present)),
         ("decoder_norm_cross", &block.decoder_norm_cross),
         ("decoder_norm_feed_forward", &block.decoder_norm_feed_forward),
         ("decoder_norm", &block.decoder_norm),

@@ -14,17 +14,20 @@
 
 mod attention;
 mod edge_conv;
+mod fused_attention;
 mod gat;
 mod index;
 mod mlp;
 mod pointnet2;
+mod simd;
 mod softmax;
 
 pub use attention::{
-    AttentionOutput, CrossAttentionBlock, CrossAttentionBlockConfig, DcpLayerNorm, FeedForward,
-    MultiHeadAttention,
+    AttentionOutput, BlockKind, CrossAttentionBlock, CrossAttentionBlockConfig, DcpLayerNorm,
+    FeedForward, MultiHeadAttention,
 };
 pub use edge_conv::{Dgcnn, DgcnnConfig, EdgeConv, EdgeConvConfig, edge_features};
+pub use fused_attention::{SoftmaxAttentionBackend, softmax_attention};
 pub use gat::{GatConv, GatConvConfig};
 pub use index::{GraphEdges, NeighbourIndex};
 pub use mlp::{Mlp, MlpConfig, MlpNorm};

@@ -9,14 +9,14 @@ use burn::tensor::{Device, Tensor};
 use super::common::{centre, check_cloud, check_graph, init_seeded};
 use crate::error::{NetsError, Result};
 use crate::layers::{
-    CrossAttentionBlock, CrossAttentionBlockConfig, GatConv, GatConvConfig, GraphEdges, Mlp,
-    MlpConfig, MlpNorm,
+    BlockKind, CrossAttentionBlock, CrossAttentionBlockConfig, GatConv, GatConvConfig, GraphEdges,
+    Mlp, MlpConfig, MlpNorm,
 };
 use crate::weights::SavedModel;
 
 /// Configuration of a [`FlowNet3d`]. Defaults: 2 GATConv layers of 4 heads × 16 channels
-/// (concatenated: a 64-wide embedding), one cross-attention block with 4 heads and a 128-wide
-/// feed-forward, a 2-layer MLP 64 → 64 → 3.
+/// (concatenated: a 64-wide embedding), one [`BlockKind::Cross`] attention block (one pre-norm
+/// cross-attention, 4 heads, and a 128-wide feed-forward), a 2-layer MLP 64 → 64 → 3.
 #[derive(Config, Debug, PartialEq)]
 pub struct FlowNet3dConfig {
     /// Attention heads per GATConv layer (concatenated).
@@ -28,6 +28,11 @@ pub struct FlowNet3dConfig {
     /// Heads of the cross-attention block (must divide the embedding width).
     #[config(default = 4)]
     pub attention_heads: usize,
+    /// The attention block: `Cross` (the thesis' `T`: observation queries, goal keys / values,
+    /// then a feed-forward) or DCP's `Full` block (with encoder and decoder self-attention,
+    /// three `N × N` attentions). A config saved before this field existed reads as `Full`.
+    #[config(default = "BlockKind::Cross")]
+    pub transformer: BlockKind,
     /// Hidden width of the 2-layer MLP head.
     #[config(default = 64)]
     pub mlp_hidden: usize,
@@ -65,6 +70,7 @@ impl FlowNet3dConfig {
             gat2: gat(d)?,
             cross: CrossAttentionBlockConfig::new(d)
                 .with_heads(self.attention_heads)
+                .with_kind(self.transformer)
                 .init(device)?,
             head: MlpConfig::new(vec![d, self.mlp_hidden, 3])
                 .with_norm(MlpNorm::None)
@@ -89,7 +95,7 @@ pub struct FlowNet3d {
     pub gat1: GatConv,
     /// Second graph layer, d → d.
     pub gat2: GatConv,
-    /// Cross-attention, observation queries, goal keys / values.
+    /// Attention block `T`, observation queries, goal keys / values.
     pub cross: CrossAttentionBlock,
     /// Flow head, d → hidden → 3.
     pub head: Mlp,
@@ -125,7 +131,7 @@ impl FlowNet3d {
         };
         let obs_emb = embed(obs)?;
         let goal_emb = embed(goal)?;
-        let attended = self.cross.forward(obs_emb.clone(), goal_emb)?.embedding;
+        let attended = self.cross.forward_embedding(obs_emb.clone(), goal_emb)?;
         Ok(self.head.forward(obs_emb + attended)? / self.input_scale)
     }
 

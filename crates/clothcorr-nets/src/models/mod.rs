@@ -24,6 +24,7 @@ mod tests {
     use super::*;
     use crate::NetsError;
     use crate::weights::{load_model, save_model};
+    use burn::module::Module;
     use burn::tensor::{Device, Tensor, TensorData};
 
     fn small_towel(device: &Device) -> (Tensor<3>, Tensor<3>, crate::layers::GraphEdges) {
@@ -60,6 +61,33 @@ mod tests {
             load_model::<PickNet3d>(&path, &device),
             Err(NetsError::WrongModel { .. })
         ));
+    }
+
+    #[test]
+    fn flownet_configs_without_the_block_kind_read_as_the_full_block() {
+        use crate::layers::BlockKind;
+        // A config as saved before `transformer` existed: its weights are a full DCP block.
+        let old = r#"{"gat_heads":4,"gat_head_channels":4,"attention_heads":4,"mlp_hidden":64,"input_scale":10.0}"#;
+        let old: FlowNet3dConfig = serde_json::from_str(old).unwrap();
+        assert_eq!(old.transformer, BlockKind::Full);
+        assert_eq!(FlowNet3dConfig::new().transformer, BlockKind::Cross);
+        let device = Device::default();
+        let (obs, goal, graph) = small_towel(&device);
+        let model = old.init_seeded(&device, 2).unwrap();
+        assert_eq!(model.cross.kind(), BlockKind::Full);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("full.safetensors");
+        save_model(&model, &old, &path).unwrap();
+        let (loaded, config) = load_model::<FlowNet3d>(&path, &device).unwrap();
+        assert_eq!(config, old);
+        let out = |m: &FlowNet3d| -> Vec<f32> {
+            m.forward(obs.clone(), goal.clone(), &graph).unwrap().into_data().try_to_vec().unwrap()
+        };
+        assert_eq!(out(&model), out(&loaded));
+        // The default (cross) block has no self-attention: fewer parameters.
+        let cross_config = FlowNet3dConfig::new().with_gat_head_channels(4);
+        let cross = cross_config.init_seeded(&device, 2).unwrap();
+        assert!(cross.num_params() < model.num_params());
     }
 
     #[test]
