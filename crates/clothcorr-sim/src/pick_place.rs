@@ -61,6 +61,8 @@ pub struct PickPlaceReport {
     pub settle_steps: usize,
     /// Particles each arm grasped.
     pub grasped: Vec<usize>,
+    /// Height of each picker when it released, m.
+    pub release_z: Vec<f32>,
     /// Fastest particle at the end, m/s.
     pub final_max_speed: f32,
     /// Whether the towel ended slower than the sleep speed everywhere.
@@ -90,6 +92,7 @@ impl ClothSim {
             steps_skipped: 0,
             settle_steps: 0,
             grasped: Vec::new(),
+            release_z: Vec::new(),
             final_max_speed: 0.0,
             settled: false,
         };
@@ -118,6 +121,7 @@ impl ClothSim {
             .collect();
         self.move_pickers(&lowered, Motion::Simulate, &mut report)?;
         for k in 0..arms.len() {
+            report.release_z.push(self.picker_position(k)?.z);
             self.release(k)?;
         }
         let risen: Vec<_> =
@@ -147,10 +151,25 @@ impl ClothSim {
             return place.z.min(carry_z);
         };
         let reach = p.picker_radius + crate::PARTICLE_RADIUS + self.mesh.spacing;
+        let cols = self.mesh.cols;
+        let spacing = self.mesh.spacing;
+        let grasped: Vec<(usize, [f32; 4])> =
+            offsets.iter().map(|&(g, _)| (g as usize, self.x[g as usize])).collect();
+        // Cloth hanging from the grasp lies under the place point too, and taking it for the
+        // surface left the grasp 7.5 cm up. A particle belongs to another layer when it lies
+        // closer to every grasped particle than half their distance along the cloth.
+        let another_layer = |i: usize, xi: &[f32; 4]| {
+            grasped.iter().all(|&(g, xg)| {
+                let (di, dj) = ((i / cols).abs_diff(g / cols), (i % cols).abs_diff(g % cols));
+                let along2 = spacing * spacing * (di * di + dj * dj) as f32;
+                let d = [xi[0] - xg[0], xi[1] - xg[1], xi[2] - xg[2]];
+                4.0 * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) < along2
+            })
+        };
         let mut surface = place.z + p.table_offset;
-        for xi in &self.x {
+        for (i, xi) in self.x.iter().enumerate() {
             let (dx, dy) = (xi[0] - place.x, xi[1] - place.y);
-            if xi[3] > 0.0 && dx * dx + dy * dy <= reach * reach {
+            if xi[3] > 0.0 && dx * dx + dy * dy <= reach * reach && another_layer(i, xi) {
                 surface = surface.max(xi[2] + p.collision_distance);
             }
         }

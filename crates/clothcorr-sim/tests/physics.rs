@@ -33,6 +33,10 @@ fn corner_to_opposite_corner_fold() {
         let report =
             sim.pick_place(&PickPlace::one_arm(Point3::new(-0.147, -0.147, 0.0), place)).unwrap();
         assert_eq!(report.grasped, vec![1], "run {k}: the corner particle is grasped");
+        // Lowered onto the bottom layer (its top at 7.5 mm) plus the clearance, not released
+        // from the carry height: the cloth hanging under the grasp is not the surface.
+        let release_z = report.release_z[0];
+        assert!((0.007..0.015).contains(&release_z), "run {k}: released at {release_z} m");
         let after = sim.state();
         let corner = after.positions[0];
         let xy_err = ((corner.x - place.x).powi(2) + (corner.y - place.y).powi(2)).sqrt();
@@ -44,7 +48,7 @@ fn corner_to_opposite_corner_fold() {
             xy_err * 1e3,
             gap * 1e3
         );
-        // The target: within 1 cm (measured 0.8–2.0 mm).
+        // The target: within 1 cm (measured 4.7–6.9 mm).
         assert!(xy_err < 0.01, "run {k}: corner {:.1} mm from the place point", xy_err * 1e3);
         assert!((area - 1.0).abs() < 0.03, "run {k}: area ratio {area}");
         assert!(min_z(&after) >= 0.0, "run {k}: a particle is below the table");
@@ -91,7 +95,7 @@ fn two_arm_half_fold() {
             gap * 1e3
         );
         for (e, idx) in errs.iter().zip([0, n]) {
-            // The target: within 1 cm (measured 4.4–8.7 mm).
+            // The target: within 1 cm (measured 1.7–5.9 mm).
             assert!(*e < 0.01, "run {k}: corner {idx} {:.1} mm from its place point", e * 1e3);
         }
         assert!((area - 1.0).abs() < 0.03, "run {k}: area ratio {area}");
