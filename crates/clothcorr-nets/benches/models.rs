@@ -13,6 +13,7 @@ use std::time::Instant;
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Tensor, TensorData};
+use clothcorr_nets::layers::softmax_attention;
 use clothcorr_nets::models::{
     CorrNet, CorrNetConfig, FlowNet3d, FlowNet3dConfig, PickNet3d, PickNet3dConfig, knn_index,
     mesh_graph,
@@ -229,6 +230,19 @@ fn bench_attention_parts(filter: &str) {
         let _ = m_sync(burn::tensor::activation::softmax(scores.clone(), 2));
     });
     report("probe/attention/softmax", t);
+    // The blocked op FlowNet3d uses: forward, and forward + backward on an autodiff device.
+    let v4: Tensor<4> = random_tensor(&mut rng, [h, n, d], 1.0, &device).unsqueeze_dim(0);
+    let t = time_ms(|| {
+        let _ = m_sync(softmax_attention(q4.clone(), k4.clone(), v4.clone()));
+    });
+    report("probe/attention/blocked-forward", t);
+    let [q, k, v] = [&q4, &k4, &v4].map(|x| x.clone().autodiff().require_grad());
+    let t = time_ms(|| {
+        let out = softmax_attention(q.clone(), k.clone(), v.clone());
+        let grads = (out.clone() * out).sum().backward();
+        let _ = m_sync(q.grad(&grads).unwrap());
+    });
+    report("probe/attention/blocked-forward-backward", t);
 }
 
 fn main() {

@@ -1,23 +1,23 @@
-//! Softmax attention `O = softmax(Q Kᵀ) V` as one op with a hand-written backward, computed in
-//! blocks of query rows so that the `N × M` score matrix is never materialised.
+//! Softmax attention `O = softmax(Q Kᵀ) V` as one op with a hand-written backward, a query row
+//! at a time, so that the `N × M` score matrix is never materialised.
 //!
 //! Why: on burn flex the dense attention was > 95 % of FlowNet3d's time. Written with tensor ops
 //! under autodiff it stores the full `[B, H, N, M]` scores and probabilities (41 MB each at
-//! 4 × 1600²) and its backward makes several more passes over them through memory. Here each
-//! block of rows (a few hundred KiB of scores) is computed, used and dropped while it is in
-//! cache; the backward recomputes the block's probabilities instead of storing them
-//! (FlashAttention's trade: one more `Q Kᵀ` product for no `N × M` memory traffic).
+//! 4 × 1600²) and its backward makes several more passes over them through memory; gemm with an
+//! inner dimension of 16 spends as much time packing as multiplying. Here each row of scores
+//! (`M` floats) is computed, used and dropped in L1 by the kernels of `simd.rs`, and the backward
+//! recomputes it instead of storing it (FlashAttention's trade):
 //!
 //! ```text
-//! forward, per block of rows:  P = softmax(Q_r Kᵀ);  O_r = P V
-//! backward, with D_i = Σ_c dO_ic O_ic (one number per query row):
-//!   P = softmax(Q_r Kᵀ);  dS = P ⊙ (dO_r Vᵀ − D_r);
-//!   dQ_r = dS K;  dK += dSᵀ Q_r;  dV += Pᵀ dO_r
+//! forward, per query row i:  p = softmax(q_i Kᵀ);  o_i = Σ_j p_j v_j
+//! backward, with D_i = dO_i · o_i:
+//!   p = softmax(q_i Kᵀ);  ds = p ⊙ (dO_i Vᵀ − D_i);
+//!   dq_i = Σ_j ds_j k_j;  dk_j += ds_j q_i;  dv_j += p_j dO_i
 //! ```
 //!
-//! `dO Vᵀ − D` is one product of the augmented `[dO, −D]` and `[V, 1]`, which saves a broadcast
-//! pass over the block. No scale is applied: callers pre-scale `Q` (by `1/√d_k`), and autodiff
-//! handles that multiplication.
+//! No scale is applied: callers pre-scale `Q` (by `1/√d_k`), and autodiff handles that product.
+//! Heads run one after another on the calling thread, in a fixed order: the same inputs give the
+//! same bits.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -27,15 +27,11 @@ use burn::backend::flex::FlexTensor;
 use burn::backend::ops::{ActivationOps, FloatTensorOps};
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{
-    Autodiff, Backend, DType, Dispatch, Flex, Slice, TensorMetadata, backend_extension,
+    Autodiff, Backend, DType, Dispatch, Flex, Shape, TensorMetadata, backend_extension,
 };
-use burn::tensor::Tensor;
+use burn::tensor::{Tensor, TensorData};
 
-/// Score entries per block of query rows (all batches and heads together): 64 Ki f32 = 256 KiB,
-/// which stays in L2 together with the block's other operands.
-const BLOCK_SCORES: usize = 1 << 16;
-/// Fewest query rows per block, so that each matrix product still fills gemm's micro-kernels.
-const MIN_BLOCK_ROWS: usize = 16;
+use super::simd;
 
 /// Backends that run [`softmax_attention`]: flex directly, autodiff over it with the backward
 /// above.
@@ -56,7 +52,7 @@ impl SoftmaxAttentionBackend for Flex {
         k: FloatTensor<Self>,
         v: FloatTensor<Self>,
     ) -> FloatTensor<Self> {
-        forward_blocks(q, k, v)
+        forward_rows(q, k, v)
     }
 }
 
@@ -82,7 +78,7 @@ impl<C: CheckpointStrategy> SoftmaxAttentionBackend for Autodiff<Flex, C> {
                 let [node_q, node_k, node_v] = ops.parents;
                 let grad = grads.consume::<Flex>(&ops.node);
                 let (q, k, v, output) = ops.state;
-                let [dq, dk, dv] = backward_blocks(q, k, v, output, grad);
+                let [dq, dk, dv] = backward_rows(q, k, v, output, grad);
                 for (node, grad) in [(node_q, dq), (node_k, dk), (node_v, dv)] {
                     if let Some(node) = node {
                         grads.register::<Flex>(node.id, grad);
@@ -98,10 +94,10 @@ impl<C: CheckpointStrategy> SoftmaxAttentionBackend for Autodiff<Flex, C> {
         {
             OpsKind::Tracked(prep) => {
                 let (q, k, v) = (q.into_primitive(), k.into_primitive(), v.into_primitive());
-                let output = forward_blocks(q.clone(), k.clone(), v.clone());
+                let output = forward_rows(q.clone(), k.clone(), v.clone());
                 prep.finish((q, k, v, output.clone()), output)
             }
-            OpsKind::UnTracked(prep) => prep.finish(forward_blocks(
+            OpsKind::UnTracked(prep) => prep.finish(forward_rows(
                 q.into_primitive(),
                 k.into_primitive(),
                 v.into_primitive(),
@@ -121,55 +117,35 @@ pub fn softmax_attention<const D: usize>(q: Tensor<D>, k: Tensor<D>, v: Tensor<D
     ))
 }
 
-/// Query-row blocks `[start, end)` covering `0..n`, each about [`BLOCK_SCORES`] scores over the
-/// `batch` leading matrices and `m` keys.
-fn row_blocks(batch: usize, n: usize, m: usize) -> Vec<(usize, usize)> {
-    if n == 0 {
-        return vec![(0, 0)];
-    }
-    let rows = (BLOCK_SCORES / (batch * m).max(1)).max(MIN_BLOCK_ROWS).min(n);
-    (0..n).step_by(rows).map(|start| (start, (start + rows).min(n))).collect()
+/// `[heads, n, d]`: the leading dimensions of `x` merged, and its last two.
+fn head_dims(x: &FlexTensor) -> [usize; 3] {
+    let shape = x.shape();
+    let rank = shape.num_dims();
+    let heads = shape.iter().take(rank.saturating_sub(2)).product();
+    [heads, shape[rank - 2], shape[rank - 1]]
 }
 
-/// Rows `start..end` of the second-to-last dimension (a strided view on flex, no copy).
-fn rows_of(x: &FlexTensor, (start, end): (usize, usize)) -> FlexTensor {
-    let rank = x.shape().num_dims();
-    let mut slices = vec![Slice::full(); rank];
-    slices[rank - 2] = Slice::new(start as isize, Some(end as isize), 1);
-    Flex::float_slice(x.clone(), &slices)
+/// `x` as one contiguous buffer (a copy only if it is strided).
+fn contiguous(x: &FlexTensor) -> FlexTensor {
+    x.to_contiguous()
 }
 
-/// Leading (batch × heads) size, query rows and key rows.
-fn sizes(q: &FlexTensor, k: &FlexTensor) -> (usize, usize, usize) {
-    let q_shape = q.shape();
-    let rank = q_shape.num_dims();
-    let batch = q_shape.iter().take(rank - 2).product();
-    (batch, q_shape[rank - 2], k.shape()[rank - 2])
+/// Whether every tensor is f32, which the row kernels need; other float types (f64 in the
+/// finite-difference tests) take [`dense_forward`] / [`dense_backward`].
+fn all_f32(tensors: &[&FlexTensor]) -> bool {
+    tensors.iter().all(|t| t.dtype() == DType::F32)
 }
 
-/// Runs `block` on each row block and concatenates the results along the rows.
-fn per_block(
-    blocks: &[(usize, usize)],
-    rank: usize,
-    mut block: impl FnMut((usize, usize)) -> FlexTensor,
-) -> FlexTensor {
-    let mut parts: Vec<_> = blocks.iter().map(|&rows| block(rows)).collect();
-    if parts.len() == 1 { parts.remove(0) } else { Flex::float_cat(parts, rank - 2) }
-}
-
-fn forward_blocks(q: FlexTensor, k: FlexTensor, v: FlexTensor) -> FlexTensor {
+/// The same attention with whole `N × M` matrices from flex's own ops, for any float type.
+fn dense_forward(q: FlexTensor, k: FlexTensor, v: FlexTensor) -> FlexTensor {
     let rank = q.shape().num_dims();
-    let (batch, n, m) = sizes(&q, &k);
-    let k_t = Flex::float_swap_dims(k, rank - 2, rank - 1);
-    let blocks = row_blocks(batch, n, m);
-    per_block(&blocks, rank, |r| {
-        let p = softmax_rows(Flex::float_matmul(rows_of(&q, r), k_t.clone()));
-        Flex::float_matmul(p, v.clone())
-    })
+    let scores = Flex::float_matmul(q, Flex::float_swap_dims(k, rank - 2, rank - 1));
+    Flex::float_matmul(Flex::softmax(scores, rank - 1), v)
 }
 
-/// Gradients `[dq, dk, dv]` of the attention given its inputs, its output and `grad` = dO.
-fn backward_blocks(
+/// The module docs' backward with whole matrices: `P = softmax(Q Kᵀ)`, `D = rowsum(dO ⊙ O)`,
+/// `dS = P ⊙ (dO Vᵀ − D)`, `dQ = dS K`, `dK = dSᵀ Q`, `dV = Pᵀ dO`.
+fn dense_backward(
     q: FlexTensor,
     k: FlexTensor,
     v: FlexTensor,
@@ -177,70 +153,113 @@ fn backward_blocks(
     grad: FlexTensor,
 ) -> [FlexTensor; 3] {
     let rank = q.shape().num_dims();
-    let last = rank - 1;
-    let (batch, n, m) = sizes(&q, &k);
-    let d_v = v.shape()[last];
-    // D_i = Σ_c dO_ic O_ic, the softmax backward's per-row term, folded into one product.
-    let row_term = Flex::float_sum_dim(Flex::float_mul(grad.clone(), output), last);
-    let grad_aug = Flex::float_cat(vec![grad, Flex::float_neg(row_term)], last); // [.., N, d_v + 1]
-    let mut ones_shape = v.shape();
-    ones_shape[last] = 1;
-    let ones = Flex::float_ones(ones_shape, &v.device(), v.dtype().into());
-    let v_aug_t = Flex::float_swap_dims(Flex::float_cat(vec![v, ones], last), rank - 2, last);
-    let k_t = Flex::float_swap_dims(k.clone(), rank - 2, last);
-    let mut dk: Option<FlexTensor> = None;
-    let mut dv_aug: Option<FlexTensor> = None;
-    let accumulate = |sum: &mut Option<FlexTensor>, term: FlexTensor| {
-        *sum = Some(match sum.take() {
-            Some(sum) => Flex::float_add(sum, term),
-            None => term,
-        });
-    };
-    let blocks = row_blocks(batch, n, m);
-    let dq = per_block(&blocks, rank, |r| {
-        let q_r = rows_of(&q, r);
-        let grad_r = rows_of(&grad_aug, r);
-        let p = softmax_rows(Flex::float_matmul(q_r.clone(), k_t.clone()));
-        let ds = mul_in_place(Flex::float_matmul(grad_r.clone(), v_aug_t.clone()), &p);
-        let t = |x: FlexTensor| Flex::float_swap_dims(x, rank - 2, last);
-        accumulate(&mut dv_aug, Flex::float_matmul(t(p), grad_r));
-        accumulate(&mut dk, Flex::float_matmul(t(ds.clone()), q_r));
-        Flex::float_matmul(ds, k.clone())
-    });
-    let (Some(dk), Some(dv_aug)) = (dk, dv_aug) else {
-        unreachable!("row_blocks yields at least one block");
-    };
-    let mut keep = vec![Slice::full(); rank];
-    keep[last] = Slice::new(0, Some(d_v as isize), 1);
-    [dq, dk, Flex::float_slice(dv_aug, &keep)]
+    let t = |x: FlexTensor| Flex::float_swap_dims(x, rank - 2, rank - 1);
+    let p = Flex::softmax(Flex::float_matmul(q.clone(), t(k.clone())), rank - 1);
+    let row_term = Flex::float_sum_dim(Flex::float_mul(grad.clone(), output), rank - 1);
+    let dp = Flex::float_sub(Flex::float_matmul(grad.clone(), t(v)), row_term);
+    let ds = Flex::float_mul(p.clone(), dp);
+    [
+        Flex::float_matmul(ds.clone(), k),
+        Flex::float_matmul(t(ds), q),
+        Flex::float_matmul(t(p), grad),
+    ]
 }
 
-/// Softmax over the last dimension of `x`, in place when `x` is an unshared f32 buffer (a fresh
-/// product is), with a vectorised `exp`: flex's own softmax calls scalar libm `expf`, which was
-/// a quarter of FlowNet3d's time.
-fn softmax_rows(x: FlexTensor) -> FlexTensor {
-    let rank = x.shape().num_dims();
-    if x.dtype() != DType::F32 {
-        return Flex::softmax(x, rank - 1);
+/// The per-head transpose `[heads, a, b]` → `[heads, b, a]` of `x`.
+fn transposed(x: &[f32], [heads, a, b]: [usize; 3]) -> Vec<f32> {
+    let mut t = vec![0f32; x.len()];
+    for (xh, th) in
+        x.chunks_exact((a * b).max(1)).zip(t.chunks_exact_mut((a * b).max(1))).take(heads)
+    {
+        for (r, row) in xh.chunks_exact(b.max(1)).enumerate() {
+            for (c, &value) in row.iter().enumerate() {
+                th[c * a + r] = value;
+            }
+        }
     }
-    let row_len = x.shape()[rank - 1];
-    let mut x =
-        if x.is_contiguous() && x.layout().start_offset() == 0 { x } else { x.to_contiguous() };
-    if row_len > 0 {
-        let len = x.shape().num_elements();
-        super::simd::softmax_rows_in_place(&mut x.storage_mut::<f32>()[..len], row_len);
-    }
-    x
+    t
 }
 
-/// `a ⊙ b` written into `a` (a fresh product); both f32 and of one shape.
-fn mul_in_place(a: FlexTensor, b: &FlexTensor) -> FlexTensor {
-    let contiguous = |t: &FlexTensor| t.is_contiguous() && t.layout().start_offset() == 0;
-    if a.dtype() != DType::F32 || b.dtype() != DType::F32 || !contiguous(&a) || !contiguous(b) {
-        return Flex::float_mul(a, b.clone());
+/// A tensor of `shape` holding `values`.
+fn tensor(values: Vec<f32>, shape: Shape) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(values, shape))
+}
+
+/// The shape of `like` with the last dimension `last`.
+fn with_last(like: &FlexTensor, last: usize) -> Shape {
+    let mut shape = like.shape();
+    let rank = shape.num_dims();
+    shape[rank - 1] = last;
+    shape
+}
+
+fn forward_rows(q: FlexTensor, k: FlexTensor, v: FlexTensor) -> FlexTensor {
+    if !all_f32(&[&q, &k, &v]) {
+        return dense_forward(q, k, v);
     }
-    let len = a.shape().num_elements();
-    let mut a = a;
-    super::simd::mul_in_place(&mut a.storage_mut::<f32>()[..len], &b.storage::<f32>()[..len]);
-    a
+    let ([heads, n, d], [_, m, _], [_, _, d_v]) = (head_dims(&q), head_dims(&k), head_dims(&v));
+    let (q32, k32, v32) = (contiguous(&q), contiguous(&k), contiguous(&v));
+    let k_t = transposed(k32.storage::<f32>(), [heads, m, d]);
+    let (qs, vs) = (q32.storage::<f32>(), v32.storage::<f32>());
+    let mut out = vec![0f32; heads * n * d_v];
+    let mut p = vec![0f32; m];
+    for h in 0..heads {
+        simd::attention_forward(
+            &qs[h * n * d..(h + 1) * n * d],
+            &k_t[h * d * m..(h + 1) * d * m],
+            &vs[h * m * d_v..(h + 1) * m * d_v],
+            &mut out[h * n * d_v..(h + 1) * n * d_v],
+            &mut p,
+        );
+    }
+    tensor(out, with_last(&q, d_v))
+}
+
+/// Gradients `[dq, dk, dv]` of the attention given its inputs, its output and `grad` = dO.
+fn backward_rows(
+    q: FlexTensor,
+    k: FlexTensor,
+    v: FlexTensor,
+    output: FlexTensor,
+    grad: FlexTensor,
+) -> [FlexTensor; 3] {
+    if !all_f32(&[&q, &k, &v, &output, &grad]) {
+        return dense_backward(q, k, v, output, grad);
+    }
+    let ([heads, n, d], [_, m, _], [_, _, d_v]) = (head_dims(&q), head_dims(&k), head_dims(&v));
+    let [q32, k32, v32, o32, g32] = [&q, &k, &v, &output, &grad].map(contiguous);
+    let (qs, ks, gs) = (q32.storage::<f32>(), k32.storage::<f32>(), g32.storage::<f32>());
+    let k_t = transposed(ks, [heads, m, d]);
+    let v_t = transposed(v32.storage::<f32>(), [heads, m, d_v]);
+    // D_i = dO_i · O_i, the softmax backward's per-row term.
+    let row_terms: Vec<f32> = gs
+        .chunks_exact(d_v.max(1))
+        .zip(o32.storage::<f32>().chunks_exact(d_v.max(1)))
+        .map(|(g, o)| g.iter().zip(o).fold(0.0, |sum, (g, o)| sum + g * o))
+        .collect();
+    let (mut dq, mut dk_t, mut dv_t) =
+        (vec![0f32; heads * n * d], vec![0f32; heads * d * m], vec![0f32; heads * d_v * m]);
+    let scratch = simd::BACKWARD_ROWS * m;
+    let (mut p, mut ds) = (vec![0f32; scratch], vec![0f32; scratch]);
+    for h in 0..heads {
+        let head = simd::HeadBackward {
+            q: &qs[h * n * d..(h + 1) * n * d],
+            k: &ks[h * m * d..(h + 1) * m * d],
+            k_t: &k_t[h * d * m..(h + 1) * d * m],
+            v_t: &v_t[h * d_v * m..(h + 1) * d_v * m],
+            grad: &gs[h * n * d_v..(h + 1) * n * d_v],
+            row_term: &row_terms[h * n..(h + 1) * n],
+        };
+        simd::attention_backward(
+            &head,
+            &mut dq[h * n * d..(h + 1) * n * d],
+            &mut dk_t[h * d * m..(h + 1) * d * m],
+            &mut dv_t[h * d_v * m..(h + 1) * d_v * m],
+            &mut p,
+            &mut ds,
+        );
+    }
+    let dk = transposed(&dk_t, [heads, d, m]);
+    let dv = transposed(&dv_t, [heads, d_v, m]);
+    [tensor(dq, q.shape()), tensor(dk, k.shape()), tensor(dv, v.shape())]
 }

@@ -1,12 +1,20 @@
-//! Vectorised f32 kernels for [`super::softmax_attention`]: a row softmax with a polynomial
-//! `exp` and an element-wise product, both in place.
+//! Vectorised f32 kernels of [`super::softmax_attention`]: one head's forward and backward, a
+//! query row at a time, with a row softmax on a polynomial `exp`.
 //!
-//! The code is plain loops over fixed 16-lane arrays, which LLVM vectorises; each kernel is
+//! Per query row `i` the scores `s = q_i Kᵀ` (`M` values, in L1) are built as `d_k` AXPYs over
+//! the rows of the transposed `Kᵀ` `[d_k, M]`, softmax'ed in place and mixed into `o_i = Σ_j p_j v_j`
+//! with a `d_v`-wide accumulator (one AVX-512 register at `d_v` = 16): no `N × M` matrix, no
+//! packing, each `K`, `V` row read from L2. The backward does the same per row (see
+//! [`attention_backward`]).
+//!
+//! The code is plain loops over fixed-size arrays, which LLVM vectorises; each kernel is
 //! compiled three times (AVX-512F, AVX2, the baseline) and picked at run time. The arithmetic is
 //! the same IEEE operations in the same order in every version (Rust never contracts to FMA and
-//! the reductions run over 16 fixed lanes), so all three give the same bits.
+//! the reductions run over a fixed number of lanes), so all three give the same bits.
 
-const LANES: usize = 16;
+/// Independent lanes of the softmax reductions: four AVX-512 registers, so that the additions
+/// of the row sum do not wait on each other.
+const LANES: usize = 64;
 
 /// `e^x` to ~2 ulp (Cephes `expf`): `e^x = 2^n e^r` with `n = round(x log₂e)` and
 /// `r = x − n ln 2` (ln 2 in two parts), `e^r` by a degree-5 polynomial. Inputs are clamped to
@@ -66,10 +74,180 @@ fn softmax_rows_body(data: &mut [f32], row_len: usize) {
     }
 }
 
+/// `s = Σ_c x_c t_c` for the rows `t_c` (each `s.len()` long) of `t` `[x.len(), s.len()]`: the
+/// scores of one query against all keys from the transposed keys. Four rows per pass over `s`.
 #[inline(always)]
-fn mul_body(a: &mut [f32], b: &[f32]) {
-    for (a, b) in a.iter_mut().zip(b) {
-        *a *= *b;
+fn scores_row(x: &[f32], t: &[f32], s: &mut [f32]) {
+    let m = s.len();
+    s.fill(0.0);
+    let mut rows = t.chunks_exact(m);
+    let mut xs = x.chunks_exact(4);
+    for x4 in &mut xs {
+        let (t0, t1, t2, t3) = (rows.next(), rows.next(), rows.next(), rows.next());
+        let (Some(t0), Some(t1), Some(t2), Some(t3)) = (t0, t1, t2, t3) else { return };
+        for ((((s, &a), &b), &c), &d) in s.iter_mut().zip(t0).zip(t1).zip(t2).zip(t3) {
+            *s += (x4[0] * a + x4[1] * b) + (x4[2] * c + x4[3] * d);
+        }
+    }
+    for (&xc, tc) in xs.remainder().iter().zip(rows) {
+        for (s, &t) in s.iter_mut().zip(tc) {
+            *s += xc * t;
+        }
+    }
+}
+
+/// `o = Σ_j w_j r_j` over the rows `r_j` (each `o.len()` long) of `r` `[w.len(), o.len()]`.
+#[inline(always)]
+fn mix_row(w: &[f32], r: &[f32], o: &mut [f32]) {
+    match o.len() {
+        16 => mix_row_n::<16>(w, r, o),
+        32 => mix_row_n::<32>(w, r, o),
+        64 => mix_row_n::<64>(w, r, o),
+        128 => mix_row_n::<128>(w, r, o),
+        d => {
+            o.fill(0.0);
+            for (&wj, rj) in w.iter().zip(r.chunks_exact(d)) {
+                for (o, &x) in o.iter_mut().zip(rj) {
+                    *o += wj * x;
+                }
+            }
+        }
+    }
+}
+
+/// [`mix_row`] with the accumulators in registers: four of them, over every fourth row, so that
+/// the additions do not wait on each other.
+#[inline(always)]
+fn mix_row_n<const D: usize>(w: &[f32], r: &[f32], o: &mut [f32]) {
+    let mut acc = [[0f32; D]; 4];
+    let mut w4 = w.chunks_exact(4);
+    let mut r4 = r.chunks_exact(4 * D);
+    for (w4, r4) in (&mut w4).zip(&mut r4) {
+        for ((acc, &wj), rj) in acc.iter_mut().zip(w4).zip(r4.chunks_exact(D)) {
+            for (a, &x) in acc.iter_mut().zip(rj) {
+                *a += wj * x;
+            }
+        }
+    }
+    for (&wj, rj) in w4.remainder().iter().zip(r4.remainder().chunks_exact(D)) {
+        for (a, &x) in acc[0].iter_mut().zip(rj) {
+            *a += wj * x;
+        }
+    }
+    for (c, o) in o.iter_mut().enumerate() {
+        *o = (acc[0][c] + acc[1][c]) + (acc[2][c] + acc[3][c]);
+    }
+}
+
+/// `t_c += x_c w` for every row `t_c` (each `w.len()` long) of `t` `[x.len(), w.len()]`: the
+/// rank-1 update `Tᵀ += w xᵀ` of a transposed accumulator, vectorised along `w` (the same
+/// update on row-major `[w.len(), x.len()]` rows vectorised across them, with gathers).
+#[inline(always)]
+fn rank1_rows(x: &[f32], w: &[f32], t: &mut [f32]) {
+    for (&xc, tc) in x.iter().zip(t.chunks_exact_mut(w.len().max(1))) {
+        for (t, &w) in tc.iter_mut().zip(w) {
+            *t += xc * w;
+        }
+    }
+}
+
+/// One head of `O = softmax(Q Kᵀ) V` (no scale): `q` `[n, d]`, `k_t` `[d, m]`, `v` `[m, d_v]`,
+/// `out` `[n, d_v]`; `p` is `m` floats of scratch.
+#[inline(always)]
+fn attention_forward_body(q: &[f32], k_t: &[f32], v: &[f32], out: &mut [f32], p: &mut [f32]) {
+    let (m, d_v) = (p.len(), v.len() / p.len().max(1));
+    let d = k_t.len() / m.max(1);
+    if m == 0 || d == 0 || d_v == 0 {
+        out.fill(0.0);
+        return;
+    }
+    for (q_i, o_i) in q.chunks_exact(d).zip(out.chunks_exact_mut(d_v)) {
+        scores_row(q_i, k_t, p);
+        softmax_rows_body(p, m);
+        mix_row(p, v, o_i);
+    }
+}
+
+/// The operands of one head's backward (all row-major, `n` queries, `m` keys).
+pub(crate) struct HeadBackward<'a> {
+    /// `q` `[n, d]`, `k` `[m, d]` and its transpose `[d, m]`, `v` transposed `[d_v, m]`.
+    pub q: &'a [f32],
+    pub k: &'a [f32],
+    pub k_t: &'a [f32],
+    pub v_t: &'a [f32],
+    /// `dO` `[n, d_v]` and the row terms `D_i = dO_i · O_i` `[n]`.
+    pub grad: &'a [f32],
+    pub row_term: &'a [f32],
+}
+
+/// Query rows per pass of the backward's rank updates of `dkᵀ`, `dvᵀ`: four rows read and write
+/// those accumulators once instead of four times.
+pub(crate) const BACKWARD_ROWS: usize = 4;
+
+/// The gradients of one head: writes `dq` `[n, d]` and adds to the transposed `dk_t` `[d, m]`,
+/// `dv_t` `[d_v, m]`; `p`, `ds` are [`BACKWARD_ROWS`] `× m` floats of scratch each.
+///
+/// Per query row: `p = softmax(q_i Kᵀ)` (recomputed), `dp = dO_i Vᵀ`,
+/// `ds = p ⊙ (dp − D_i)`, `dq_i = Σ_j ds_j k_j`; per block of rows `dkᵀ += Σ_i q_i dsᵀ`,
+/// `dvᵀ += Σ_i dO_i pᵀ`.
+#[inline(always)]
+fn attention_backward_body(
+    h: &HeadBackward<'_>,
+    dq: &mut [f32],
+    dk_t: &mut [f32],
+    dv_t: &mut [f32],
+    p: &mut [f32],
+    ds: &mut [f32],
+) {
+    let m = p.len() / BACKWARD_ROWS;
+    let d = h.k.len() / m.max(1);
+    let d_v = h.v_t.len() / m.max(1);
+    if m == 0 || d == 0 || d_v == 0 {
+        dq.fill(0.0);
+        return;
+    }
+    let n = h.row_term.len();
+    for start in (0..n).step_by(BACKWARD_ROWS) {
+        let rows = (n - start).min(BACKWARD_ROWS);
+        for r in 0..rows {
+            let i = start + r;
+            let (q_i, g_i) = (&h.q[i * d..(i + 1) * d], &h.grad[i * d_v..(i + 1) * d_v]);
+            let (p_r, ds_r) = (&mut p[r * m..(r + 1) * m], &mut ds[r * m..(r + 1) * m]);
+            scores_row(q_i, h.k_t, p_r);
+            softmax_rows_body(p_r, m);
+            scores_row(g_i, h.v_t, ds_r);
+            let row_term = h.row_term[i];
+            for (ds, &p) in ds_r.iter_mut().zip(p_r.iter()) {
+                *ds = p * (*ds - row_term);
+            }
+            mix_row(ds_r, h.k, &mut dq[i * d..(i + 1) * d]);
+        }
+        let (q_block, g_block) = (&h.q[start * d..], &h.grad[start * d_v..]);
+        if rows == BACKWARD_ROWS {
+            rank4_rows(&q_block[..4 * d], &ds[..4 * m], dk_t);
+            rank4_rows(&g_block[..4 * d_v], &p[..4 * m], dv_t);
+        } else {
+            for r in 0..rows {
+                rank1_rows(&q_block[r * d..(r + 1) * d], &ds[r * m..(r + 1) * m], dk_t);
+                rank1_rows(&g_block[r * d_v..(r + 1) * d_v], &p[r * m..(r + 1) * m], dv_t);
+            }
+        }
+    }
+}
+
+/// [`rank1_rows`] for four rows at once: `t_c += Σ_r x_rc w_r` with `x` `[4, d]`, `w` `[4, m]`,
+/// `t` `[d, m]`.
+#[inline(always)]
+fn rank4_rows(x: &[f32], w: &[f32], t: &mut [f32]) {
+    let (d, m) = (x.len() / 4, w.len() / 4);
+    let (w0, rest) = w.split_at(m);
+    let (w1, rest) = rest.split_at(m);
+    let (w2, w3) = rest.split_at(m);
+    for (c, tc) in t.chunks_exact_mut(m.max(1)).enumerate().take(d) {
+        let (a, b, e, f) = (x[c], x[d + c], x[2 * d + c], x[3 * d + c]);
+        for ((((t, &w0), &w1), &w2), &w3) in tc.iter_mut().zip(w0).zip(w1).zip(w2).zip(w3) {
+            *t += (a * w0 + b * w1) + (e * w2 + f * w3);
+        }
     }
 }
 
@@ -103,13 +281,21 @@ macro_rules! dispatched {
 }
 
 dispatched!(
-    /// Softmax of each `row_len` row of `data` (a whole number of rows), in place.
-    softmax_rows_in_place(data: &mut [f32], row_len: usize) => softmax_rows_body
+    /// One head's forward, see [`attention_forward_body`].
+    attention_forward(q: &[f32], k_t: &[f32], v: &[f32], out: &mut [f32], p: &mut [f32])
+        => attention_forward_body
 );
 
 dispatched!(
-    /// `a ⊙= b` (same lengths).
-    mul_in_place(a: &mut [f32], b: &[f32]) => mul_body
+    /// One head's backward, see [`attention_backward_body`].
+    attention_backward(
+        h: &HeadBackward<'_>,
+        dq: &mut [f32],
+        dk_t: &mut [f32],
+        dv_t: &mut [f32],
+        p: &mut [f32],
+        ds: &mut [f32]
+    ) => attention_backward_body
 );
 
 #[cfg(test)]
@@ -129,15 +315,12 @@ mod tests {
     }
 
     #[test]
-    fn softmax_matches_the_libm_formula_and_every_version_agrees() {
-        let row_len = 37; // two full 16-lane chunks and a remainder
+    fn softmax_matches_the_libm_formula() {
+        let row_len = 150; // two full 64-lane chunks and a remainder
         let data: Vec<f32> =
             (0..row_len * 3).map(|i| ((i * 7919) % 113) as f32 * 0.37 - 20.0).collect();
         let mut ours = data.clone();
-        softmax_rows_in_place(&mut ours, row_len);
-        let mut baseline = data.clone();
-        softmax_rows_body(&mut baseline, row_len);
-        assert_eq!(ours, baseline, "the dispatched and baseline kernels differ");
+        softmax_rows_body(&mut ours, row_len);
         for (row, out) in data.chunks(row_len).zip(ours.chunks(row_len)) {
             let max = row.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
             let sum: f64 = row.iter().map(|&x| ((x - max) as f64).exp()).sum();
@@ -145,6 +328,45 @@ mod tests {
                 let exact = ((x - max) as f64).exp() / sum;
                 assert!((y as f64 - exact).abs() <= 1e-6 * exact + 1e-12, "{y} vs {exact}");
             }
+        }
+    }
+
+    type BackwardFn =
+        fn(&HeadBackward<'_>, &mut [f32], &mut [f32], &mut [f32], &mut [f32], &mut [f32]);
+
+    #[test]
+    fn every_instruction_set_gives_the_same_bits() {
+        // d = 16 takes the register accumulator, d = 5 the generic loop; 37 keys leave a remainder.
+        // 9 queries: two blocks of four rows and a remainder row.
+        for (n, m, d) in [(9, 37, 16), (4, 37, 5)] {
+            let values = |len: usize, salt: f32| -> Vec<f32> {
+                (0..len).map(|i| (i as f32 * 0.731 + salt).sin()).collect()
+            };
+            let (q, k_t, v) = (values(n * d, 0.1), values(d * m, 0.2), values(m * d, 0.3));
+            let (mut dispatched, mut baseline) = (vec![0f32; n * d], vec![0f32; n * d]);
+            let mut p = vec![0f32; m];
+            attention_forward(&q, &k_t, &v, &mut dispatched, &mut p);
+            attention_forward_body(&q, &k_t, &v, &mut baseline, &mut p);
+            assert_eq!(dispatched, baseline);
+            let (k, v_t, grad, row_term) =
+                (values(m * d, 0.4), values(d * m, 0.5), values(n * d, 0.6), values(n, 0.7));
+            let head = HeadBackward {
+                q: &q,
+                k: &k,
+                k_t: &k_t,
+                v_t: &v_t,
+                grad: &grad,
+                row_term: &row_term,
+            };
+            let run = |f: BackwardFn| {
+                let (mut dq, mut dk, mut dv) =
+                    (vec![0f32; n * d], vec![0f32; m * d], vec![0f32; m * d]);
+                let (mut p, mut ds) =
+                    (vec![0f32; BACKWARD_ROWS * m], vec![0f32; BACKWARD_ROWS * m]);
+                f(&head, &mut dq, &mut dk, &mut dv, &mut p, &mut ds);
+                [dq, dk, dv]
+            };
+            assert_eq!(run(attention_backward), run(attention_backward_body));
         }
     }
 }
