@@ -3,8 +3,9 @@
 FlowNet3d (`models` bench: forward and forward + backward + Adam step), on CPU, median of 9 runs
 after 2 warm-ups.
 
-Run: /work/pyref/bin/python scripts/reference/bench_torch.py [layers|flownet] [--threads N]
-(default: both; torch's default thread count, 2 on this machine)."""
+Run: /work/pyref/bin/python scripts/reference/bench_torch.py [layers|flownet] [--threads N] [--sdpa]
+(default: both; torch's default thread count, 2 on this machine; --sdpa: FlowNet3d's attention
+through torch's fused `scaled_dot_product_attention` instead of DCP's explicit softmax(QKᵀ)V)."""
 
 import sys
 import time
@@ -46,13 +47,28 @@ def grid_edges(rows, cols):
     return torch.cat([e, e.flip(0)], 1)
 
 
+class SdpaAttention(DcpAttention):
+    """DcpAttention through torch's fused attention kernel (no attention weights kept)."""
+
+    def forward(self, query, key, value):
+        b = query.size(0)
+        q, k, v = [l(x).view(b, -1, self.h, self.d_k).transpose(1, 2)
+                   for l, x in zip(self.linears, (query, key, value))]
+        x = torch.nn.functional.scaled_dot_product_attention(q, k, v)
+        return self.linears[-1](x.transpose(1, 2).reshape(b, -1, self.h * self.d_k))
+
+
+SDPA = "--sdpa" in sys.argv
+
+
 class CrossBlock(torch.nn.Module):
     """clothcorr-nets' `BlockKind::Cross` (FlowNet3d's default): mem = LN(other);
     x = own + CrossAttn(LN(own), mem); x = x + FF(LN(x)); out = LN(x)."""
 
     def __init__(self, d, h, d_ff):
         super().__init__()
-        self.attn, self.ff = DcpAttention(h, d), DcpFeedForward(d, d_ff)
+        attention = SdpaAttention if SDPA else DcpAttention
+        self.attn, self.ff = attention(h, d), DcpFeedForward(d, d_ff)
         self.ln = torch.nn.ModuleList([DcpLayerNorm(d) for _ in range(4)])
 
     def forward(self, own, other):
@@ -87,7 +103,7 @@ class FlowNet3d(torch.nn.Module):
 
 
 def bench_flownet():
-    for side, batch in ((40, 1), (48, 1), (40, 8)):
+    for side, batch in ((40, 1), (48, 1), (40, 8), (48, 8)):
         n = side * side
         edges = grid_edges(side, side)
         edges = torch.cat([edges + i * n for i in range(batch)], 1)
@@ -110,7 +126,8 @@ def main():
     args = sys.argv[1:]
     if "--threads" in args:
         torch.set_num_threads(int(args[args.index("--threads") + 1]))
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads"
+          + (", FlowNet3d attention by scaled_dot_product_attention" if SDPA else ""))
     if "layers" not in args:
         bench_flownet()
     if "flownet" not in args:

@@ -13,7 +13,7 @@ use std::time::Instant;
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Tensor, TensorData};
-use clothcorr_nets::layers::softmax_attention;
+use clothcorr_nets::layers::{BlockKind, softmax_attention};
 use clothcorr_nets::models::{
     CorrNet, CorrNetConfig, FlowNet3d, FlowNet3dConfig, PickNet3d, PickNet3dConfig, knn_index,
     mesh_graph,
@@ -115,8 +115,10 @@ fn m_sync<const D: usize>(t: Tensor<D>) -> f32 {
     t.sum().into_scalar::<f32>()
 }
 
-fn bench_flownet(filter: &str, side: usize, batch: usize) {
-    let name = format!("flownet/{side}x{side}/b{batch}");
+/// `kind`: the attention block (the default `Cross`; `Full` = DCP's block, named `flownet-full`).
+fn bench_flownet(filter: &str, side: usize, batch: usize, kind: BlockKind) {
+    let prefix = if kind == BlockKind::Full { "flownet-full" } else { "flownet" };
+    let name = format!("{prefix}/{side}x{side}/b{batch}");
     if !name.contains(filter) {
         return;
     }
@@ -128,7 +130,8 @@ fn bench_flownet(filter: &str, side: usize, batch: usize) {
         let graph = mesh_graph(&mesh, &device).unwrap().repeat(batch).unwrap();
         let obs = random_tensor(&mut rng, [batch, n, 3], 0.15, &device);
         let goal = random_tensor(&mut rng, [batch, n, 3], 0.15, &device);
-        let model: FlowNet3d = FlowNet3dConfig::new().init_seeded(&device, 1).unwrap();
+        let model: FlowNet3d =
+            FlowNet3dConfig::new().with_transformer(kind).init_seeded(&device, 1).unwrap();
         if train {
             let target = random_tensor(&mut rng, [batch, n, 3], 0.05, &device);
             let mut optim = AdamConfig::new().init();
@@ -248,9 +251,10 @@ fn bench_attention_parts(filter: &str) {
 fn main() {
     let filter = std::env::args().skip(1).find(|a| !a.starts_with('-')).unwrap_or_default();
     bench_attention_parts(&filter);
+    bench_flownet(&filter, 40, 1, BlockKind::Full);
     for batch in [1, 8] {
-        bench_flownet(&filter, 40, batch);
-        bench_flownet(&filter, 48, batch);
+        bench_flownet(&filter, 40, batch, BlockKind::Cross);
+        bench_flownet(&filter, 48, batch, BlockKind::Cross);
         bench_corrnet(&filter, 400, batch);
         bench_corrnet(&filter, 2000, batch);
         bench_picknet(&filter, 48, batch);

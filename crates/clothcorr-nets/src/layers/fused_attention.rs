@@ -130,10 +130,16 @@ fn contiguous(x: &FlexTensor) -> FlexTensor {
     x.to_contiguous()
 }
 
-/// Whether every tensor is f32, which the row kernels need; other float types (f64 in the
-/// finite-difference tests) take [`dense_forward`] / [`dense_backward`].
-fn all_f32(tensors: &[&FlexTensor]) -> bool {
-    tensors.iter().all(|t| t.dtype() == DType::F32)
+/// Widest head (`d_k`, `d_v`) the row kernels take. They win where gemm does not: at FlowNet3d's
+/// `d_k` = 16 gemm spends as long packing as multiplying; at CorrNet's 128 gemm's micro-kernels
+/// were faster (N = 2000 forward: 1.75 s with the row kernels against ~1.4 s before).
+const ROW_KERNEL_MAX_WIDTH: usize = 32;
+
+/// Whether the row kernels take these tensors: all f32 (other float types, f64 in the
+/// finite-difference tests, take [`dense_forward`] / [`dense_backward`]) and heads at most
+/// [`ROW_KERNEL_MAX_WIDTH`] wide.
+fn row_kernels_fit(tensors: &[&FlexTensor]) -> bool {
+    tensors.iter().all(|t| t.dtype() == DType::F32 && head_dims(t)[2] <= ROW_KERNEL_MAX_WIDTH)
 }
 
 /// The same attention with whole `N × M` matrices from flex's own ops, for any float type.
@@ -194,7 +200,7 @@ fn with_last(like: &FlexTensor, last: usize) -> Shape {
 }
 
 fn forward_rows(q: FlexTensor, k: FlexTensor, v: FlexTensor) -> FlexTensor {
-    if !all_f32(&[&q, &k, &v]) {
+    if !row_kernels_fit(&[&q, &k, &v]) {
         return dense_forward(q, k, v);
     }
     let ([heads, n, d], [_, m, _], [_, _, d_v]) = (head_dims(&q), head_dims(&k), head_dims(&v));
@@ -202,7 +208,7 @@ fn forward_rows(q: FlexTensor, k: FlexTensor, v: FlexTensor) -> FlexTensor {
     let k_t = transposed(k32.storage::<f32>(), [heads, m, d]);
     let (qs, vs) = (q32.storage::<f32>(), v32.storage::<f32>());
     let mut out = vec![0f32; heads * n * d_v];
-    let mut p = vec![0f32; m];
+    let mut p = vec![0f32; simd::BLOCK_ROWS * m];
     for h in 0..heads {
         simd::attention_forward(
             &qs[h * n * d..(h + 1) * n * d],
@@ -223,7 +229,7 @@ fn backward_rows(
     output: FlexTensor,
     grad: FlexTensor,
 ) -> [FlexTensor; 3] {
-    if !all_f32(&[&q, &k, &v, &output, &grad]) {
+    if !row_kernels_fit(&[&q, &k, &v, &output, &grad]) {
         return dense_backward(q, k, v, output, grad);
     }
     let ([heads, n, d], [_, m, _], [_, _, d_v]) = (head_dims(&q), head_dims(&k), head_dims(&v));
@@ -239,7 +245,7 @@ fn backward_rows(
         .collect();
     let (mut dq, mut dk_t, mut dv_t) =
         (vec![0f32; heads * n * d], vec![0f32; heads * d * m], vec![0f32; heads * d_v * m]);
-    let scratch = simd::BACKWARD_ROWS * m;
+    let scratch = simd::BLOCK_ROWS * m;
     let (mut p, mut ds) = (vec![0f32; scratch], vec![0f32; scratch]);
     for h in 0..heads {
         let head = simd::HeadBackward {

@@ -8,13 +8,19 @@
 //! [`attention_backward`]).
 //!
 //! The code is plain loops over fixed-size arrays, which LLVM vectorises; each kernel is
-//! compiled three times (AVX-512F, AVX2, the baseline) and picked at run time. The arithmetic is
-//! the same IEEE operations in the same order in every version (Rust never contracts to FMA and
-//! the reductions run over a fixed number of lanes), so all three give the same bits.
+//! compiled three times (AVX-512F + FMA, AVX2 + FMA, the baseline) and picked at run time. The
+//! arithmetic is the same IEEE operations in the same order in every version: products are
+//! accumulated by `mul_add`, which is one correctly rounded fused operation everywhere (an FMA
+//! instruction, or libm's `fmaf` on the baseline, slow but exact), and the reductions run over a
+//! fixed number of lanes; so all three give the same bits.
 
 /// Independent lanes of the softmax reductions: four AVX-512 registers, so that the additions
 /// of the row sum do not wait on each other.
 const LANES: usize = 64;
+
+/// Query rows per block: four rows share each read of `Kᵀ` (and `Vᵀ`) for their scores, and in
+/// the backward each read and write of the `dKᵀ`, `dVᵀ` accumulators.
+pub(crate) const BLOCK_ROWS: usize = 4;
 
 /// `e^x` to ~2 ulp (Cephes `expf`): `e^x = 2^n e^r` with `n = round(x log₂e)` and
 /// `r = x − n ln 2` (ln 2 in two parts), `e^r` by a degree-5 polynomial. Inputs are clamped to
@@ -33,13 +39,13 @@ fn exp(x: f32) -> f32 {
     // conversion (whose saturating semantics LLVM does not vectorise).
     let n_bits = shifted.to_bits().wrapping_sub(ROUND.to_bits());
     let r = (x - n * LN2_HI) - n * LN2_LO;
-    let p = 1.987_569_1e-4;
-    let p = p * r + 1.398_2e-3;
-    let p = p * r + 8.333_452e-3;
-    let p = p * r + 4.166_579_6e-2;
-    let p = p * r + 1.666_666_5e-1;
-    let p = p * r + 0.5;
-    let e_r = p * (r * r) + r + 1.0;
+    let p: f32 = 1.987_569_1e-4;
+    let p = p.mul_add(r, 1.398_2e-3);
+    let p = p.mul_add(r, 8.333_452e-3);
+    let p = p.mul_add(r, 4.166_579_6e-2);
+    let p = p.mul_add(r, 1.666_666_5e-1);
+    let p = p.mul_add(r, 0.5);
+    let e_r = p.mul_add(r * r, r) + 1.0;
     e_r * f32::from_bits(n_bits.wrapping_add(127) << 23)
 }
 
@@ -74,6 +80,13 @@ fn softmax_rows_body(data: &mut [f32], row_len: usize) {
     }
 }
 
+/// `acc + a·x + b·y + c·z + d·w` as four fused multiply-adds (each rounded once).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn fma4(a: f32, x: f32, b: f32, y: f32, c: f32, z: f32, d: f32, w: f32, acc: f32) -> f32 {
+    d.mul_add(w, c.mul_add(z, b.mul_add(y, a.mul_add(x, acc))))
+}
+
 /// `s = Σ_c x_c t_c` for the rows `t_c` (each `s.len()` long) of `t` `[x.len(), s.len()]`: the
 /// scores of one query against all keys from the transposed keys. Four rows per pass over `s`.
 #[inline(always)]
@@ -86,12 +99,61 @@ fn scores_row(x: &[f32], t: &[f32], s: &mut [f32]) {
         let (t0, t1, t2, t3) = (rows.next(), rows.next(), rows.next(), rows.next());
         let (Some(t0), Some(t1), Some(t2), Some(t3)) = (t0, t1, t2, t3) else { return };
         for ((((s, &a), &b), &c), &d) in s.iter_mut().zip(t0).zip(t1).zip(t2).zip(t3) {
-            *s += (x4[0] * a + x4[1] * b) + (x4[2] * c + x4[3] * d);
+            *s = fma4(x4[0], a, x4[1], b, x4[2], c, x4[3], d, *s);
         }
     }
     for (&xc, tc) in xs.remainder().iter().zip(rows) {
         for (s, &t) in s.iter_mut().zip(tc) {
-            *s += xc * t;
+            *s = xc.mul_add(t, *s);
+        }
+    }
+}
+
+/// [`scores_row`] for four queries `x` `[4, d]` at once into `s` `[4, m]`: each row of `t` is
+/// read once for the four. The same sums in the same order as [`scores_row`], so the same bits.
+#[inline(always)]
+fn scores_rows4(x: &[f32], t: &[f32], s: &mut [f32]) {
+    let (d, m) = (x.len() / 4, s.len() / 4);
+    s.fill(0.0);
+    let (s0, rest) = s.split_at_mut(m);
+    let (s1, rest) = rest.split_at_mut(m);
+    let (s2, s3) = rest.split_at_mut(m);
+    let x_at = |c: usize| [x[c], x[d + c], x[2 * d + c], x[3 * d + c]];
+    let mut c = 0;
+    while c + 4 <= d {
+        let (a, b, e, f) = (x_at(c), x_at(c + 1), x_at(c + 2), x_at(c + 3));
+        let row = |i: usize| &t[(c + i) * m..(c + i + 1) * m];
+        let columns = row(0).iter().zip(row(1)).zip(row(2)).zip(row(3));
+        let outputs = s0.iter_mut().zip(s1.iter_mut()).zip(s2.iter_mut()).zip(s3.iter_mut());
+        for ((((&t0, &t1), &t2), &t3), (((s0, s1), s2), s3)) in columns.zip(outputs) {
+            *s0 = fma4(a[0], t0, b[0], t1, e[0], t2, f[0], t3, *s0);
+            *s1 = fma4(a[1], t0, b[1], t1, e[1], t2, f[1], t3, *s1);
+            *s2 = fma4(a[2], t0, b[2], t1, e[2], t2, f[2], t3, *s2);
+            *s3 = fma4(a[3], t0, b[3], t1, e[3], t2, f[3], t3, *s3);
+        }
+        c += 4;
+    }
+    for c in c..d {
+        let a = x_at(c);
+        let outputs = s0.iter_mut().zip(s1.iter_mut()).zip(s2.iter_mut()).zip(s3.iter_mut());
+        for (t, (((s0, s1), s2), s3)) in t[c * m..(c + 1) * m].iter().zip(outputs) {
+            *s0 = a[0].mul_add(*t, *s0);
+            *s1 = a[1].mul_add(*t, *s1);
+            *s2 = a[2].mul_add(*t, *s2);
+            *s3 = a[3].mul_add(*t, *s3);
+        }
+    }
+}
+
+/// Scores of the `rows` (1 to 4) queries of `x` `[rows, d]` into `s` `[4, m]`'s first rows.
+#[inline(always)]
+fn scores_block(x: &[f32], rows: usize, t: &[f32], s: &mut [f32]) {
+    let (d, m) = (x.len() / rows.max(1), s.len() / BLOCK_ROWS);
+    if rows == BLOCK_ROWS {
+        scores_rows4(x, t, s);
+    } else {
+        for r in 0..rows {
+            scores_row(&x[r * d..(r + 1) * d], t, &mut s[r * m..(r + 1) * m]);
         }
     }
 }
@@ -108,7 +170,7 @@ fn mix_row(w: &[f32], r: &[f32], o: &mut [f32]) {
             o.fill(0.0);
             for (&wj, rj) in w.iter().zip(r.chunks_exact(d)) {
                 for (o, &x) in o.iter_mut().zip(rj) {
-                    *o += wj * x;
+                    *o = wj.mul_add(x, *o);
                 }
             }
         }
@@ -125,13 +187,13 @@ fn mix_row_n<const D: usize>(w: &[f32], r: &[f32], o: &mut [f32]) {
     for (w4, r4) in (&mut w4).zip(&mut r4) {
         for ((acc, &wj), rj) in acc.iter_mut().zip(w4).zip(r4.chunks_exact(D)) {
             for (a, &x) in acc.iter_mut().zip(rj) {
-                *a += wj * x;
+                *a = wj.mul_add(x, *a);
             }
         }
     }
     for (&wj, rj) in w4.remainder().iter().zip(r4.remainder().chunks_exact(D)) {
         for (a, &x) in acc[0].iter_mut().zip(rj) {
-            *a += wj * x;
+            *a = wj.mul_add(x, *a);
         }
     }
     for (c, o) in o.iter_mut().enumerate() {
@@ -146,25 +208,30 @@ fn mix_row_n<const D: usize>(w: &[f32], r: &[f32], o: &mut [f32]) {
 fn rank1_rows(x: &[f32], w: &[f32], t: &mut [f32]) {
     for (&xc, tc) in x.iter().zip(t.chunks_exact_mut(w.len().max(1))) {
         for (t, &w) in tc.iter_mut().zip(w) {
-            *t += xc * w;
+            *t = xc.mul_add(w, *t);
         }
     }
 }
 
 /// One head of `O = softmax(Q Kᵀ) V` (no scale): `q` `[n, d]`, `k_t` `[d, m]`, `v` `[m, d_v]`,
-/// `out` `[n, d_v]`; `p` is `m` floats of scratch.
+/// `out` `[n, d_v]`; `p` is [`BLOCK_ROWS`] `× m` floats of scratch.
 #[inline(always)]
 fn attention_forward_body(q: &[f32], k_t: &[f32], v: &[f32], out: &mut [f32], p: &mut [f32]) {
-    let (m, d_v) = (p.len(), v.len() / p.len().max(1));
-    let d = k_t.len() / m.max(1);
+    let m = p.len() / BLOCK_ROWS;
+    let (d, d_v) = (k_t.len() / m.max(1), v.len() / m.max(1));
     if m == 0 || d == 0 || d_v == 0 {
         out.fill(0.0);
         return;
     }
-    for (q_i, o_i) in q.chunks_exact(d).zip(out.chunks_exact_mut(d_v)) {
-        scores_row(q_i, k_t, p);
-        softmax_rows_body(p, m);
-        mix_row(p, v, o_i);
+    let n = q.len() / d;
+    for start in (0..n).step_by(BLOCK_ROWS) {
+        let rows = (n - start).min(BLOCK_ROWS);
+        scores_block(&q[start * d..(start + rows) * d], rows, k_t, p);
+        for r in 0..rows {
+            let p_r = &mut p[r * m..(r + 1) * m];
+            softmax_rows_body(p_r, m);
+            mix_row(p_r, v, &mut out[(start + r) * d_v..(start + r + 1) * d_v]);
+        }
     }
 }
 
@@ -180,12 +247,8 @@ pub(crate) struct HeadBackward<'a> {
     pub row_term: &'a [f32],
 }
 
-/// Query rows per pass of the backward's rank updates of `dkᵀ`, `dvᵀ`: four rows read and write
-/// those accumulators once instead of four times.
-pub(crate) const BACKWARD_ROWS: usize = 4;
-
 /// The gradients of one head: writes `dq` `[n, d]` and adds to the transposed `dk_t` `[d, m]`,
-/// `dv_t` `[d_v, m]`; `p`, `ds` are [`BACKWARD_ROWS`] `× m` floats of scratch each.
+/// `dv_t` `[d_v, m]`; `p`, `ds` are [`BLOCK_ROWS`] `× m` floats of scratch each.
 ///
 /// Per query row: `p = softmax(q_i Kᵀ)` (recomputed), `dp = dO_i Vᵀ`,
 /// `ds = p ⊙ (dp − D_i)`, `dq_i = Σ_j ds_j k_j`; per block of rows `dkᵀ += Σ_i q_i dsᵀ`,
@@ -199,7 +262,7 @@ fn attention_backward_body(
     p: &mut [f32],
     ds: &mut [f32],
 ) {
-    let m = p.len() / BACKWARD_ROWS;
+    let m = p.len() / BLOCK_ROWS;
     let d = h.k.len() / m.max(1);
     let d_v = h.v_t.len() / m.max(1);
     if m == 0 || d == 0 || d_v == 0 {
@@ -207,15 +270,14 @@ fn attention_backward_body(
         return;
     }
     let n = h.row_term.len();
-    for start in (0..n).step_by(BACKWARD_ROWS) {
-        let rows = (n - start).min(BACKWARD_ROWS);
+    for start in (0..n).step_by(BLOCK_ROWS) {
+        let rows = (n - start).min(BLOCK_ROWS);
+        scores_block(&h.q[start * d..(start + rows) * d], rows, h.k_t, p);
+        scores_block(&h.grad[start * d_v..(start + rows) * d_v], rows, h.v_t, ds);
         for r in 0..rows {
             let i = start + r;
-            let (q_i, g_i) = (&h.q[i * d..(i + 1) * d], &h.grad[i * d_v..(i + 1) * d_v]);
             let (p_r, ds_r) = (&mut p[r * m..(r + 1) * m], &mut ds[r * m..(r + 1) * m]);
-            scores_row(q_i, h.k_t, p_r);
             softmax_rows_body(p_r, m);
-            scores_row(g_i, h.v_t, ds_r);
             let row_term = h.row_term[i];
             for (ds, &p) in ds_r.iter_mut().zip(p_r.iter()) {
                 *ds = p * (*ds - row_term);
@@ -223,7 +285,7 @@ fn attention_backward_body(
             mix_row(ds_r, h.k, &mut dq[i * d..(i + 1) * d]);
         }
         let (q_block, g_block) = (&h.q[start * d..], &h.grad[start * d_v..]);
-        if rows == BACKWARD_ROWS {
+        if rows == BLOCK_ROWS {
             rank4_rows(&q_block[..4 * d], &ds[..4 * m], dk_t);
             rank4_rows(&g_block[..4 * d_v], &p[..4 * m], dv_t);
         } else {
@@ -246,7 +308,7 @@ fn rank4_rows(x: &[f32], w: &[f32], t: &mut [f32]) {
     for (c, tc) in t.chunks_exact_mut(m.max(1)).enumerate().take(d) {
         let (a, b, e, f) = (x[c], x[d + c], x[2 * d + c], x[3 * d + c]);
         for ((((t, &w0), &w1), &w2), &w3) in tc.iter_mut().zip(w0).zip(w1).zip(w2).zip(w3) {
-            *t += (a * w0 + b * w1) + (e * w2 + f * w3);
+            *t = fma4(a, w0, b, w1, e, w2, f, w3, *t);
         }
     }
 }
@@ -258,20 +320,21 @@ macro_rules! dispatched {
         pub(crate) fn $name($($arg: $ty),*) {
             #[cfg(target_arch = "x86_64")]
             {
-                #[target_feature(enable = "avx512f")]
+                #[target_feature(enable = "avx512f,fma")]
                 fn avx512($($arg: $ty),*) {
                     $body($($arg),*)
                 }
-                #[target_feature(enable = "avx2")]
+                #[target_feature(enable = "avx2,fma")]
                 fn avx2($($arg: $ty),*) {
                     $body($($arg),*)
                 }
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU has AVX-512F, checked just above.
+                let fma = std::arch::is_x86_feature_detected!("fma");
+                if fma && std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU has AVX-512F and FMA, checked just above.
                     return unsafe { avx512($($arg),*) };
                 }
-                if std::arch::is_x86_feature_detected!("avx2") {
-                    // SAFETY: the CPU has AVX2, checked just above.
+                if fma && std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU has AVX2 and FMA, checked just above.
                     return unsafe { avx2($($arg),*) };
                 }
             }
@@ -338,13 +401,13 @@ mod tests {
     fn every_instruction_set_gives_the_same_bits() {
         // d = 16 takes the register accumulator, d = 5 the generic loop; 37 keys leave a remainder.
         // 9 queries: two blocks of four rows and a remainder row.
-        for (n, m, d) in [(9, 37, 16), (4, 37, 5)] {
+        for (n, m, d) in [(9, 37, 16), (6, 37, 5)] {
             let values = |len: usize, salt: f32| -> Vec<f32> {
                 (0..len).map(|i| (i as f32 * 0.731 + salt).sin()).collect()
             };
             let (q, k_t, v) = (values(n * d, 0.1), values(d * m, 0.2), values(m * d, 0.3));
             let (mut dispatched, mut baseline) = (vec![0f32; n * d], vec![0f32; n * d]);
-            let mut p = vec![0f32; m];
+            let mut p = vec![0f32; BLOCK_ROWS * m];
             attention_forward(&q, &k_t, &v, &mut dispatched, &mut p);
             attention_forward_body(&q, &k_t, &v, &mut baseline, &mut p);
             assert_eq!(dispatched, baseline);
@@ -361,8 +424,7 @@ mod tests {
             let run = |f: BackwardFn| {
                 let (mut dq, mut dk, mut dv) =
                     (vec![0f32; n * d], vec![0f32; m * d], vec![0f32; m * d]);
-                let (mut p, mut ds) =
-                    (vec![0f32; BACKWARD_ROWS * m], vec![0f32; BACKWARD_ROWS * m]);
+                let (mut p, mut ds) = (vec![0f32; BLOCK_ROWS * m], vec![0f32; BLOCK_ROWS * m]);
                 f(&head, &mut dq, &mut dk, &mut dv, &mut p, &mut ds);
                 [dq, dk, dv]
             };
