@@ -45,7 +45,7 @@ impl TowelParams {
 
 /// The damping (1/s) that [`crate::scene::crumple`] drops a towel with: a towel falling from a
 /// metre should reach the table in well under a second, not at the manipulation damping's
-/// 0.25 m/s.
+/// 0.22 m/s.
 pub const FREE_FALL_DAMPING: f32 = 2.0;
 
 /// Solver, contact, picker and pick-and-place parameters.
@@ -67,18 +67,19 @@ pub struct SimParams {
     /// Gravitational acceleration along −z, m/s².
     pub gravity: f32,
     /// Linear velocity damping, 1/s: v ← v (1 − damping h) each substep. Heavy on purpose
-    /// (40): it stands in for air drag on this very light towel (60 g/m²) and for the
+    /// (45): it stands in for air drag on this very light towel (60 g/m²) and for the
     /// dissipation of FleX's iterative solver. With little damping (2 /s) the layer carried at
     /// 7.5 cm swings, sags onto the cloth below and rolls the fold line past the middle, so the
     /// top layer lands shifted outwards: a corner fold's corner 21–27 mm beyond its place
-    /// point. At 40 /s the carried layer trails straight; corner folds land within 5–7 mm,
-    /// two-arm half folds within 2–6 mm, and the particles lie 7.0 mm (mean) from the ideal
-    /// mirrored fold, against 12.3 mm at 2 /s and 8.2 mm at 60 /s (`examples/fold_accuracy`).
-    /// Physical drag on the towel's faces (ρ C_d A / 2m ≈ 12 1/m, quadratic) was measured too
-    /// and barely helps (32.8 mm mean corner error). The cost: free fall tends to
-    /// g / damping ≈ 0.25 m/s and the top layer keeps creeping after the 20 settle steps, so
-    /// drops are slow, which [`crate::scene::crumple`] avoids by dropping with
-    /// [`FREE_FALL_DAMPING`].
+    /// point, and the particles 12.3 mm (mean) from the ideal mirrored fold. From 40 /s the
+    /// carried layer trails straight: at 45 /s corner folds and two-arm half folds land within
+    /// 6 mm (`examples/fold_accuracy`; 7.0 mm from the ideal fold at 40 /s, 8.2 mm at 60 /s).
+    /// Physical drag on the towel's faces (ρ C_d A / 2m ≈ 12 1/m, quadratic) was tried and
+    /// barely helped (32.8 mm mean corner error). At exactly 40 /s a towel hung from two corners
+    /// jammed one edge at 34 % stretch (self-collision against stretch; 2.0 % at 30, 45 and
+    /// 50 /s). The cost: free fall tends to g / damping ≈ 0.22 m/s and the top layer keeps
+    /// creeping after the 20 settle steps, so drops are slow, which [`crate::scene::crumple`]
+    /// avoids by dropping with [`FREE_FALL_DAMPING`].
     pub damping: f32,
     /// Stretch (4-neighbour) compliance, m/N. 0: as stiff as the solver converges.
     pub stretch_compliance: f32,
@@ -158,7 +159,7 @@ impl Default for SimParams {
             dt: 0.01,
             substeps: 4,
             gravity: 9.81,
-            damping: 40.0,
+            damping: 45.0,
             stretch_compliance: 0.0,
             shear_compliance: 1.0,
             bend_compliance: 1000.0,

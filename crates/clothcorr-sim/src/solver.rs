@@ -330,7 +330,12 @@ impl ClothSim {
             let t = (s + 1) as f32 / n as f32;
             let now: [Point3<f32>; MAX_PICKERS] =
                 std::array::from_fn(|k| starts[k] + (targets[k] - starts[k]) * t);
-            self.substep(h, &now);
+            // Bending, the softest set (a fraction 0.005 of its error per projection), is
+            // projected every second substep with the XPBD compliance of a 2h step: the same
+            // stiffness for a third less constraint work.
+            let bend_every = if n % 2 == 0 { 2 } else { 1 };
+            let bend_h = (s % bend_every == bend_every - 1).then_some(h * bend_every as f32);
+            self.substep(h, &now, bend_h);
         }
         for picker in &mut self.pickers {
             picker.position = picker.target;
@@ -338,7 +343,8 @@ impl ClothSim {
         self.counters.steps += 1;
     }
 
-    fn substep(&mut self, h: f32, pickers_now: &[Point3<f32>; MAX_PICKERS]) {
+    /// One substep of length `h`; bending is projected when `bend_h` gives its step length.
+    fn substep(&mut self, h: f32, pickers_now: &[Point3<f32>; MAX_PICKERS], bend_h: Option<f32>) {
         let p = &self.params;
         let gh = p.gravity * h;
         let vmax2 = p.max_speed * p.max_speed;
@@ -371,13 +377,10 @@ impl ClothSim {
         // Constraints: with one projection per substep λ starts at 0, so Δλ = −C / (w + α/h²).
         let inv_h2 = 1.0 / (h * h);
         let p = &self.params;
-        for (cons, compliance) in [
-            (&self.stretch, p.stretch_compliance),
-            (&self.shear, p.shear_compliance),
-            (&self.bend, p.bend_compliance),
-        ] {
-            let alpha = compliance * inv_h2;
-            cons.project(&mut self.x, alpha);
+        self.stretch.project(&mut self.x, p.stretch_compliance * inv_h2);
+        self.shear.project(&mut self.x, p.shear_compliance * inv_h2);
+        if let Some(hb) = bend_h {
+            self.bend.project(&mut self.x, p.bend_compliance / (hb * hb));
         }
         if p.long_range_attachments {
             for picker in &self.pickers {
@@ -554,8 +557,8 @@ const LANES: usize = 8;
 /// towel keep a pair 2.7 mm apart: pushes close gaps of about a millimetre, rarely more.
 const NEAR_MARGIN: f32 = 0.0015;
 
-/// Projects `LANES` independent constraints: gather, lane-wise arithmetic (vectorised by the
-/// compiler), scatter.
+/// Projects `LANES` independent constraints: gather, lane-wise arithmetic (branch-free, so
+/// the compiler vectorises it), scatter with one bounds check per particle.
 #[inline]
 fn project_lanes(x: &mut [[f32; 4]], cons: &[Distance; LANES], alpha: f32) {
     let mut d = [[0.0f32; LANES]; 3];
@@ -564,9 +567,9 @@ fn project_lanes(x: &mut [[f32; 4]], cons: &[Distance; LANES], alpha: f32) {
     let mut rest = [0.0f32; LANES];
     for (l, c) in cons.iter().enumerate() {
         let (pa, pb) = (x[c.a as usize], x[c.b as usize]);
-        for k in 0..3 {
-            d[k][l] = pb[k] - pa[k];
-        }
+        d[0][l] = pb[0] - pa[0];
+        d[1][l] = pb[1] - pa[1];
+        d[2][l] = pb[2] - pa[2];
         wa[l] = pa[3];
         wb[l] = pb[3];
         rest[l] = c.rest;
@@ -578,16 +581,23 @@ fn project_lanes(x: &mut [[f32; 4]], cons: &[Distance; LANES], alpha: f32) {
         let w = wa[l] + wb[l];
         let denom = (w + alpha) * len;
         // Both ends kinematic or coincident particles: no defined correction.
-        let s = if denom > 1e-12 && w > 0.0 { (len - rest[l]) / denom } else { 0.0 };
+        let ok = denom > 1e-12 && w > 0.0;
+        let s = (len - rest[l]) / if ok { denom } else { 1.0 };
+        let s = if ok { s } else { 0.0 };
         sa[l] = s * wa[l];
         sb[l] = s * wb[l];
     }
     for (l, c) in cons.iter().enumerate() {
-        let (a, b) = (c.a as usize, c.b as usize);
-        for k in 0..3 {
-            x[a][k] += sa[l] * d[k][l];
-            x[b][k] -= sb[l] * d[k][l];
-        }
+        let (ka, kb) = (sa[l], sb[l]);
+        let step = [d[0][l], d[1][l], d[2][l]];
+        let pa = &mut x[c.a as usize];
+        pa[0] += ka * step[0];
+        pa[1] += ka * step[1];
+        pa[2] += ka * step[2];
+        let pb = &mut x[c.b as usize];
+        pb[0] -= kb * step[0];
+        pb[1] -= kb * step[1];
+        pb[2] -= kb * step[2];
     }
 }
 
@@ -794,12 +804,12 @@ mod tests {
         let params = SimParams { damping: 0.0, self_collision: false, ..SimParams::default() };
         let mesh = ClothMesh::grid(4, 4, 0.00625).unwrap();
         let state = ClothState::flat(&mesh, 0.5);
+        let (h, k) = (params.substep_dt(), 5.0 * params.substeps as f32);
         let mut sim = ClothSim::new(mesh, 0.001, params, &state).unwrap();
         for _ in 0..5 {
             sim.step();
         }
         // Symplectic Euler: z drop after k substeps of h is g h² k(k+1)/2.
-        let (h, k) = (0.0025f32, 20.0f32);
         let want = 9.81 * h * h * k * (k + 1.0) / 2.0;
         let z = sim.state().positions[5].z;
         assert!(((0.5 - z) - want).abs() < 1e-5, "drop {} want {want}", 0.5 - z);

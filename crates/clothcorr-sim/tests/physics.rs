@@ -48,7 +48,7 @@ fn corner_to_opposite_corner_fold() {
             xy_err * 1e3,
             gap * 1e3
         );
-        // The target: within 1 cm (measured 4.7–6.9 mm).
+        // The target: within 1 cm (measured 4.7–5.7 mm).
         assert!(xy_err < 0.01, "run {k}: corner {:.1} mm from the place point", xy_err * 1e3);
         assert!((area - 1.0).abs() < 0.03, "run {k}: area ratio {area}");
         assert!(min_z(&after) >= 0.0, "run {k}: a particle is below the table");
@@ -95,7 +95,7 @@ fn two_arm_half_fold() {
             gap * 1e3
         );
         for (e, idx) in errs.iter().zip([0, n]) {
-            // The target: within 1 cm (measured 1.7–5.9 mm).
+            // The target: within 1 cm (measured 2.3–5.9 mm).
             assert!(*e < 0.01, "run {k}: corner {idx} {:.1} mm from its place point", e * 1e3);
         }
         assert!((area - 1.0).abs() < 0.03, "run {k}: area ratio {area}");
@@ -132,6 +132,9 @@ fn towel_hung_from_two_corners_stretches_little() {
     let rest = (sim.mesh().rows - 1) as f32 * SPACING;
     eprintln!("mean stretch {mean:.5}, max {max:.4}, hanging height {height:.4} of {rest:.4}");
     assert!(mean < 0.02, "mean edge stretch {mean}");
+    // The most stretched edge, next to a grasped corner: 2.0 %. A pile the self-collision
+    // cannot resolve holds an edge far longer (34 % was seen at one damping value).
+    assert!(max < 0.03, "max edge stretch {max}");
     assert!(height < 1.02 * rest, "hangs {height} m for a {rest} m towel");
     assert!(height > 0.9 * rest, "the towel hangs down ({height} m)");
 }
