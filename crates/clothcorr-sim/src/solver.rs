@@ -333,7 +333,7 @@ impl ClothSim {
             // Bending, the softest set (a fraction 0.005 of its error per projection), is
             // projected every second substep with the XPBD compliance of a 2h step: the same
             // stiffness for a third less constraint work.
-            let bend_every = if n % 2 == 0 { 2 } else { 1 };
+            let bend_every = if n.is_multiple_of(2) { 2 } else { 1 };
             let bend_h = (s % bend_every == bend_every - 1).then_some(h * bend_every as f32);
             self.substep(h, &now, bend_h);
         }
