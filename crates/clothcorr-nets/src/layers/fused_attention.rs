@@ -130,9 +130,11 @@ fn contiguous(x: &FlexTensor) -> FlexTensor {
     x.to_contiguous()
 }
 
-/// Widest head (`d_k`, `d_v`) the row kernels take. They win where gemm does not: at FlowNet3d's
-/// `d_k` = 16 gemm spends as long packing as multiplying; at CorrNet's 128 gemm's micro-kernels
-/// were faster (N = 2000 forward: 1.75 s with the row kernels against ~1.4 s before).
+/// Widest head (`d_k`, `d_v`) the row kernels take. They win where gemm does not: FlowNet3d
+/// (`d_k` = 16) took 28 / 99 ms per forward / train step at 40 × 40 with them and 72 / 196 ms
+/// with whole-matrix gemm; at CorrNet's `d_k` = 128 gemm's AVX-512 micro-kernels win (N = 2000:
+/// 1.17 / 3.39 s against 1.34 / 4.28 s with the row kernels). Measured with `cargo bench
+/// --bench models`, load average ≈ 3.
 const ROW_KERNEL_MAX_WIDTH: usize = 32;
 
 /// Whether the row kernels take these tensors: all f32 (other float types, f64 in the
