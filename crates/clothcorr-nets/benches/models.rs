@@ -236,12 +236,12 @@ fn bench_attention_parts(filter: &str) {
     // The blocked op FlowNet3d uses: forward, and forward + backward on an autodiff device.
     let v4: Tensor<4> = random_tensor(&mut rng, [h, n, d], 1.0, &device).unsqueeze_dim(0);
     let t = time_ms(|| {
-        let _ = m_sync(softmax_attention(q4.clone(), k4.clone(), v4.clone()));
+        let _ = m_sync(softmax_attention(q4.clone(), k4.clone(), v4.clone()).unwrap());
     });
     report("probe/attention/blocked-forward", t);
     let [q, k, v] = [&q4, &k4, &v4].map(|x| x.clone().autodiff().require_grad());
     let t = time_ms(|| {
-        let out = softmax_attention(q.clone(), k.clone(), v.clone());
+        let out = softmax_attention(q.clone(), k.clone(), v.clone()).unwrap();
         let grads = (out.clone() * out).sum().backward();
         let _ = m_sync(q.grad(&grads).unwrap());
     });

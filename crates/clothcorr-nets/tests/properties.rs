@@ -419,6 +419,11 @@ fn wrong_shapes_are_errors_not_panics() {
     assert!(block.forward(cloud(1, 8), cloud(2, 8)).is_err());
     assert!(block.decoder_cross_attn.forward(cloud(1, 8), cloud(2, 8)).is_err());
     assert!(CrossAttentionBlockConfig::new(6).init(&device).is_err());
+    let t3 = |shape: [usize; 3]| Tensor::<3>::zeros(shape, &device);
+    assert!(softmax_attention(t3([2, 5, 4]), t3([2, 6, 4]), t3([2, 6, 3])).is_ok());
+    assert!(softmax_attention(t3([2, 5, 4]), t3([2, 6, 3]), t3([2, 6, 3])).is_err());
+    assert!(softmax_attention(t3([2, 5, 4]), t3([2, 6, 4]), t3([2, 7, 3])).is_err());
+    assert!(softmax_attention(t3([2, 5, 4]), t3([1, 6, 4]), t3([1, 6, 3])).is_err());
 
     let sa = SetAbstractionConfig::new(vec![2 + 3, 4]).init(&device).unwrap();
     let groups = NeighbourIndex::new(&[0, 1], 2, 2, &device).unwrap();

@@ -89,7 +89,7 @@ impl MultiHeadAttention {
         context: Tensor<3>,
     ) -> Result<Tensor<3>, LayerError> {
         let (q, k, v) = self.heads(queries, context)?;
-        Ok(self.merge(softmax_attention(q, k, v)))
+        Ok(self.merge(softmax_attention(q, k, v)?))
     }
 
     /// Checks the inputs and projects them to the heads: `Q / √d_k` `[B, H, N, d_k]`, `K`,

@@ -31,7 +31,7 @@ use burn::backend::{
 };
 use burn::tensor::{Tensor, TensorData};
 
-use super::simd;
+use super::{LayerError, simd};
 
 /// Backends that run [`softmax_attention`]: flex directly, autodiff over it with the backward
 /// above.
@@ -107,14 +107,34 @@ impl<C: CheckpointStrategy> SoftmaxAttentionBackend for Autodiff<Flex, C> {
 }
 
 /// `softmax(q kᵀ) v` over the last two dimensions of `q` `[.., N, d_k]`, `k` `[.., M, d_k]`,
-/// `v` `[.., M, d_v]`, on flex with or without autodiff (the backward is exact, see the module
-/// docs). No scale is applied.
-pub fn softmax_attention<const D: usize>(q: Tensor<D>, k: Tensor<D>, v: Tensor<D>) -> Tensor<D> {
-    Tensor::from_dispatch(<Dispatch as SoftmaxAttentionBackend>::softmax_attention(
+/// `v` `[.., M, d_v]` (the same leading dimensions), on flex with or without autodiff (the
+/// backward is exact, see the module docs). No scale is applied. Other shapes are an error.
+pub fn softmax_attention<const D: usize>(
+    q: Tensor<D>,
+    k: Tensor<D>,
+    v: Tensor<D>,
+) -> Result<Tensor<D>, LayerError> {
+    let (qd, kd, vd) = (q.dims(), k.dims(), v.dims());
+    let lead = D.saturating_sub(2);
+    if D < 2
+        || qd[..lead] != kd[..lead]
+        || kd[..lead] != vd[..lead]
+        || qd[D - 1] != kd[D - 1]
+        || kd[D - 2] != vd[D - 2]
+    {
+        return Err(LayerError::Shape {
+            what: "softmax_attention q, k, v",
+            expected: "[.., N, d_k], [.., M, d_k], [.., M, d_v] with the same leading dimensions"
+                .into(),
+            got: [qd, kd, vd].concat(),
+            fix: "q and k need the same width, k and v the same number of rows",
+        });
+    }
+    Ok(Tensor::from_dispatch(<Dispatch as SoftmaxAttentionBackend>::softmax_attention(
         q.into_dispatch(),
         k.into_dispatch(),
         v.into_dispatch(),
-    ))
+    )))
 }
 
 /// `[heads, n, d]`: the leading dimensions of `x` merged, and its last two.
