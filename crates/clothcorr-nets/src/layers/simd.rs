@@ -201,6 +201,61 @@ fn mix_row_n<const D: usize>(w: &[f32], r: &[f32], o: &mut [f32]) {
     }
 }
 
+/// [`mix_row`] for the `rows` (1 to 4) weight rows of `w` `[4, m]` into `o` `[rows, d]`.
+#[inline(always)]
+fn mix_block(w: &[f32], rows: usize, r: &[f32], o: &mut [f32]) {
+    let (m, d) = (w.len() / BLOCK_ROWS, o.len() / rows.max(1));
+    match (rows == BLOCK_ROWS, d) {
+        (true, 16) => mix_rows4_n::<16>(w, r, o),
+        (true, 32) => mix_rows4_n::<32>(w, r, o),
+        _ => {
+            for (w_r, o_r) in w.chunks_exact(m.max(1)).zip(o.chunks_exact_mut(d.max(1))).take(rows)
+            {
+                mix_row(w_r, r, o_r);
+            }
+        }
+    }
+}
+
+/// [`mix_row`] for four weight rows `w` `[4, m]` at once into `o` `[4, D]`: each row `r_j` is
+/// read once for the four, and two accumulators per output row (even and odd `j`) keep eight
+/// additions in flight.
+#[inline(always)]
+fn mix_rows4_n<const D: usize>(w: &[f32], r: &[f32], o: &mut [f32]) {
+    let m = w.len() / 4;
+    let w_rows = [&w[..m], &w[m..2 * m], &w[2 * m..3 * m], &w[3 * m..4 * m]];
+    let (mut even, mut odd) = ([[0f32; D]; 4], [[0f32; D]; 4]);
+    let mut pairs = r.chunks_exact(2 * D);
+    let mut j = 0;
+    for pair in &mut pairs {
+        if j + 1 >= m {
+            break;
+        }
+        let (ra, rb) = pair.split_at(D);
+        for ((e, o), w_r) in even.iter_mut().zip(odd.iter_mut()).zip(&w_rows) {
+            let (wa, wb) = (w_r[j], w_r[j + 1]);
+            for (((e, o), &a), &b) in e.iter_mut().zip(o.iter_mut()).zip(ra).zip(rb) {
+                *e = wa.mul_add(a, *e);
+                *o = wb.mul_add(b, *o);
+            }
+        }
+        j += 2;
+    }
+    if j < m {
+        let last = &r[j * D..(j + 1) * D];
+        for (e, w_r) in even.iter_mut().zip(&w_rows) {
+            for (e, &a) in e.iter_mut().zip(last) {
+                *e = w_r[j].mul_add(a, *e);
+            }
+        }
+    }
+    for ((o_r, e), od) in o.chunks_exact_mut(D).zip(&even).zip(&odd) {
+        for ((o, &e), &od) in o_r.iter_mut().zip(e).zip(od) {
+            *o = e + od;
+        }
+    }
+}
+
 /// `t_c += x_c w` for every row `t_c` (each `w.len()` long) of `t` `[x.len(), w.len()]`: the
 /// rank-1 update `Tᵀ += w xᵀ` of a transposed accumulator, vectorised along `w` (the same
 /// update on row-major `[w.len(), x.len()]` rows vectorised across them, with gathers).
@@ -227,11 +282,10 @@ fn attention_forward_body(q: &[f32], k_t: &[f32], v: &[f32], out: &mut [f32], p:
     for start in (0..n).step_by(BLOCK_ROWS) {
         let rows = (n - start).min(BLOCK_ROWS);
         scores_block(&q[start * d..(start + rows) * d], rows, k_t, p);
-        for r in 0..rows {
-            let p_r = &mut p[r * m..(r + 1) * m];
+        for p_r in p.chunks_exact_mut(m).take(rows) {
             softmax_rows_body(p_r, m);
-            mix_row(p_r, v, &mut out[(start + r) * d_v..(start + r + 1) * d_v]);
         }
+        mix_block(p, rows, v, &mut out[start * d_v..(start + rows) * d_v]);
     }
 }
 
@@ -282,6 +336,9 @@ fn attention_backward_body(
             for (ds, &p) in ds_r.iter_mut().zip(p_r.iter()) {
                 *ds = p * (*ds - row_term);
             }
+            // One row at a time here: with the four-row `mix_block` this backward measured 60 %
+            // slower (`-- probe`: 68.6 against 41.9 ms forward + backward; cause not found),
+            // while in the forward it saves a fifth.
             mix_row(ds_r, h.k, &mut dq[i * d..(i + 1) * d]);
         }
         let (q_block, g_block) = (&h.q[start * d..], &h.grad[start * d_v..]);
