@@ -1,9 +1,9 @@
 #!/bin/sh
 # FFAN with ground-truth flow on the folding suites, with and without RANSAC alignment, beside
-# oracle-flow and random; one JSON per run under out/ffan/. Run from the repository root.
+# oracle-flow and random; one JSON per run under out/ffan/. Run from the repository root;
+# `B=path/to/clothcorr` picks another binary.
 set -e
-cargo build --release
-B=target/release/clothcorr
+if [ -z "$B" ]; then cargo build --release; B=target/release/clothcorr; fi
 mkdir -p out/ffan
 for s in fold-aligned fold-easy fold-medium fold-hard; do
   $B eval --policy ffan --flow gt --suite $s --no-picture --json out/ffan/eval_${s}_gt.json

@@ -5,7 +5,7 @@
 //! - [`OracleReplay`] (`oracle-replay`): replays the actions that made the goal;
 //! - [`RandomPolicy`] (`random`): a seeded random pick-and-place, the floor.
 //!
-//! [`make_policy`] builds one by name; [`BEST_POLICY`] is what `clothcorr demo` runs.
+//! [`make_policy`] builds one by name; [`DEMO_POLICY`] is what `clothcorr demo` runs.
 
 pub mod ffan;
 mod oracle;
@@ -20,8 +20,9 @@ use clothcorr_tasks::{Policy, TaskError};
 /// The policy names [`make_policy`] knows.
 pub const POLICY_NAMES: [&str; 4] = ["ffan", "oracle-flow", "oracle-replay", "random"];
 
-/// The best policy available, run by `clothcorr demo`. (FFAN replaces it once trained.)
-pub const BEST_POLICY: &str = "oracle-flow";
+/// The policy `clothcorr demo` runs: the full FFAN with the weights shipped in `models/`
+/// (estimated flow; `oracle-flow` does better but reads the ground truth).
+pub const DEMO_POLICY: &str = "ffan";
 
 /// A fresh policy called `name`.
 pub fn make_policy(name: &str) -> Result<Box<dyn Policy>, TaskError> {

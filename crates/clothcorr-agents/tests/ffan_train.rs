@@ -76,29 +76,51 @@ fn missing_or_empty_data_is_an_error() {
     assert!(FoldData::load(tmp.path(), None).is_err());
 }
 
+/// Mean particle distance (mm) of `policy` and of `random` on the first 4 `fold-aligned` cases,
+/// with `policy` built from the repository's `models/` folder.
+fn fold_aligned_vs_random(
+    policy: impl Fn(&Path) -> Result<Box<dyn clothcorr_tasks::Policy>, clothcorr_tasks::TaskError>
+    + Sync,
+) -> (f64, f64) {
+    use clothcorr_tasks::{EpisodeOptions, evaluate, load_or_generate};
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let models = root.join("models");
+    let (suite, _) = load_or_generate(&root.join("data/suites"), "fold-aligned").unwrap();
+    let options = EpisodeOptions::default();
+    let ours = evaluate(&suite, &|| policy(&models), &options, Some(4)).unwrap();
+    let random =
+        evaluate(&suite, &|| clothcorr_agents::make_policy("random"), &options, Some(4)).unwrap();
+    (ours.summary.particle_distance_mm.mean, random.summary.particle_distance_mm.mean)
+}
+
 /// The shipped 3DPickNet weights load and, on ground-truth flow, beat `random` by a wide margin
 /// on the first 4 `fold-aligned` cases.
 #[test]
 fn shipped_pick_nets_beat_random() {
     use clothcorr_agents::ffan::{Ffan, FfanParams, GroundTruthFlow, net};
-    use clothcorr_tasks::{EpisodeOptions, Policy, evaluate, load_or_generate};
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let models = root.join("models");
-    let (suite, _) = load_or_generate(&root.join("data/suites"), "fold-aligned").unwrap();
-    let ffan = || -> Result<Box<dyn Policy>, clothcorr_tasks::TaskError> {
+    let (a, b) = fold_aligned_vs_random(|models| {
         let picks =
-            net::NetPicks::load(&models)?.expect("models/picknet{1,2}.safetensors are shipped");
+            net::NetPicks::load(models)?.expect("models/picknet{1,2}.safetensors are shipped");
         Ok(Box::new(Ffan::new(
             "ffan",
             Box::new(GroundTruthFlow),
             Box::new(picks),
             FfanParams::default(),
         )))
-    };
-    let options = EpisodeOptions::default();
-    let ours = evaluate(&suite, &ffan, &options, Some(4)).unwrap();
-    let random =
-        evaluate(&suite, &|| clothcorr_agents::make_policy("random"), &options, Some(4)).unwrap();
-    let (a, b) = (ours.summary.particle_distance_mm.mean, random.summary.particle_distance_mm.mean);
+    });
     assert!(a * 3.0 < b, "ffan with pick nets {a} mm vs random {b} mm");
+}
+
+/// The full shipped method, what `--policy ffan` runs (3DFlowNet flow, K = 3, RANSAC alignment,
+/// pick nets), beats `random` by a wide margin on the first 4 `fold-aligned` cases.
+#[test]
+fn shipped_ffan_beats_random() {
+    use clothcorr_agents::ffan::{Ffan, FfanParams, net};
+    let (a, b) = fold_aligned_vs_random(|models| {
+        let flow = net::NetFlow::load(&net::flownet_path(models))?;
+        let picks =
+            net::NetPicks::load(models)?.expect("models/picknet{1,2}.safetensors are shipped");
+        Ok(Box::new(Ffan::new("ffan", Box::new(flow), Box::new(picks), FfanParams::default())))
+    });
+    assert!(a * 2.0 < b, "ffan {a} mm vs random {b} mm");
 }

@@ -1,5 +1,6 @@
-//! `clothcorr demo`: the main job for a new user. Runs the best available policy on a few cases
-//! of `fold-aligned` and `smooth-crumpled`, prints the metrics and writes pictures to `out/demo/`.
+//! `clothcorr demo`: the main job for a new user. Runs FFAN with the shipped weights (or
+//! `--policy`) on a few cases of `fold-aligned` and `smooth-crumpled`, prints the metrics and
+//! writes pictures to `out/demo/`.
 
 use std::path::PathBuf;
 
@@ -13,8 +14,8 @@ pub struct DemoArgs {
     /// Cases per suite.
     #[arg(long, default_value_t = 4)]
     pub cases: usize,
-    /// The policy (default: the best available one).
-    #[arg(long, default_value = clothcorr_agents::BEST_POLICY)]
+    /// The policy (default: FFAN with the shipped weights).
+    #[arg(long, default_value = clothcorr_agents::DEMO_POLICY)]
     pub policy: String,
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,

@@ -68,6 +68,10 @@ pub struct FlowErrorArgs {
     pub samples: usize,
     #[arg(long, default_value_t = 0.1)]
     pub val_fraction: f32,
+    /// Also write the rows as JSON here (`{"rows": [{"k", "mse_m2", "mean_mm"}], ...}`), e.g.
+    /// for `scripts/figures/ffan_figures.py`.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
 }
 
 pub fn run(command: TrainCommand) -> anyhow::Result<()> {
@@ -148,8 +152,25 @@ fn run_flow_error(args: FlowErrorArgs) -> anyhow::Result<()> {
     let idx: Vec<usize> = val.take(args.samples).collect();
     println!("flow error on {} validation samples of {}", idx.len(), args.data.display());
     println!("{:>3} {:>14} {:>12}", "K", "mse (m^2)", "epe (mm)");
-    for (k, mse, epe) in flow_error_vs_k(&model, &data, &idx, &args.ks)? {
+    let rows = flow_error_vs_k(&model, &data, &idx, &args.ks)?;
+    for &(k, mse, epe) in &rows {
         println!("{k:>3} {mse:>14.4e} {epe:>12.2}");
+    }
+    if let Some(path) = &args.json {
+        let rows: Vec<_> = rows
+            .iter()
+            .map(|&(k, mse, epe)| serde_json::json!({"k": k, "mse_m2": mse, "mean_mm": epe}))
+            .collect();
+        let doc = serde_json::json!({
+            "data": args.data.display().to_string(),
+            "weights": args.weights.display().to_string(),
+            "samples": idx.len(),
+            "rows": rows,
+        });
+        let text = serde_json::to_string_pretty(&doc)?;
+        clothcorr_sim::io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote {}", path.display());
     }
     Ok(())
 }

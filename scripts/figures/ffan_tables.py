@@ -1,0 +1,49 @@
+#!/usr/bin/env python3
+"""The README's FFAN tables (Table 4.1, Fig. 4.7 rows, Table 4.2) from the eval JSONs of
+scripts/ffan_gt_suites.sh and scripts/ffan_net_suites.sh: `python scripts/figures/ffan_tables.py
+[out/ffan]`. Standard library only."""
+
+import json
+import os
+import sys
+
+R = sys.argv[1] if len(sys.argv) > 1 else "out/ffan"
+
+
+def m(suite, key, metric):
+    path = os.path.join(R, f"eval_{suite}_{key}.json")
+    if not os.path.exists(path):
+        return None
+    return json.load(open(path))["summary"][metric]
+
+
+def ms(suite, key, metric="particle_distance_mm"):
+    v = m(suite, key, metric)
+    return "not run" if v is None else f"{v['mean']:.2f} ± {v['std']:.2f}"
+
+
+print("Table 4.1 analogue, fold-aligned, particle distance mm (mean ± std, 40 cases):\n")
+print("| policy | ours | thesis |")
+print("| --- | --- | --- |")
+print(f"| `ffan` (estimated flow, K = 3, RANSAC, pick nets) | {ms('fold-aligned', 'net')} | FFAN 5.54 ± 1.71 |")
+print(f"| `ffan --flow gt` (ground-truth flow, pick nets) | {ms('fold-aligned', 'gt')} | |")
+print(f"| `ffan:picks=rule --flow gt` (ground-truth flow, flow rule) | {ms('fold-aligned', 'gt_rule')} | |")
+print(f"| `oracle-flow` | {ms('fold-aligned', 'oracle')} | FFN 4.26 ± 2.62 |")
+print(f"| `random` | {ms('fold-aligned', 'random')} | |")
+print("\nFig. 4.7 analogue, aligned particle distance mm:\n")
+cols = [("net", "estimated flow + RANSAC"), ("gt", "GT flow + RANSAC"), ("net_noalign", "estimated flow, no alignment"),
+        ("gt_noalign", "GT flow, no alignment"), ("gt_rule", "GT flow + RANSAC, rule picks"), ("oracle", "oracle-flow"), ("random", "random")]
+print("| suite | " + " | ".join(c[1] for c in cols) + " |")
+print("| --- |" + " --- |" * len(cols))
+for s in ["fold-aligned", "fold-easy", "fold-medium", "fold-hard"]:
+    print(f"| {s} | " + " | ".join(ms(s, c, "particle_distance_aligned_mm") for c, _ in cols) + " |")
+print("\nTable 4.2 analogue, estimated flow with (K = 3) and without (K = 1) iterative correspondences:\n")
+print("| suite (metric) | K = 3 | K = 1 |")
+print("| --- | --- | --- |")
+print(f"| fold-aligned (particle distance) | {ms('fold-aligned', 'net')} | {ms('fold-aligned', 'net_k1')} |")
+print(f"| fold-hard (aligned distance) | {ms('fold-hard', 'net', 'particle_distance_aligned_mm')} | {ms('fold-hard', 'net_k1', 'particle_distance_aligned_mm')} |")
+print("\nInference, policy_ms per action (mean), fold-aligned:")
+for key in ["net", "net_k1", "net_noalign", "gt", "gt_rule"]:
+    v = m("fold-aligned", key, "policy_ms")
+    if v is not None:
+        print(f"- {key}: {v['mean']:.1f} ms")
