@@ -205,15 +205,18 @@ pub fn run_files(out: &Path, name: &str) -> [PathBuf; 4] {
     ]
 }
 
-/// Adds a checkpoint's row to the curve and rewrites the run's state, CSV and PNG beside the
-/// weights (which the caller has just saved), so a resumed run and a reader see the same curve.
+/// Logs a checkpoint's row (`RUST_LOG=info`), adds it to the curve and rewrites the run's state,
+/// CSV and PNG beside the weights (which the caller has just saved), so a resumed run and a
+/// reader see the same curve.
 fn record_checkpoint(
+    run: &str,
     state: &mut TrainState,
     row: LossRow,
     state_path: &Path,
     csv_path: &Path,
     png_path: &Path,
 ) -> Result<(), TrainError> {
+    tracing::info!(step = row.step, train = row.train, val = row.val, val_mm = row.val_mm, run);
     state.curve.push(row);
     state.seconds = row.seconds;
     save_state(state_path, state)?;
@@ -358,16 +361,9 @@ pub fn train_flownet(
                 val_mm,
                 seconds: base_seconds + started.elapsed().as_secs_f64(),
             };
-            tracing::info!(
-                step = row.step,
-                train = row.train,
-                val = row.val,
-                val_mm = row.val_mm,
-                "flownet"
-            );
             (sum, count) = (0.0, 0);
             save_model(&valid, model_config, &weights_path)?;
-            record_checkpoint(&mut state, row, &state_path, &csv_path, &png_path)?;
+            record_checkpoint("flownet", &mut state, row, &state_path, &csv_path, &png_path)?;
             last = Some(row);
         }
         on_step(&Progress { step: state.step, steps: config.steps, loss: value, last });
@@ -553,17 +549,10 @@ pub fn train_picknet(
                 val_mm,
                 seconds: base_seconds + started.elapsed().as_secs_f64(),
             };
-            tracing::info!(
-                step = row.step,
-                train = row.train,
-                val = row.val,
-                val_mm = row.val_mm,
-                "picknet"
-            );
             (sum, count) = (0.0, 0);
             save_model(&v1, &c1, &w1_path)?;
             save_model(&v2, &c2, &w2_path)?;
-            record_checkpoint(&mut state, row, &state_path, &csv_path, &png_path)?;
+            record_checkpoint("picknet", &mut state, row, &state_path, &csv_path, &png_path)?;
             last = Some(row);
         }
         on_step(&Progress { step: state.step, steps: config.steps, loss: value, last });
