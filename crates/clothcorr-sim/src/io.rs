@@ -6,7 +6,9 @@ use std::io;
 use std::path::Path;
 
 /// Writes `path` by calling `write` on a temporary file in the same directory, syncing it and
-/// renaming it over `path`. The parent directory is created if missing.
+/// renaming it over `path`. The parent directory is created if missing. The file gets the
+/// permissions a plain `File::create` would give it (0o666 less the umask), not the temporary
+/// file's owner-only 0o600, so shipped weights and data stay readable to others.
 pub fn write_atomic<T>(
     path: &Path,
     write: impl FnOnce(&mut File) -> io::Result<T>,
@@ -16,7 +18,14 @@ pub fn write_atomic<T>(
         _ => Path::new("."),
     };
     std::fs::create_dir_all(dir)?;
-    let mut tmp = tempfile::Builder::new().prefix(".clothcorr-").suffix(".tmp").tempfile_in(dir)?;
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(".clothcorr-").suffix(".tmp");
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        builder.permissions(std::fs::Permissions::from_mode(0o666));
+    }
+    let mut tmp = builder.tempfile_in(dir)?;
     let value = write(tmp.as_file_mut())?;
     tmp.as_file().sync_all()?;
     tmp.persist(path).map_err(|e| e.error)?;
@@ -41,5 +50,18 @@ mod tests {
         assert_eq!(std::fs::read(&path).unwrap(), b"old");
         // No temporary file is left behind.
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn written_files_get_plain_file_permissions() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let plain = dir.path().join("plain.txt");
+        File::create(&plain).unwrap();
+        let atomic = dir.path().join("atomic.txt");
+        write_atomic(&atomic, |f| f.write_all(b"x")).unwrap();
+        let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode(&atomic), mode(&plain));
     }
 }
