@@ -68,6 +68,14 @@ impl ClothMesh {
     pub fn index(&self, i: usize, j: usize) -> usize {
         i * self.cols + j
     }
+
+    /// Squared rest-pose distance between particles `a` and `b`, m²: on the flat grid it is
+    /// also the shortest way along the cloth, which no deformation can shorten.
+    pub fn rest_distance_squared(&self, a: usize, b: usize) -> f32 {
+        let (di, dj) =
+            ((a / self.cols).abs_diff(b / self.cols), (a % self.cols).abs_diff(b % self.cols));
+        self.spacing * self.spacing * (di * di + dj * dj) as f32
+    }
 }
 
 #[cfg(test)]

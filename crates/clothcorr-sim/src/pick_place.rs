@@ -151,8 +151,6 @@ impl ClothSim {
             return place.z.min(carry_z);
         };
         let reach = p.picker_radius + crate::PARTICLE_RADIUS + self.mesh.spacing;
-        let cols = self.mesh.cols;
-        let spacing = self.mesh.spacing;
         let grasped: Vec<(usize, [f32; 4])> =
             offsets.iter().map(|&(g, _)| (g as usize, self.x[g as usize])).collect();
         // Cloth hanging from the grasp lies under the place point too, and taking it for the
@@ -160,10 +158,9 @@ impl ClothSim {
         // closer to every grasped particle than half their distance along the cloth.
         let another_layer = |i: usize, xi: &[f32; 4]| {
             grasped.iter().all(|&(g, xg)| {
-                let (di, dj) = ((i / cols).abs_diff(g / cols), (i % cols).abs_diff(g % cols));
-                let along2 = spacing * spacing * (di * di + dj * dj) as f32;
                 let d = [xi[0] - xg[0], xi[1] - xg[1], xi[2] - xg[2]];
-                4.0 * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) < along2
+                4.0 * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+                    < self.mesh.rest_distance_squared(i, g)
             })
         };
         let mut surface = place.z + p.table_offset;

@@ -326,14 +326,14 @@ impl ClothSim {
         let h = self.params.substep_dt();
         let starts: [Point3<f32>; MAX_PICKERS] = std::array::from_fn(|k| self.pickers[k].position);
         let targets: [Point3<f32>; MAX_PICKERS] = std::array::from_fn(|k| self.pickers[k].target);
+        // Bending, the softest set (a fraction 0.005 of its error per projection), is projected
+        // every second substep with the XPBD compliance of a 2h step: the same stiffness for a
+        // third less constraint work.
+        let bend_every = if n.is_multiple_of(2) { 2 } else { 1 };
         for s in 0..n {
             let t = (s + 1) as f32 / n as f32;
             let now: [Point3<f32>; MAX_PICKERS] =
                 std::array::from_fn(|k| starts[k] + (targets[k] - starts[k]) * t);
-            // Bending, the softest set (a fraction 0.005 of its error per projection), is
-            // projected every second substep with the XPBD compliance of a 2h step: the same
-            // stiffness for a third less constraint work.
-            let bend_every = if n.is_multiple_of(2) { 2 } else { 1 };
             let bend_h = (s % bend_every == bend_every - 1).then_some(h * bend_every as f32);
             self.substep(h, &now, bend_h);
         }
@@ -388,8 +388,7 @@ impl ClothSim {
                     solve_long_range(
                         &mut self.x,
                         a,
-                        self.mesh.cols,
-                        self.mesh.spacing,
+                        &self.mesh,
                         p.table_offset + p.attachment_min_height,
                     );
                 }
@@ -629,15 +628,13 @@ fn norm_sq(v: [f32; 3]) -> f32 {
 /// (grid) distance, which on a flat rest sheet is also the geodesic distance. Only particles
 /// above `min_z` are tethered: one lying on the table is held by friction, and tethering it
 /// would drag the whole towel towards a lifted corner regardless of friction.
-fn solve_long_range(x: &mut [[f32; 4]], anchor: u32, cols: usize, spacing: f32, min_z: f32) {
+fn solve_long_range(x: &mut [[f32; 4]], anchor: u32, mesh: &ClothMesh, min_z: f32) {
     let xa = x[anchor as usize];
-    let (ra, ca) = ((anchor as usize / cols) as f32, (anchor as usize % cols) as f32);
     for (i, xi) in x.iter_mut().enumerate() {
         if xi[3] == 0.0 || xi[2] <= min_z {
             continue;
         }
-        let (di, dj) = ((i / cols) as f32 - ra, (i % cols) as f32 - ca);
-        let rest2 = spacing * spacing * (di * di + dj * dj);
+        let rest2 = mesh.rest_distance_squared(i, anchor as usize);
         let d = [xi[0] - xa[0], xi[1] - xa[1], xi[2] - xa[2]];
         let d2 = norm_sq(d);
         if d2 > rest2 {
