@@ -5,6 +5,7 @@
 //! collision distance apart.
 
 use nalgebra::Point3;
+use wide::f32x4;
 
 use crate::ClothMesh;
 
@@ -18,17 +19,31 @@ pub(crate) fn are_grid_neighbours(a: u32, b: u32, cols: u32) -> bool {
 }
 
 /// A reusable cell grid: particles sorted by cell.
+///
+/// The cells are stored with a margin of empty ones (one column before and after each row,
+/// one row before and after each layer, one layer on top), so every forward neighbour of a
+/// real cell exists and the pair search needs no bounds tests; the real cells keep their
+/// (z, y, x) order.
 #[derive(Debug, Default, Clone)]
 pub(crate) struct CellGrid {
     origin: [f32; 3],
     inv_cell: f32,
+    /// Real cells along x, y, z.
     dims: [usize; 3],
+    /// First entry in `sorted` of each stored cell, and one past the last.
     cell_start: Vec<u32>,
     sorted: Vec<u32>,
-    /// Positions in `sorted` order, so the pair search reads memory contiguously.
-    sorted_pos: Vec<[f32; 3]>,
+    /// x, y and z of the particles in `sorted` order (padded by `PAD` lanes), so the pair
+    /// search tests four candidates with contiguous loads.
+    sorted_x: Vec<f32>,
+    sorted_y: Vec<f32>,
+    sorted_z: Vec<f32>,
     cell_of: Vec<u32>,
 }
+
+/// Lanes of the padding after the sorted coordinates: a four-lane load may start at the last
+/// particle.
+const PAD: usize = 4;
 
 impl CellGrid {
     /// Sorts `positions` into cells of at least `cell` metres (larger when the bounding box would
@@ -55,7 +70,8 @@ impl CellGrid {
         }
         self.origin = lo;
         self.inv_cell = 1.0 / cell;
-        let cells = self.dims[0] * self.dims[1] * self.dims[2];
+        let [px, py, pz] = self.stored_dims();
+        let cells = px * py * pz;
         self.cell_start.clear();
         self.cell_start.resize(cells + 1, 0);
         self.cell_of.clear();
@@ -75,8 +91,23 @@ impl CellGrid {
             self.sorted[fill[c] as usize] = i as u32;
             fill[c] += 1;
         }
-        self.sorted_pos.clear();
-        self.sorted_pos.extend(self.sorted.iter().map(|&i| positions(i as usize)));
+        for v in [&mut self.sorted_x, &mut self.sorted_y, &mut self.sorted_z] {
+            v.clear();
+        }
+        for &i in &self.sorted {
+            let p = positions(i as usize);
+            self.sorted_x.push(p[0]);
+            self.sorted_y.push(p[1]);
+            self.sorted_z.push(p[2]);
+        }
+        for v in [&mut self.sorted_x, &mut self.sorted_y, &mut self.sorted_z] {
+            v.resize(n + PAD, f32::INFINITY);
+        }
+    }
+
+    /// Stored cells along x, y, z: the real ones and the empty margin.
+    fn stored_dims(&self) -> [usize; 3] {
+        [self.dims[0] + 2, self.dims[1] + 2, self.dims[2] + 1]
     }
 
     fn cell_coords(&self, p: [f32; 3]) -> [usize; 3] {
@@ -88,18 +119,64 @@ impl CellGrid {
         c
     }
 
+    /// The stored index of the cell holding `p`.
     fn cell_index(&self, p: [f32; 3]) -> usize {
         let c = self.cell_coords(p);
-        (c[2] * self.dims[1] + c[1]) * self.dims[0] + c[0]
+        let [px, py, _] = self.stored_dims();
+        (c[2] * py + c[1] + 1) * px + c[0] + 1
+    }
+
+    /// Calls `visit` for each particle in `sorted[lo..hi]` closer than `sqrt(r2)` to the one at
+    /// `a`, in order, four candidates at a time. The squared distance is summed as [`dist2`]
+    /// sums it (`dx² + dy² + dz²` of `a − b`, in that order),
+    /// so it has the same bits as the scalar sum.
+    #[inline(always)]
+    fn visit_range(
+        &self,
+        a: usize,
+        (lo, hi): (usize, usize),
+        r2: f32,
+        visit: &mut impl FnMut(u32, u32, f32),
+    ) {
+        let (ax, ay, az) = (
+            f32x4::splat(self.sorted_x[a]),
+            f32x4::splat(self.sorted_y[a]),
+            f32x4::splat(self.sorted_z[a]),
+        );
+        // One bounds check per range, not per load: the padding covers the last chunk.
+        let m = hi.saturating_sub(lo).div_ceil(4) * 4;
+        let (xs, ys, zs) =
+            (&self.sorted_x[lo..lo + m], &self.sorted_y[lo..lo + m], &self.sorted_z[lo..lo + m]);
+        let chunks = xs.chunks_exact(4).zip(ys.chunks_exact(4)).zip(zs.chunks_exact(4));
+        for (k, ((bx, by), bz)) in chunks.enumerate() {
+            let lanes = |v: &[f32]| f32x4::from(<[f32; 4]>::try_from(v).expect("chunk of 4"));
+            let dx = ax - lanes(bx);
+            let dy = ay - lanes(by);
+            let dz = az - lanes(bz);
+            let d2 = dx * dx + dy * dy + dz * dz;
+            let b = lo + 4 * k;
+            let left = hi - b;
+            let valid = if left >= 4 { 0b1111 } else { (1u32 << left) - 1 };
+            let mut hits = d2.simd_lt(f32x4::splat(r2)).to_bitmask() & valid;
+            if hits != 0 {
+                let d2 = d2.to_array();
+                while hits != 0 {
+                    let l = hits.trailing_zeros() as usize;
+                    visit(self.sorted[a], self.sorted[b + l], d2[l]);
+                    hits &= hits - 1;
+                }
+            }
+        }
     }
 
     /// Calls `visit(i, j, d²)` once for every unordered pair of particles closer than
     /// `sqrt(r2)` that lie in the same or adjacent cells (the cell and its 13 "forward"
     /// neighbours), in a deterministic order. Complete when `r2` ≤ (cell size)².
     pub(crate) fn for_each_pair_within(&self, r2: f32, mut visit: impl FnMut(u32, u32, f32)) {
-        let [nx, ny, nz] = self.dims;
-        // The 13 neighbours that come later in (z, y, x) order.
-        const FORWARD: [[i32; 3]; 13] = [
+        let [px, py, _] = self.stored_dims();
+        let (px, py) = (px as isize, py as isize);
+        // The 13 neighbours that come later in (z, y, x) order, as offsets of stored indices.
+        const FORWARD: [[isize; 3]; 13] = [
             [1, 0, 0],
             [-1, 1, 0],
             [0, 1, 0],
@@ -114,54 +191,34 @@ impl CellGrid {
             [0, 1, 1],
             [1, 1, 1],
         ];
-        let range = |c: usize| self.cell_start[c] as usize..self.cell_start[c + 1] as usize;
+        let forward = FORWARD.map(|[x, y, z]| (z * py + y) * px + x);
+        let range = |c: usize| (self.cell_start[c] as usize, self.cell_start[c + 1] as usize);
+        let [nx, ny, nz] = self.dims;
         for cz in 0..nz {
             for cy in 0..ny {
-                for cx in 0..nx {
-                    let own = range((cz * ny + cy) * nx + cx);
-                    if own.is_empty() {
+                let row = ((cz as isize * py + cy as isize + 1) * px + 1) as usize;
+                for c in row..row + nx {
+                    let own = range(c);
+                    if own.0 == own.1 {
                         continue;
                     }
-                    for a in own.clone() {
-                        let pa = self.sorted_pos[a];
-                        for b in a + 1..own.end {
-                            let pb = self.sorted_pos[b];
-                            let d2 = dist2(pa, pb);
-                            if d2 < r2 {
-                                visit(self.sorted[a], self.sorted[b], d2);
-                            }
-                        }
+                    for a in own.0..own.1 {
+                        self.visit_range(a, (a + 1, own.1), r2, &mut visit);
                     }
-                    for d in FORWARD {
-                        let (x, y, z) = (cx as i32 + d[0], cy as i32 + d[1], cz as i32 + d[2]);
-                        if x < 0 || y < 0 || x >= nx as i32 || y >= ny as i32 || z >= nz as i32 {
+                    for off in forward {
+                        // Margin cells are empty, so every neighbour index is in range.
+                        let other = range((c as isize + off) as usize);
+                        if other.0 == other.1 {
                             continue;
                         }
-                        let other = range((z as usize * ny + y as usize) * nx + x as usize);
-                        if other.is_empty() {
-                            continue;
-                        }
-                        let others = &self.sorted_pos[other.clone()];
-                        for a in own.clone() {
-                            let pa = self.sorted_pos[a];
-                            for (k, &pb) in others.iter().enumerate() {
-                                let d2 = dist2(pa, pb);
-                                if d2 < r2 {
-                                    visit(self.sorted[a], self.sorted[other.start + k], d2);
-                                }
-                            }
+                        for a in own.0..own.1 {
+                            self.visit_range(a, other, r2, &mut visit);
                         }
                     }
                 }
             }
         }
     }
-}
-
-#[inline]
-fn dist2(a: [f32; 3], b: [f32; 3]) -> f32 {
-    let d = [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
-    d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
 }
 
 /// The smallest distance between two particles that are not rest-pose grid neighbours (the 8

@@ -5,6 +5,7 @@
 //! one cache line per particle); constraints are sorted by particle index for locality.
 
 use nalgebra::{Point3, Vector3};
+use wide::f32x4;
 
 use crate::collision::CellGrid;
 use crate::{ClothMesh, ClothState, PARTICLE_RADIUS, SimError, SimParams, TowelParams};
@@ -46,8 +47,10 @@ pub struct ClothSim {
     pub(crate) params: SimParams,
     /// Position (m) and inverse mass (1/kg; 0 while grasped) per particle.
     pub(crate) x: Vec<[f32; 4]>,
-    prev: Vec<[f32; 3]>,
-    pub(crate) v: Vec<[f32; 3]>,
+    /// Positions at the start of the substep (lane 3: the inverse mass, unused).
+    prev: Vec<[f32; 4]>,
+    /// Velocities, m/s (lane 3: 0, so a particle's `[f32; 4]`s combine as SIMD vectors).
+    pub(crate) v: Vec<[f32; 4]>,
     inv_mass: f32,
     stretch: ConstraintSet,
     shear: ConstraintSet,
@@ -61,7 +64,7 @@ pub struct ClothSim {
     /// The pairs the first collision pass of a substep found touching or nearly so; later
     /// passes revisit only these.
     touching: Vec<[u32; 2]>,
-    x_at_build: Vec<[f32; 3]>,
+    x_at_build: Vec<[f32; 4]>,
     pairs_valid: bool,
     max_speed_sq: f32,
     counters: SimCounters,
@@ -161,9 +164,9 @@ impl ClothSim {
         }
         let w = self.inv_mass;
         self.x = state.positions.iter().map(|p| [p.x, p.y, p.z, w]).collect();
-        self.prev = state.positions.iter().map(|p| [p.x, p.y, p.z]).collect();
-        self.v = state.velocities.iter().map(|v| [v.x, v.y, v.z]).collect();
-        self.max_speed_sq = self.v.iter().map(|v| norm_sq(*v)).fold(0.0, f32::max);
+        self.prev = self.x.clone();
+        self.v = state.velocities.iter().map(|v| [v.x, v.y, v.z, 0.0]).collect();
+        self.max_speed_sq = self.v.iter().map(|&v| norm_sq4(v.into())).fold(0.0, f32::max);
         self.pairs_valid = false;
         Ok(())
     }
@@ -292,7 +295,7 @@ impl ClothSim {
                 continue;
             }
             xi[3] = 0.0;
-            self.v[i] = [0.0; 3];
+            self.v[i] = [0.0; 4];
             let off = [xi[0] - p.x, xi[1] - p.y, xi[2] - p.z];
             self.pickers[index].grasped.push((i as u32, off));
             self.pickers[index].anchor.get_or_insert(i as u32);
@@ -349,18 +352,18 @@ impl ClothSim {
         let gh = p.gravity * h;
         let vmax2 = p.max_speed * p.max_speed;
         // Predict.
+        // One particle per SIMD vector: lane 3 of `v` is 0, so `x + v h` keeps the inverse mass.
+        let (hv, gv) = (f32x4::splat(h), f32x4::from([0.0, 0.0, gh, 0.0]));
         for ((xi, pi), vi) in self.x.iter_mut().zip(&mut self.prev).zip(&mut self.v) {
-            *pi = [xi[0], xi[1], xi[2]];
+            *pi = *xi;
             if xi[3] > 0.0 {
-                vi[2] -= gh;
-                let s2 = norm_sq(*vi);
+                let mut v = f32x4::from(*vi) - gv;
+                let s2 = norm_sq4(v);
                 if s2 > vmax2 {
-                    let f = (vmax2 / s2).sqrt();
-                    *vi = vi.map(|c| c * f);
+                    v *= f32x4::splat((vmax2 / s2).sqrt());
                 }
-                xi[0] += vi[0] * h;
-                xi[1] += vi[1] * h;
-                xi[2] += vi[2] * h;
+                *vi = v.into();
+                *xi = (f32x4::from(*xi) + v * hv).into();
             }
         }
         for (picker, now) in self.pickers.iter().zip(pickers_now) {
@@ -429,17 +432,15 @@ impl ClothSim {
             p.table_dynamic_friction,
         );
         // Velocity update with damping.
-        let damp = (1.0 - p.damping * h) / h;
-        let mut max2: f32 = 0.0;
+        // Lane 3: (w − w) · damp = 0, as `v` needs it.
+        let damp = f32x4::splat((1.0 - p.damping * h) / h);
         for ((xi, pi), vi) in self.x.iter().zip(&self.prev).zip(&mut self.v) {
-            *vi = [(xi[0] - pi[0]) * damp, (xi[1] - pi[1]) * damp, (xi[2] - pi[2]) * damp];
-            max2 = max2.max(norm_sq(*vi));
+            *vi = ((f32x4::from(*xi) - f32x4::from(*pi)) * damp).into();
         }
         if p.self_collision {
             apply_contact_velocities(&self.x, &mut self.v, &self.contacts, p.self_friction, h);
-            max2 = self.v.iter().map(|v| norm_sq(*v)).fold(0.0, f32::max);
         }
-        self.max_speed_sq = max2;
+        self.max_speed_sq = self.v.iter().map(|&v| norm_sq4(v.into())).fold(0.0, f32::max);
         self.counters.substeps += 1;
     }
 
@@ -447,26 +448,23 @@ impl ClothSim {
     /// skin relative to the others since the last build. Moving relative to the centre of the
     /// displacements' bounding box, not to zero: a towel carried by a picker moves mostly as a
     /// whole, and a common shift changes no distance.
+    // Out of line: inlined into `substep` its loops ran short of registers.
+    #[inline(never)]
     fn maintain_pairs(&mut self) {
         let half_skin = 0.5 * self.params.collision_skin;
         if self.pairs_valid {
-            let mut lo = [f32::INFINITY; 3];
-            let mut hi = [f32::NEG_INFINITY; 3];
+            // Lane-wise min / max of the displacements (lane 3 unused; positions are finite).
+            let mut lo = f32x4::splat(f32::INFINITY);
+            let mut hi = f32x4::splat(f32::NEG_INFINITY);
             for (xi, bi) in self.x.iter().zip(&self.x_at_build) {
-                for a in 0..3 {
-                    let d = xi[a] - bi[a];
-                    lo[a] = lo[a].min(d);
-                    hi[a] = hi[a].max(d);
-                }
+                let d = f32x4::from(*xi) - f32x4::from(*bi);
+                lo = lo.fast_min(d);
+                hi = hi.fast_max(d);
             }
-            let c = [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), 0.5 * (lo[2] + hi[2])];
+            let c = f32x4::splat(0.5) * (lo + hi);
             let mut worst: f32 = 0.0;
             for (xi, bi) in self.x.iter().zip(&self.x_at_build) {
-                worst = worst.max(norm_sq([
-                    xi[0] - bi[0] - c[0],
-                    xi[1] - bi[1] - c[1],
-                    xi[2] - bi[2] - c[2],
-                ]));
+                worst = worst.max(norm_sq4(f32x4::from(*xi) - f32x4::from(*bi) - c));
             }
             if worst <= half_skin * half_skin {
                 return;
@@ -487,7 +485,7 @@ impl ClothSim {
             }
         });
         self.x_at_build.clear();
-        self.x_at_build.extend(x.iter().map(|p| [p[0], p[1], p[2]]));
+        self.x_at_build.extend_from_slice(x);
         self.pairs_valid = true;
         self.counters.pair_list_rebuilds += 1;
     }
@@ -549,54 +547,46 @@ impl ConstraintSet {
     }
 }
 
-const LANES: usize = 8;
+/// Constraints projected together, one per SIMD lane.
+const LANES: usize = 4;
 
 /// Pairs this much farther apart than the collision distance in a substep's first collision
 /// pass are left out of its later passes, m. Revisiting only the touching pairs let a crumpled
 /// towel keep a pair 2.7 mm apart: pushes close gaps of about a millimetre, rarely more.
 const NEAR_MARGIN: f32 = 0.0015;
 
-/// Projects `LANES` independent constraints: gather, lane-wise arithmetic (branch-free, so
-/// the compiler vectorises it), scatter with one bounds check per particle.
+/// Projects `LANES` independent constraints. A particle's `[x, y, z, w]` is one SIMD vector:
+/// the ends are loaded whole and transposed into lanes, the arithmetic is lane-wise and
+/// branch-free, and each end gets its correction as one vector update. Every lane does the
+/// scalar operations of [`project_one`] in the same order, so the bits are the same.
 #[inline]
 fn project_lanes(x: &mut [[f32; 4]], cons: &[Distance; LANES], alpha: f32) {
-    let mut d = [[0.0f32; LANES]; 3];
-    let mut wa = [0.0f32; LANES];
-    let mut wb = [0.0f32; LANES];
-    let mut rest = [0.0f32; LANES];
-    for (l, c) in cons.iter().enumerate() {
-        let (pa, pb) = (x[c.a as usize], x[c.b as usize]);
-        d[0][l] = pb[0] - pa[0];
-        d[1][l] = pb[1] - pa[1];
-        d[2][l] = pb[2] - pa[2];
-        wa[l] = pa[3];
-        wb[l] = pb[3];
-        rest[l] = c.rest;
-    }
-    let mut sa = [0.0f32; LANES];
-    let mut sb = [0.0f32; LANES];
+    let pa: [f32x4; LANES] = std::array::from_fn(|l| f32x4::from(x[cons[l].a as usize]));
+    let pb: [f32x4; LANES] = std::array::from_fn(|l| f32x4::from(x[cons[l].b as usize]));
+    let [ax, ay, az, wa] = f32x4::transpose(pa);
+    let [bx, by, bz, wb] = f32x4::transpose(pb);
+    let (dx, dy, dz) = (bx - ax, by - ay, bz - az);
+    let rest = f32x4::from(std::array::from_fn::<f32, LANES, _>(|l| cons[l].rest));
+    let len = (dx * dx + dy * dy + dz * dz).sqrt();
+    let w = wa + wb;
+    let denom = (w + f32x4::splat(alpha)) * len;
+    // Both ends kinematic or coincident particles: no defined correction.
+    let ok = denom.simd_gt(f32x4::splat(1e-12)) & w.simd_gt(f32x4::ZERO);
+    let s = (len - rest) / ok.select(denom, f32x4::ONE);
+    let s = ok.select(s, f32x4::ZERO);
+    let (sa, sb) = ((s * wa).to_array(), (s * wb).to_array());
+    // Lane 3 of `d` is zeroed, so each end keeps its inverse mass: w ± s·0 = w (s is finite:
+    // `denom` > 1e-12 wherever it divides).
+    let xyz = f32x4::from([
+        f32::from_bits(u32::MAX),
+        f32::from_bits(u32::MAX),
+        f32::from_bits(u32::MAX),
+        0.0,
+    ]);
     for l in 0..LANES {
-        let len = (d[0][l] * d[0][l] + d[1][l] * d[1][l] + d[2][l] * d[2][l]).sqrt();
-        let w = wa[l] + wb[l];
-        let denom = (w + alpha) * len;
-        // Both ends kinematic or coincident particles: no defined correction.
-        let ok = denom > 1e-12 && w > 0.0;
-        let s = (len - rest[l]) / if ok { denom } else { 1.0 };
-        let s = if ok { s } else { 0.0 };
-        sa[l] = s * wa[l];
-        sb[l] = s * wb[l];
-    }
-    for (l, c) in cons.iter().enumerate() {
-        let (ka, kb) = (sa[l], sb[l]);
-        let step = [d[0][l], d[1][l], d[2][l]];
-        let pa = &mut x[c.a as usize];
-        pa[0] += ka * step[0];
-        pa[1] += ka * step[1];
-        pa[2] += ka * step[2];
-        let pb = &mut x[c.b as usize];
-        pb[0] -= kb * step[0];
-        pb[1] -= kb * step[1];
-        pb[2] -= kb * step[2];
+        let d = (pb[l] - pa[l]) & xyz;
+        x[cons[l].a as usize] = (pa[l] + f32x4::splat(sa[l]) * d).into();
+        x[cons[l].b as usize] = (pb[l] - f32x4::splat(sb[l]) * d).into();
     }
 }
 
@@ -622,6 +612,13 @@ fn project_one(x: &mut [[f32; 4]], c: &Distance, alpha: f32) {
 #[inline]
 fn norm_sq(v: [f32; 3]) -> f32 {
     v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+}
+
+/// [`norm_sq`] of lanes 0–2, summed in the same order (the same bits).
+#[inline]
+fn norm_sq4(v: f32x4) -> f32 {
+    let s = (v * v).to_array();
+    s[0] + s[1] + s[2]
 }
 
 /// Long-range attachments: a free particle may be no farther from the anchor than their rest
@@ -668,41 +665,62 @@ fn solve_self_collisions(
     dist: f32,
     table_z: f32,
     contacts: &mut Vec<Contact>,
-    mut near: Option<(&mut Vec<[u32; 2]>, f32)>,
+    near: Option<(&mut Vec<[u32; 2]>, f32)>,
 ) {
     let resting = table_z + 1e-5;
-    let dist2 = dist * dist;
-    for &[i, j] in pairs {
-        let (iu, ju) = (i as usize, j as usize);
-        let (pi, pj) = (x[iu], x[ju]);
-        let w = pi[3] + pj[3];
-        if w == 0.0 {
-            continue;
+    // Two loops, so the common pass without a near list tests nothing for it per pair.
+    match near {
+        Some((list, r2)) => {
+            for &[i, j] in pairs {
+                if collide_pair(x, i, j, dist, resting, contacts) < r2 {
+                    list.push([i, j]);
+                }
+            }
         }
-        let d = [pi[0] - pj[0], pi[1] - pj[1], pi[2] - pj[2]];
-        let d2 = norm_sq(d);
-        if let Some((list, r2)) = near.as_mut()
-            && d2 < *r2
-        {
-            list.push([i, j]);
+        None => {
+            for &[i, j] in pairs {
+                collide_pair(x, i, j, dist, resting, contacts);
+            }
         }
-        if d2 >= dist2 || d2 < 1e-18 {
-            continue;
-        }
-        let len = d2.sqrt();
-        let n = [d[0] / len, d[1] / len, d[2] / len];
-        let depth = dist - len;
-        let wi = if n[2] < 0.0 && pi[2] <= resting { 0.0 } else { pi[3] };
-        let wj = if n[2] > 0.0 && pj[2] <= resting { 0.0 } else { pj[3] };
-        let w = wi + wj;
-        if w == 0.0 {
-            continue;
-        }
-        let (si, sj) = (depth * wi / w, depth * wj / w);
-        x[iu] = [pi[0] + n[0] * si, pi[1] + n[1] * si, pi[2] + n[2] * si, pi[3]];
-        x[ju] = [pj[0] - n[0] * sj, pj[1] - n[1] * sj, pj[2] - n[2] * sj, pj[3]];
-        contacts.push(Contact { i, j, normal: n, depth });
     }
+}
+
+/// One pair of [`solve_self_collisions`]; returns the squared distance before the push
+/// (infinite when both particles are kinematic).
+#[inline(always)]
+fn collide_pair(
+    x: &mut [[f32; 4]],
+    i: u32,
+    j: u32,
+    dist: f32,
+    resting: f32,
+    contacts: &mut Vec<Contact>,
+) -> f32 {
+    let (iu, ju) = (i as usize, j as usize);
+    let (pi, pj) = (x[iu], x[ju]);
+    if pi[3] + pj[3] == 0.0 {
+        return f32::INFINITY;
+    }
+    let dv = f32x4::from(pi) - f32x4::from(pj);
+    let d2 = norm_sq4(dv);
+    if d2 >= dist * dist || d2 < 1e-18 {
+        return d2;
+    }
+    let d = dv.to_array();
+    let len = d2.sqrt();
+    let n = [d[0] / len, d[1] / len, d[2] / len];
+    let depth = dist - len;
+    let wi = if n[2] < 0.0 && pi[2] <= resting { 0.0 } else { pi[3] };
+    let wj = if n[2] > 0.0 && pj[2] <= resting { 0.0 } else { pj[3] };
+    let w = wi + wj;
+    if w == 0.0 {
+        return d2;
+    }
+    let (si, sj) = (depth * wi / w, depth * wj / w);
+    x[iu] = [pi[0] + n[0] * si, pi[1] + n[1] * si, pi[2] + n[2] * si, pi[3]];
+    x[ju] = [pj[0] - n[0] * sj, pj[1] - n[1] * sj, pj[2] - n[2] * sj, pj[3]];
+    contacts.push(Contact { i, j, normal: n, depth });
+    d2
 }
 
 /// Velocity response of the substep's contacts: no separating normal velocity (inelastic), and
@@ -711,7 +729,7 @@ fn solve_self_collisions(
 /// (position-level friction here made resting folds jitter at 0.1 m/s).
 fn apply_contact_velocities(
     x: &[[f32; 4]],
-    v: &mut [[f32; 3]],
+    v: &mut [[f32; 4]],
     contacts: &[Contact],
     mu: f32,
     h: f32,
@@ -749,7 +767,7 @@ fn apply_contact_velocities(
 }
 
 /// Keeps free particles at or above `z0`, with static and dynamic friction on the contact.
-fn solve_table(x: &mut [[f32; 4]], prev: &[[f32; 3]], z0: f32, mu_s: f32, mu_k: f32) {
+fn solve_table(x: &mut [[f32; 4]], prev: &[[f32; 4]], z0: f32, mu_s: f32, mu_k: f32) {
     for (xi, pi) in x.iter_mut().zip(prev) {
         if xi[3] == 0.0 || xi[2] >= z0 {
             continue;
