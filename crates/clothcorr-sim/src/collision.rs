@@ -48,14 +48,21 @@ const PAD: usize = 4;
 impl CellGrid {
     /// Sorts `positions` into cells of at least `cell` metres (larger when the bounding box would
     /// need more than ~4 cells per particle).
+    #[inline(never)]
     pub(crate) fn build(&mut self, positions: impl Fn(usize) -> [f32; 3], n: usize, cell: f32) {
         let mut lo = [f32::INFINITY; 3];
         let mut hi = [f32::NEG_INFINITY; 3];
         for i in 0..n {
             let p = positions(i);
+            // Comparisons, not f32::min / max: the same bounds (NaN is skipped either way;
+            // which zero is kept cannot change a cell) at a fraction of the cost.
             for a in 0..3 {
-                lo[a] = lo[a].min(p[a]);
-                hi[a] = hi[a].max(p[a]);
+                if p[a] < lo[a] {
+                    lo[a] = p[a];
+                }
+                if p[a] > hi[a] {
+                    hi[a] = p[a];
+                }
             }
         }
         let extent = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
@@ -113,8 +120,10 @@ impl CellGrid {
     fn cell_coords(&self, p: [f32; 3]) -> [usize; 3] {
         let mut c = [0usize; 3];
         for a in 0..3 {
-            let v = ((p[a] - self.origin[a]) * self.inv_cell) as usize;
-            c[a] = v.min(self.dims[a] - 1);
+            // Through i32 (saturating, NaN to 0, as `as usize` is) because f32 to i32 is one
+            // instruction on x86-64; a grid has far fewer than 2^31 cells per axis.
+            let v = ((p[a] - self.origin[a]) * self.inv_cell) as i32;
+            c[a] = (v.max(0) as usize).min(self.dims[a] - 1);
         }
         c
     }
@@ -172,6 +181,7 @@ impl CellGrid {
     /// Calls `visit(i, j, d²)` once for every unordered pair of particles closer than
     /// `sqrt(r2)` that lie in the same or adjacent cells (the cell and its 13 "forward"
     /// neighbours), in a deterministic order. Complete when `r2` ≤ (cell size)².
+    #[inline(never)]
     pub(crate) fn for_each_pair_within(&self, r2: f32, mut visit: impl FnMut(u32, u32, f32)) {
         let [px, py, _] = self.stored_dims();
         let (px, py) = (px as isize, py as isize);

@@ -440,7 +440,7 @@ impl ClothSim {
         if p.self_collision {
             apply_contact_velocities(&self.x, &mut self.v, &self.contacts, p.self_friction, h);
         }
-        self.max_speed_sq = self.v.iter().map(|&v| norm_sq4(v.into())).fold(0.0, f32::max);
+        self.max_speed_sq = max_norm_sq(self.v.len(), |i| f32x4::from(self.v[i]));
         self.counters.substeps += 1;
     }
 
@@ -454,18 +454,20 @@ impl ClothSim {
         let half_skin = 0.5 * self.params.collision_skin;
         if self.pairs_valid {
             // Lane-wise min / max of the displacements (lane 3 unused; positions are finite).
-            let mut lo = f32x4::splat(f32::INFINITY);
-            let mut hi = f32x4::splat(f32::NEG_INFINITY);
-            for (xi, bi) in self.x.iter().zip(&self.x_at_build) {
-                let d = f32x4::from(*xi) - f32x4::from(*bi);
-                lo = lo.fast_min(d);
-                hi = hi.fast_max(d);
+            // Two accumulators each, so the min / max chains overlap.
+            let mut lo = [f32x4::splat(f32::INFINITY); 2];
+            let mut hi = [f32x4::splat(f32::NEG_INFINITY); 2];
+            let (x, b) = (&self.x, &self.x_at_build);
+            for (xs, bs) in x.chunks(2).zip(b.chunks(2)) {
+                for (k, (xi, bi)) in xs.iter().zip(bs).enumerate() {
+                    let d = f32x4::from(*xi) - f32x4::from(*bi);
+                    lo[k] = lo[k].fast_min(d);
+                    hi[k] = hi[k].fast_max(d);
+                }
             }
+            let (lo, hi) = (lo[0].fast_min(lo[1]), hi[0].fast_max(hi[1]));
             let c = f32x4::splat(0.5) * (lo + hi);
-            let mut worst: f32 = 0.0;
-            for (xi, bi) in self.x.iter().zip(&self.x_at_build) {
-                worst = worst.max(norm_sq4(f32x4::from(*xi) - f32x4::from(*bi) - c));
-            }
+            let worst = max_norm_sq(x.len(), |i| f32x4::from(x[i]) - f32x4::from(b[i]) - c);
             if worst <= half_skin * half_skin {
                 return;
             }
@@ -499,12 +501,29 @@ impl ClothSim {
 /// Distance constraints ordered by a greedy graph colouring: within one colour no two
 /// constraints share a particle, so a colour can be projected in any order, and in SIMD lanes,
 /// with the result of a sequential Gauss–Seidel sweep over it.
+///
+/// Most of a colour of the grid's constraints falls into runs of four with one offset `b − a`
+/// and one rest length whose first ends follow a fixed pattern ([`RUN_PATTERNS`]): a run reads
+/// one window of particles, with no index loads and one bounds check. The rest go four at a
+/// time through index lists.
 #[derive(Debug, Clone, Default)]
 struct ConstraintSet {
-    cons: Vec<Distance>,
-    /// End index in `cons` of each colour.
-    colour_ends: Vec<usize>,
+    /// Per colour, in colour order: its runs, then the constraints outside runs.
+    colours: Vec<(Vec<Run>, Vec<Distance>)>,
 }
+
+/// Four constraints `(a0 + p, a0 + p + off)` for `p` in `RUN_PATTERNS[pattern]`.
+#[derive(Debug, Clone, Copy)]
+struct Run {
+    a0: u32,
+    off: u32,
+    pattern: u8,
+    rest: f32,
+}
+
+/// First-end offsets of a run: contiguous (rows of vertical and diagonal constraints),
+/// every second particle (alternating horizontal ones) and pairs of two (bending along rows).
+const RUN_PATTERNS: [[usize; LANES]; 3] = [[0, 1, 2, 3], [0, 2, 4, 6], [0, 1, 4, 5]];
 
 impl ConstraintSet {
     fn new(cons: Vec<Distance>, n_particles: usize) -> Self {
@@ -527,24 +546,97 @@ impl ConstraintSet {
             }
         }
         colour_ends.push(keyed.len());
-        Self { cons: keyed.into_iter().map(|(_, _, c)| c).collect(), colour_ends }
+        let cons: Vec<Distance> = keyed.into_iter().map(|(_, _, c)| c).collect();
+        let mut colours = Vec::new();
+        let mut start = 0;
+        for &end in &colour_ends {
+            colours.push(find_runs(&cons[start..end], n_particles));
+            start = end;
+        }
+        Self { colours }
+    }
+
+    /// The constraints of each colour as (a, b, rest), runs expanded.
+    #[cfg(test)]
+    fn colour_constraints(&self) -> Vec<Vec<(u32, u32, f32)>> {
+        self.colours
+            .iter()
+            .map(|(runs, others)| {
+                let mut all: Vec<_> = others.iter().map(|c| (c.a, c.b, c.rest)).collect();
+                for r in runs {
+                    for &p in &RUN_PATTERNS[r.pattern as usize] {
+                        all.push((r.a0 + p as u32, r.a0 + p as u32 + r.off, r.rest));
+                    }
+                }
+                all
+            })
+            .collect()
     }
 
     /// One XPBD projection of every constraint with scaled compliance `alpha` (α / h²).
     fn project(&self, x: &mut [[f32; 4]], alpha: f32) {
-        let mut start = 0;
-        for &end in &self.colour_ends {
-            let colour = &self.cons[start..end];
-            let mut chunks = colour.chunks_exact(LANES);
+        for (runs, others) in &self.colours {
+            for run in runs {
+                let (a0, off) = (run.a0 as usize, run.off as usize);
+                match run.pattern {
+                    0 => project_run(x, a0, off, run.rest, alpha, RUN_PATTERNS[0]),
+                    1 => project_run(x, a0, off, run.rest, alpha, RUN_PATTERNS[1]),
+                    _ => project_run(x, a0, off, run.rest, alpha, RUN_PATTERNS[2]),
+                }
+            }
+            let mut chunks = others.chunks_exact(LANES);
             for chunk in &mut chunks {
                 project_lanes(x, chunk.try_into().expect("chunk of LANES"), alpha);
             }
             for c in chunks.remainder() {
                 project_one(x, c, alpha);
             }
-            start = end;
         }
     }
+}
+
+/// Splits one colour into runs (greedily, lowest first end first) and the constraints left.
+fn find_runs(colour: &[Distance], n_particles: usize) -> (Vec<Run>, Vec<Distance>) {
+    // (offset, rest bits) → first ends, ascending.
+    let mut groups: std::collections::BTreeMap<(u32, u32), Vec<u32>> = Default::default();
+    for c in colour {
+        if c.b > c.a {
+            groups.entry((c.b - c.a, c.rest.to_bits())).or_default().push(c.a);
+        }
+    }
+    // Per particle: 1 while it is a first end of the group not yet in a run, 2 once in a run.
+    let mut state = vec![0u8; n_particles];
+    let mut runs = Vec::new();
+    let mut in_run: Vec<(u32, u32)> = Vec::new();
+    for (&(off, rest_bits), firsts) in &mut groups {
+        firsts.sort_unstable();
+        for &a in firsts.iter() {
+            state[a as usize] = 1;
+        }
+        for &a0 in firsts.iter() {
+            let fits =
+                |p: &[usize; LANES]| p.iter().all(|&o| state.get(a0 as usize + o) == Some(&1));
+            if let Some(k) = RUN_PATTERNS.iter().position(fits) {
+                for &o in &RUN_PATTERNS[k] {
+                    state[a0 as usize + o] = 2;
+                }
+                runs.push(Run { a0, off, pattern: k as u8, rest: f32::from_bits(rest_bits) });
+            }
+        }
+        for &a in firsts.iter() {
+            if state[a as usize] == 2 {
+                in_run.push((a, off));
+            }
+            state[a as usize] = 0;
+        }
+    }
+    in_run.sort_unstable();
+    let others = colour
+        .iter()
+        .filter(|c| !(c.b > c.a && in_run.binary_search(&(c.a, c.b - c.a)).is_ok()))
+        .copied()
+        .collect();
+    (runs, others)
 }
 
 /// Constraints projected together, one per SIMD lane.
@@ -555,18 +647,20 @@ const LANES: usize = 4;
 /// towel keep a pair 2.7 mm apart: pushes close gaps of about a millimetre, rarely more.
 const NEAR_MARGIN: f32 = 0.0015;
 
-/// Projects `LANES` independent constraints. A particle's `[x, y, z, w]` is one SIMD vector:
-/// the ends are loaded whole and transposed into lanes, the arithmetic is lane-wise and
-/// branch-free, and each end gets its correction as one vector update. Every lane does the
-/// scalar operations of [`project_one`] in the same order, so the bits are the same.
-#[inline]
-fn project_lanes(x: &mut [[f32; 4]], cons: &[Distance; LANES], alpha: f32) {
-    let pa: [f32x4; LANES] = std::array::from_fn(|l| f32x4::from(x[cons[l].a as usize]));
-    let pb: [f32x4; LANES] = std::array::from_fn(|l| f32x4::from(x[cons[l].b as usize]));
+/// The corrections of `LANES` independent constraints between the ends `pa` and `pb` (a
+/// particle's `[x, y, z, w]` as one SIMD vector): transposed into lanes, lane-wise branch-free
+/// arithmetic, one vector update per end. Every lane does the scalar operations of
+/// [`project_one`] in the same order, so the bits are the same. Returns the new ends.
+#[inline(always)]
+fn project_four(
+    pa: [f32x4; LANES],
+    pb: [f32x4; LANES],
+    rest: f32x4,
+    alpha: f32,
+) -> ([f32x4; LANES], [f32x4; LANES]) {
     let [ax, ay, az, wa] = f32x4::transpose(pa);
     let [bx, by, bz, wb] = f32x4::transpose(pb);
     let (dx, dy, dz) = (bx - ax, by - ay, bz - az);
-    let rest = f32x4::from(std::array::from_fn::<f32, LANES, _>(|l| cons[l].rest));
     let len = (dx * dx + dy * dy + dz * dz).sqrt();
     let w = wa + wb;
     let denom = (w + f32x4::splat(alpha)) * len;
@@ -583,10 +677,45 @@ fn project_lanes(x: &mut [[f32; 4]], cons: &[Distance; LANES], alpha: f32) {
         f32::from_bits(u32::MAX),
         0.0,
     ]);
+    let d: [f32x4; LANES] = std::array::from_fn(|l| (pb[l] - pa[l]) & xyz);
+    (
+        std::array::from_fn(|l| pa[l] + f32x4::splat(sa[l]) * d[l]),
+        std::array::from_fn(|l| pb[l] - f32x4::splat(sb[l]) * d[l]),
+    )
+}
+
+/// Projects `LANES` independent constraints given by index.
+#[inline]
+fn project_lanes(x: &mut [[f32; 4]], cons: &[Distance; LANES], alpha: f32) {
+    let pa: [f32x4; LANES] = std::array::from_fn(|l| f32x4::from(x[cons[l].a as usize]));
+    let pb: [f32x4; LANES] = std::array::from_fn(|l| f32x4::from(x[cons[l].b as usize]));
+    let rest = f32x4::from(std::array::from_fn::<f32, LANES, _>(|l| cons[l].rest));
+    let (na, nb) = project_four(pa, pb, rest, alpha);
     for l in 0..LANES {
-        let d = (pb[l] - pa[l]) & xyz;
-        x[cons[l].a as usize] = (pa[l] + f32x4::splat(sa[l]) * d).into();
-        x[cons[l].b as usize] = (pb[l] - f32x4::splat(sb[l]) * d).into();
+        x[cons[l].a as usize] = na[l].into();
+        x[cons[l].b as usize] = nb[l].into();
+    }
+}
+
+/// Projects one [`Run`]: the constraints `(a0 + p, a0 + p + off)` for `p` in `pattern`, all
+/// inside one window of `x` (one bounds check; `pattern` is a constant after inlining).
+#[inline(always)]
+fn project_run(
+    x: &mut [[f32; 4]],
+    a0: usize,
+    off: usize,
+    rest: f32,
+    alpha: f32,
+    pattern: [usize; LANES],
+) {
+    let span = pattern[LANES - 1] + 1;
+    let window = &mut x[a0..a0 + off + span];
+    let pa = pattern.map(|p| f32x4::from(window[p]));
+    let pb = pattern.map(|p| f32x4::from(window[off + p]));
+    let (na, nb) = project_four(pa, pb, f32x4::splat(rest), alpha);
+    for l in 0..LANES {
+        window[pattern[l]] = na[l].into();
+        window[off + pattern[l]] = nb[l].into();
     }
 }
 
@@ -612,6 +741,25 @@ fn project_one(x: &mut [[f32; 4]], c: &Distance, alpha: f32) {
 #[inline]
 fn norm_sq(v: [f32; 3]) -> f32 {
     v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+}
+
+/// The largest [`norm_sq4`] of `vector(i)` for `i` in `0..n` (0 when `n` = 0), four at a time:
+/// lane-wise sums in the same order give the same bits, and one vector max per four particles
+/// replaces a serial chain of scalar maxima. The values are finite squared norms (≥ +0).
+#[inline]
+fn max_norm_sq(n: usize, vector: impl Fn(usize) -> f32x4) -> f32 {
+    let mut acc = f32x4::ZERO;
+    let full = n - n % 4;
+    for i in (0..full).step_by(4) {
+        let [x, y, z, _] =
+            f32x4::transpose([vector(i), vector(i + 1), vector(i + 2), vector(i + 3)]);
+        acc = acc.fast_max(x * x + y * y + z * z);
+    }
+    let mut max = acc.to_array().into_iter().fold(0.0f32, f32::max);
+    for i in full..n {
+        max = max.max(norm_sq4(vector(i)));
+    }
+    max
 }
 
 /// [`norm_sq`] of lanes 0–2, summed in the same order (the same bits).
@@ -659,6 +807,10 @@ struct Contact {
 /// A particle resting on the table (at most 10 µm above `table_z`) that the push would press
 /// down takes none of it: its partner moves the whole way. Splitting the push let the table
 /// undo half of it every substep, and a crumpled towel kept pairs 2.3 mm apart at 5 mm.
+///
+/// Pairs go in groups of four: their squared distances are computed in SIMD lanes, and a group
+/// with no pair closer than `dist` changes no position, so only its near pairs are recorded;
+/// any other group is done pair by pair. Both paths give the bits of the pair-by-pair pass.
 fn solve_self_collisions(
     x: &mut [[f32; 4]],
     pairs: &[[u32; 2]],
@@ -668,19 +820,45 @@ fn solve_self_collisions(
     near: Option<(&mut Vec<[u32; 2]>, f32)>,
 ) {
     let resting = table_z + 1e-5;
-    // Two loops, so the common pass without a near list tests nothing for it per pair.
-    match near {
+    let (mut list, r2) = match near {
         Some((list, r2)) => {
-            for &[i, j] in pairs {
+            list.clear();
+            (Some(list), r2)
+        }
+        None => (None, f32::NEG_INFINITY),
+    };
+    let mut record = |pair: [u32; 2]| {
+        if let Some(list) = list.as_mut() {
+            list.push(pair);
+        }
+    };
+    let dist2 = dist * dist;
+    let mut groups = pairs.chunks_exact(4);
+    for group in &mut groups {
+        let load = |k: usize, e: usize| f32x4::from(x[group[k][e] as usize]);
+        let [xi, yi, zi, wi] = f32x4::transpose([load(0, 0), load(1, 0), load(2, 0), load(3, 0)]);
+        let [xj, yj, zj, wj] = f32x4::transpose([load(0, 1), load(1, 1), load(2, 1), load(3, 1)]);
+        let (dx, dy, dz) = (xi - xj, yi - yj, zi - zj);
+        let d2 = dx * dx + dy * dy + dz * dz;
+        let free = (wi + wj).simd_ne(f32x4::ZERO);
+        let touching = free & d2.simd_lt(f32x4::splat(dist2)) & d2.simd_ge(f32x4::splat(1e-18));
+        if touching.to_bitmask() != 0 {
+            for &[i, j] in group {
                 if collide_pair(x, i, j, dist, resting, contacts) < r2 {
-                    list.push([i, j]);
+                    record([i, j]);
                 }
             }
-        }
-        None => {
-            for &[i, j] in pairs {
-                collide_pair(x, i, j, dist, resting, contacts);
+        } else {
+            let mut near = (free & d2.simd_lt(f32x4::splat(r2))).to_bitmask();
+            while near != 0 {
+                record(group[near.trailing_zeros() as usize]);
+                near &= near - 1;
             }
+        }
+    }
+    for &[i, j] in groups.remainder() {
+        if collide_pair(x, i, j, dist, resting, contacts) < r2 {
+            record([i, j]);
         }
     }
 }
@@ -798,19 +976,47 @@ mod tests {
             SimParams::default(),
         )
         .unwrap();
-        assert_eq!(sim.stretch.cons.len(), 5 * 3 + 4 * 4);
-        assert_eq!(sim.shear.cons.len(), 2 * 4 * 3);
-        assert_eq!(sim.bend.cons.len(), 5 * 2 + 3 * 4);
+        let count =
+            |set: &ConstraintSet| -> usize { set.colour_constraints().iter().map(Vec::len).sum() };
+        assert_eq!(count(&sim.stretch), 5 * 3 + 4 * 4);
+        assert_eq!(count(&sim.shear), 2 * 4 * 3);
+        assert_eq!(count(&sim.bend), 5 * 2 + 3 * 4);
         // Within a colour no two constraints share a particle.
         for set in [&sim.stretch, &sim.shear, &sim.bend] {
-            let mut start = 0;
-            for &end in &set.colour_ends {
+            for colour in set.colour_constraints() {
                 let mut seen = std::collections::HashSet::new();
-                for c in &set.cons[start..end] {
-                    assert!(seen.insert(c.a) && seen.insert(c.b));
+                for (a, b, _) in colour {
+                    assert!(seen.insert(a) && seen.insert(b));
                 }
-                start = end;
             }
+        }
+    }
+
+    #[test]
+    fn runs_hold_the_same_constraints() {
+        // The default towel: most constraints fall into runs, and the runs and the rest hold
+        // exactly the constraints of the grid, each once, with its rest length.
+        let sim = ClothSim::flat(&TowelParams::default(), SimParams::default()).unwrap();
+        let (cols, h) = (48u32, 0.00625f32);
+        for (set, offsets) in [
+            (&sim.stretch, vec![(1, h), (cols, h)]),
+            (&sim.shear, vec![(cols + 1, h * 2f32.sqrt()), (cols - 1, h * 2f32.sqrt())]),
+            (&sim.bend, vec![(2, 2.0 * h), (2 * cols, 2.0 * h)]),
+        ] {
+            let mut all: Vec<(u32, u32)> = Vec::new();
+            for colour in set.colour_constraints() {
+                for (a, b, rest) in colour {
+                    let want = offsets.iter().find(|o| o.0 == b - a).unwrap().1;
+                    assert!((rest - want).abs() < 1e-7);
+                    all.push((a, b));
+                }
+            }
+            let n = all.len();
+            all.sort_unstable();
+            all.dedup();
+            assert_eq!(all.len(), n, "a constraint appears twice");
+            let in_runs: usize = set.colours.iter().map(|(r, _)| 4 * r.len()).sum();
+            assert!(in_runs * 10 > n * 7, "{in_runs} of {n} constraints in runs");
         }
     }
 
