@@ -16,7 +16,8 @@
 mod data;
 mod plot;
 
-pub use clothcorr_nets::models::FlowNet3dConfig;
+pub use clothcorr_nets::layers::BlockKind;
+pub use clothcorr_nets::models::{FlowHead, FlowNet3dConfig, Octaves};
 pub use data::{FoldData, FoldSample};
 pub use plot::write_loss_png;
 
@@ -68,6 +69,10 @@ pub struct TrainConfig {
     pub batch: usize,
     /// Adam learning rate (thesis: 1e-3).
     pub lr: f64,
+    /// Learning rate at the last step: the rate falls from `lr` to this along a half cosine
+    /// (`None`: constant `lr`, the thesis). A run's checkpoint states without it read as `None`.
+    #[serde(default)]
+    pub lr_end: Option<f64>,
     /// Loss weight of the ground-truth pick particles relative to the others.
     pub pick_weight: f32,
     /// Share of the samples held out for validation (the last ones).
@@ -87,6 +92,7 @@ impl Default for TrainConfig {
             steps: 2000,
             batch: 1,
             lr: 1e-3,
+            lr_end: None,
             pick_weight: 10.0,
             val_fraction: 0.1,
             val_samples: 16,
@@ -98,6 +104,17 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
+    /// The learning rate of step `step` (0-based): `lr`, or the half-cosine decay to `lr_end`.
+    pub fn learning_rate(&self, step: usize) -> f64 {
+        match self.lr_end {
+            None => self.lr,
+            Some(end) => {
+                let t = step as f64 / self.steps.saturating_sub(1).max(1) as f64;
+                end + 0.5 * (self.lr - end) * (1.0 + (std::f64::consts::PI * t.min(1.0)).cos())
+            }
+        }
+    }
+
     fn validate(&self) -> Result<(), TrainError> {
         let bad = |s: &str| Err(TrainError::Config(s.to_owned()));
         if self.steps == 0 || self.batch == 0 || self.checkpoint_every == 0 || self.val_samples == 0
@@ -108,6 +125,11 @@ impl TrainConfig {
         }
         if !(self.lr.is_finite() && self.lr > 0.0) {
             return bad("--lr must be finite and positive");
+        }
+        if let Some(end) = self.lr_end
+            && !(end.is_finite() && end > 0.0 && end <= self.lr)
+        {
+            return bad("--lr-end must be finite, positive and at most --lr");
         }
         if !(self.pick_weight.is_finite() && self.pick_weight >= 1.0) {
             return bad("--pick-weight must be finite and at least 1");
@@ -346,7 +368,7 @@ pub fn train_flownet(
             )));
         }
         let grads = GradientsParams::from_grads(loss.backward(), &model);
-        model = optim.step(config.lr, model, grads);
+        model = optim.step(config.learning_rate(state.step), model, grads);
         state.step += 1;
         sum += value;
         count += 1;
@@ -531,9 +553,9 @@ pub fn train_picknet(
             )));
         }
         let g1 = GradientsParams::from_grads(loss1.backward(), &net1);
-        net1 = opt1.step(config.lr, net1, g1);
+        net1 = opt1.step(config.learning_rate(state.step), net1, g1);
         let g2 = GradientsParams::from_grads(loss2.backward(), &net2);
-        net2 = opt2.step(config.lr, net2, g2);
+        net2 = opt2.step(config.learning_rate(state.step), net2, g2);
         state.step += 1;
         sum += value;
         count += 1;

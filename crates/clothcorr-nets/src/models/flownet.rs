@@ -2,15 +2,18 @@
 //! the towel's mesh graph.
 
 use burn::config::Config;
-use burn::module::Module;
+use burn::module::{Module, Param};
+use burn::nn::Initializer;
+use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
+use serde::{Deserialize, Deserializer, Serialize};
 
 use super::common::{centre, check_cloud, check_graph, init_seeded};
 use crate::error::{NetsError, Result};
 use crate::layers::{
     BlockKind, CrossAttentionBlock, CrossAttentionBlockConfig, GatConv, GatConvConfig, GraphEdges,
-    Mlp, MlpConfig, MlpNorm,
+    Mlp, MlpConfig, MlpNorm, softmax_attention,
 };
 use crate::weights::SavedModel;
 
@@ -33,6 +36,10 @@ pub struct FlowNet3dConfig {
     /// three `N × N` attentions). A config saved before this field existed reads as `Full`.
     #[config(default = "BlockKind::Cross")]
     pub transformer: BlockKind,
+    /// How the flow is read out (see [`FlowHead`]). A config saved before this field existed
+    /// reads as [`FlowHead::Mlp`].
+    #[config(default = "FlowHead::SoftCorrespondence")]
+    pub flow_head: FlowHead,
     /// Hidden width of the 2-layer MLP head.
     #[config(default = 64)]
     pub mlp_hidden: usize,
@@ -40,6 +47,88 @@ pub struct FlowNet3dConfig {
     /// after the last, so that a 0.3 m towel spans values of order one inside the network.
     #[config(default = 10.0)]
     pub input_scale: f32,
+    /// Octaves of the positional encoding of the (scaled) coordinates fed to the first graph
+    /// layer beside xyz: `sin(2^k x), cos(2^k x)` per axis for `k < F` (NeRF's). 0: raw xyz
+    /// only (the thesis; a config saved before this field existed reads as 0).
+    #[config(default = "Octaves(6)")]
+    pub positional_octaves: Octaves,
+}
+
+/// A number of positional-encoding octaves; a missing config field reads as 0.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(transparent)]
+pub struct Octaves(pub usize);
+
+impl<'de> Deserialize<'de> for Octaves {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> std::result::Result<Self, D::Error> {
+        Ok(Self(Option::<usize>::deserialize(deserializer)?.unwrap_or(0)))
+    }
+}
+
+/// `[x, sin(2^k x), cos(2^k x) for k < octaves]` per point: `[B, N, 3]` → `[B, N, 3 + 6F]`.
+/// Why: a dot product of two such codes is a sum of `cos(2^k (x − y))`, largest where the two
+/// points coincide, so an attention can find "the goal point where I am" from the first layer
+/// on; dot products of raw coordinates favour whatever lies farthest along one direction.
+fn positional_encoding(xyz: Tensor<3>, octaves: usize) -> Tensor<3> {
+    let mut parts = vec![xyz.clone()];
+    for k in 0..octaves {
+        let scaled = xyz.clone() * (1u32 << k) as f64;
+        parts.push(scaled.clone().sin());
+        parts.push(scaled.cos());
+    }
+    Tensor::cat(parts, 2)
+}
+
+/// How a [`FlowNet3d`] turns the fused embedding `c''_o` into flow.
+///
+/// Serialised as `"mlp"` / `"soft_correspondence"`; a missing field reads as `Mlp` (the configs
+/// written before this setting existed), so their weights still load.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FlowHead {
+    /// The thesis' head: `f_i = M(c''_o[i])`.
+    Mlp,
+    /// TAX-Pose's: `f_i = Σ_j a_ij y_j − x_i + M(c''_o[i])`, where `a_i = softmax_j(q_i · k_j /
+    /// √d)` is one more attention from `q = c''_o W_q` to `k = c'_g W_k` and `y_j` the goal's
+    /// points. Why: the thesis head must write a goal position into features and read it back;
+    /// a particle that stays where it is then still gets 20–35 mm of flow (measured on the
+    /// shipped weights, `examples/flow_diag`), while an attention onto the goal point at the
+    /// same place gives it zero flow outright, and a fold's flow becomes where to look.
+    SoftCorrespondence,
+}
+
+impl<'de> Deserialize<'de> for FlowHead {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> std::result::Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(rename_all = "snake_case")]
+        enum Named {
+            Mlp,
+            SoftCorrespondence,
+        }
+        // Through `Option`, as `BlockKind` does: a missing field reads as `Mlp`.
+        Ok(match Option::<Named>::deserialize(deserializer)? {
+            Some(Named::SoftCorrespondence) => Self::SoftCorrespondence,
+            Some(Named::Mlp) | None => Self::Mlp,
+        })
+    }
+}
+
+/// The extra attention of [`FlowHead::SoftCorrespondence`]: query and key projections, and
+/// a weight per positional-encoding channel.
+///
+/// The logits are `q_i · k_j / √d + Σ_c w_c PE_c(x_i) PE_c(y_j)` over the sine / cosine
+/// channels of the positional encoding. With `w = 1` at the start the second term is a sum of
+/// `cos(2^k (x − y))`, largest where the two points coincide: the untrained readout is a soft
+/// nearest neighbour (zero flow for a particle that stays), and training learns where a
+/// folded particle should look instead.
+#[derive(Module, Debug)]
+pub struct CorrespondenceAttention {
+    /// `W_q`, `[d, d]`.
+    pub query: Linear,
+    /// `W_k`, `[d, d]`.
+    pub key: Linear,
+    /// `w`, `[6F]` (empty without a positional encoding).
+    pub position_weight: Option<Param<Tensor<1>>>,
 }
 
 impl FlowNet3dConfig {
@@ -66,7 +155,7 @@ impl FlowNet3dConfig {
             GatConvConfig::new(c_in, self.gat_head_channels).with_heads(self.gat_heads).init(device)
         };
         Ok(FlowNet3d {
-            gat1: gat(3)?,
+            gat1: gat(3 + 6 * self.positional_octaves.0)?,
             gat2: gat(d)?,
             cross: CrossAttentionBlockConfig::new(d)
                 .with_heads(self.attention_heads)
@@ -76,6 +165,16 @@ impl FlowNet3dConfig {
                 .with_norm(MlpNorm::None)
                 .init(device)?,
             input_scale: self.input_scale,
+            positional_octaves: self.positional_octaves.0,
+            correspondence: (self.flow_head == FlowHead::SoftCorrespondence).then(|| {
+                let channels = 6 * self.positional_octaves.0;
+                CorrespondenceAttention {
+                    query: LinearConfig::new(d, d).init(device),
+                    key: LinearConfig::new(d, d).init(device),
+                    position_weight: (channels > 0)
+                        .then(|| Initializer::Ones.init([channels], device)),
+                }
+            }),
         })
     }
 }
@@ -100,6 +199,10 @@ pub struct FlowNet3d {
     /// Flow head, d → hidden → 3.
     pub head: Mlp,
     input_scale: f32,
+    positional_octaves: usize,
+    /// The soft-correspondence attention ([`FlowHead::SoftCorrespondence`]); `None` for the
+    /// thesis' MLP head.
+    pub correspondence: Option<CorrespondenceAttention>,
 }
 
 impl FlowNet3d {
@@ -123,16 +226,39 @@ impl FlowNet3d {
         let (obs, centroid) = centre(obs);
         let goal = (goal - centroid) * self.input_scale;
         let obs = obs * self.input_scale;
+        let c_in = 3 + 6 * self.positional_octaves;
         let embed = |x: Tensor<3>| -> Result<Tensor<3>> {
-            let h = relu(self.gat1.forward(x.reshape([b * n, 3]), edges)?);
+            let h = relu(self.gat1.forward(x.reshape([b * n, c_in]), edges)?);
             let h = self.gat2.forward(h, edges)?;
             let d = h.dims()[1];
             Ok(h.reshape([b, n, d]))
         };
-        let obs_emb = embed(obs)?;
-        let goal_emb = embed(goal)?;
-        let attended = self.cross.forward_embedding(obs_emb.clone(), goal_emb)?;
-        Ok(self.head.forward(obs_emb + attended)? / self.input_scale)
+        let obs_code = positional_encoding(obs.clone(), self.positional_octaves);
+        let goal_code = positional_encoding(goal.clone(), self.positional_octaves);
+        let obs_emb = embed(obs_code.clone())?;
+        let goal_emb = embed(goal_code.clone())?;
+        let attended = self.cross.forward_embedding(obs_emb.clone(), goal_emb.clone())?;
+        let fused = obs_emb + attended;
+        let mut flow = self.head.forward(fused.clone())?;
+        if let Some(corr) = &self.correspondence {
+            let d = fused.dims()[2];
+            let mut q = corr.query.forward(fused) / (d as f64).sqrt();
+            let mut k = corr.key.forward(goal_emb);
+            if let Some(w) = &corr.position_weight {
+                let c = c_in - 3;
+                let w = w.val().reshape([1, 1, c]);
+                q = Tensor::cat(vec![q, obs_code.narrow(2, 3, c) * w], 2);
+                k = Tensor::cat(vec![k, goal_code.narrow(2, 3, c)], 2);
+            }
+            let dk = q.dims()[2];
+            let matched = softmax_attention(
+                q.reshape([b, 1, n, dk]),
+                k.reshape([b, 1, n, dk]),
+                goal.reshape([b, 1, n, 3]),
+            )?;
+            flow = flow + matched.reshape([b, n, 3]) - obs;
+        }
+        Ok(flow / self.input_scale)
     }
 
     /// Thesis Algorithm 2: `k` passes, each moving the observation by the flow estimated so far;

@@ -13,7 +13,7 @@ mod picknet;
 
 pub use common::{clouds_tensor, init_seeded, knn_index, mesh_graph};
 pub use corrnet::{CorrNet, CorrNetConfig, CorrNetOutput};
-pub use flownet::{FlowNet3d, FlowNet3dConfig, weighted_flow_loss};
+pub use flownet::{FlowHead, FlowNet3d, FlowNet3dConfig, Octaves, weighted_flow_loss};
 pub use hac::{
     ActorMap, CriticMap, HacMapConfig, PointNet2Config, PointNet2Index, PointNet2Segmentation,
 };
@@ -88,6 +88,71 @@ mod tests {
         let cross_config = FlowNet3dConfig::new().with_gat_head_channels(4);
         let cross = cross_config.init_seeded(&device, 2).unwrap();
         assert!(cross.num_params() < model.num_params());
+    }
+
+    #[test]
+    fn flownet_configs_without_the_readout_fields_read_as_the_thesis_head() {
+        let old = r#"{"gat_heads":4,"gat_head_channels":4,"attention_heads":4,"transformer":"cross","mlp_hidden":64,"input_scale":10.0}"#;
+        let old: FlowNet3dConfig = serde_json::from_str(old).unwrap();
+        assert_eq!((old.flow_head, old.positional_octaves), (FlowHead::Mlp, Octaves(0)));
+        let new = FlowNet3dConfig::new();
+        assert_eq!(
+            (new.flow_head, new.positional_octaves),
+            (FlowHead::SoftCorrespondence, Octaves(6))
+        );
+        let text = serde_json::to_string(&new).unwrap();
+        assert_eq!(serde_json::from_str::<FlowNet3dConfig>(&text).unwrap(), new);
+        let device = Device::default();
+        let model = old.init_seeded(&device, 2).unwrap();
+        assert!(model.correspondence.is_none());
+        assert_eq!(model.gat1.lin.weight.dims()[0], 3);
+    }
+
+    #[test]
+    fn untrained_soft_correspondence_is_a_soft_nearest_neighbour() {
+        // With the MLP residual silenced, an untrained net's flow is where its attention looks;
+        // the positional term makes that the particle's own place, so a goal equal to the
+        // observation gets (almost) no flow, where an attention spread over the towel would
+        // send every particle towards the centroid (here up to 31 mm).
+        let device = Device::default();
+        let mesh = clothcorr_sim::ClothMesh::grid(8, 8, 0.00625).unwrap();
+        let graph = mesh_graph(&mesh, &device).unwrap();
+        let obs: Vec<f32> = clothcorr_sim::ClothState::flat(&mesh, 0.0)
+            .positions
+            .iter()
+            .flat_map(|p| [p.x, p.y, p.z])
+            .collect();
+        let t =
+            |v: &Vec<f32>| Tensor::<3>::from_data(TensorData::new(v.clone(), [1, 64, 3]), &device);
+        let mut model = FlowNet3dConfig::new().init_seeded(&device, 5).unwrap();
+        let last = model.head.lins.len() - 1;
+        let lin = &mut model.head.lins[last];
+        lin.weight = burn::module::Param::from_tensor(lin.weight.val().zeros_like());
+        if let Some(bias) = lin.bias.as_mut() {
+            *bias = burn::module::Param::from_tensor(bias.val().zeros_like());
+        }
+        let flow: Vec<f32> =
+            model.forward(t(&obs), t(&obs), &graph).unwrap().into_data().try_to_vec().unwrap();
+        let norms: Vec<f32> = flow
+            .chunks_exact(3)
+            .map(|f| (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt())
+            .collect();
+        let mean = norms.iter().sum::<f32>() / norms.len() as f32;
+        let max = norms.iter().fold(0.0f32, |a, &b| a.max(b));
+        // Edge particles have neighbours on one side only, which pulls them inwards a little.
+        assert!(mean < 0.5 * 0.00625 && max < 0.00625, "mean {mean} max {max} m");
+        let plain = FlowNet3dConfig::new().with_positional_octaves(Octaves(0));
+        let mut model = plain.init_seeded(&device, 5).unwrap();
+        let lin = &mut model.head.lins[last];
+        lin.weight = burn::module::Param::from_tensor(lin.weight.val().zeros_like());
+        if let Some(bias) = lin.bias.as_mut() {
+            *bias = burn::module::Param::from_tensor(bias.val().zeros_like());
+        }
+        let flow: Vec<f32> =
+            model.forward(t(&obs), t(&obs), &graph).unwrap().into_data().try_to_vec().unwrap();
+        let spread =
+            flow.chunks_exact(3).map(|f| (f[0] * f[0] + f[1] * f[1]).sqrt()).sum::<f32>() / 64.0;
+        assert!(spread > 2.0 * mean, "without the positional term: {spread} m vs {mean} m");
     }
 
     #[test]

@@ -6,8 +6,8 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use clothcorr_agents::train::{
-    FlowNet3dConfig, FoldData, Progress, TrainConfig, flow_error_vs_k, load_flownet, train_flownet,
-    train_picknet,
+    BlockKind, FlowHead, FlowNet3dConfig, FoldData, Octaves, Progress, TrainConfig,
+    flow_error_vs_k, load_flownet, train_flownet, train_picknet,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -36,6 +36,10 @@ pub struct TrainArgs {
     pub batch: usize,
     #[arg(long, default_value_t = 1e-3)]
     pub lr: f64,
+    /// Learning rate at the last step, reached along a half cosine from --lr (default: constant
+    /// --lr, as the thesis trains).
+    #[arg(long)]
+    pub lr_end: Option<f64>,
     /// Loss weight of the ground-truth pick particles.
     #[arg(long, default_value_t = 10.0)]
     pub pick_weight: f32,
@@ -52,6 +56,30 @@ pub struct TrainArgs {
     /// Use at most this many samples.
     #[arg(long)]
     pub limit: Option<usize>,
+    /// 3DFlowNet's attention block (flownet only): `cross` (one cross-attention, the thesis'
+    /// `T`) or `full` (DCP's block, with self-attention over both clouds).
+    #[arg(long, value_enum, default_value_t = Transformer::Cross)]
+    pub transformer: Transformer,
+    /// 3DFlowNet's flow readout (flownet only): `soft-correspondence` (an attention onto the
+    /// goal's points plus an MLP residual, TAX-Pose's) or `mlp` (the thesis' MLP head).
+    #[arg(long, value_enum, default_value_t = FlowHeadArg::SoftCorrespondence)]
+    pub flow_head: FlowHeadArg,
+    /// Octaves of 3DFlowNet's positional encoding of the input coordinates (flownet only; 0:
+    /// raw xyz, the thesis).
+    #[arg(long, default_value_t = 6)]
+    pub positional_octaves: usize,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+pub enum Transformer {
+    Cross,
+    Full,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+pub enum FlowHeadArg {
+    Mlp,
+    SoftCorrespondence,
 }
 
 #[derive(Args)]
@@ -89,6 +117,7 @@ fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
         steps: args.steps,
         batch: args.batch,
         lr: args.lr,
+        lr_end: args.lr_end,
         pick_weight: args.pick_weight,
         val_fraction: args.val_fraction,
         val_samples: args.val_samples,
@@ -120,7 +149,16 @@ fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
         }
     };
     let state = if which == "flownet" {
-        let model_config = FlowNet3dConfig::new();
+        let model_config = FlowNet3dConfig::new()
+            .with_transformer(match args.transformer {
+                Transformer::Cross => BlockKind::Cross,
+                Transformer::Full => BlockKind::Full,
+            })
+            .with_flow_head(match args.flow_head {
+                FlowHeadArg::Mlp => FlowHead::Mlp,
+                FlowHeadArg::SoftCorrespondence => FlowHead::SoftCorrespondence,
+            })
+            .with_positional_octaves(Octaves(args.positional_octaves));
         train_flownet(&data, &args.out, &config, &model_config, &mut on_step)
     } else {
         train_picknet(&data, &args.out, &config, &mut on_step)

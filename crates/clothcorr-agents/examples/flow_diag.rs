@@ -1,0 +1,82 @@
+//! Where 3DFlowNet's flow error comes from: end-point error on the validation split, split by
+//! particles that stay (ground-truth flow < 1 cm) and particles that move, and by aligned vs
+//! rotated goals, beside zero flow. `cargo run --release -p clothcorr-agents --example
+//! flow_diag -- DATA WEIGHTS [SAMPLES]`.
+
+use burn::tensor::{Device, Tensor, TensorData};
+use clothcorr_agents::train::{FoldData, load_flownet};
+use clothcorr_nets::models::mesh_graph;
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    anyhow::ensure!(args.len() >= 3, "usage: flow_diag DATA WEIGHTS [SAMPLES]");
+    let data = FoldData::load(args[1].as_ref(), None)?;
+    let model = load_flownet(args[2].as_ref())?;
+    let count: usize = args.get(3).map_or(Ok(48), |s| s.parse())?;
+    let device = Device::default();
+    let graph = mesh_graph(&data.mesh, &device)?;
+    let n = data.mesh.len();
+    let (_, val) = data.split(0.1);
+    // [stay, move] × [net, zero] sums and counts, for flat / folded observations.
+    let mut rows: Vec<(String, [f64; 4], [usize; 2])> = Vec::new();
+    for i in val.take(count) {
+        let s = &data.samples[i];
+        let t =
+            |v: &Vec<f32>| Tensor::<3>::from_data(TensorData::new(v.clone(), [1, n, 3]), &device);
+        let pred: Vec<f32> = model
+            .forward(t(&s.obs), t(&s.goal), &graph)?
+            .into_data()
+            .convert::<f32>()
+            .try_to_vec::<f32>()
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let truth = s.flow();
+        let flat_obs = s.obs.chunks_exact(3).all(|p| p[2] < 0.004);
+        let mut acc = [0.0f64; 4];
+        let mut cnt = [0usize; 2];
+        for p in 0..n {
+            let g = &truth[3 * p..3 * p + 3];
+            let e: f64 =
+                (0..3).map(|a| f64::from(pred[3 * p + a] - g[a]).powi(2)).sum::<f64>().sqrt();
+            let z: f64 = g.iter().map(|&x| f64::from(x).powi(2)).sum::<f64>().sqrt();
+            let k = usize::from(z >= 0.01);
+            acc[2 * k] += e;
+            acc[2 * k + 1] += z;
+            cnt[k] += 1;
+        }
+        let pick_err: f64 = s
+            .picks
+            .iter()
+            .map(|&p| {
+                (0..3)
+                    .map(|a| f64::from(pred[3 * p + a] - truth[3 * p + a]).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+            })
+            .sum::<f64>()
+            / s.picks.len() as f64;
+        let rigid_moved = cnt[0] < n / 5;
+        rows.push((
+            format!(
+                "{i}: obs {} goal {} picks {} pick_err {:.1} mm",
+                if flat_obs { "flat" } else { "folded" },
+                if rigid_moved { "moved" } else { "aligned" },
+                s.picks.len(),
+                pick_err * 1e3
+            ),
+            acc,
+            cnt,
+        ));
+    }
+    for (name, acc, cnt) in &rows {
+        println!(
+            "{name}: stay {} net {:.1} zero {:.1} | move {} net {:.1} zero {:.1} mm",
+            cnt[0],
+            acc[0] / cnt[0].max(1) as f64 * 1e3,
+            acc[1] / cnt[0].max(1) as f64 * 1e3,
+            cnt[1],
+            acc[2] / cnt[1].max(1) as f64 * 1e3,
+            acc[3] / cnt[1].max(1) as f64 * 1e3
+        );
+    }
+    Ok(())
+}
