@@ -29,6 +29,10 @@ struct Picker {
     grasped: Vec<(u32, [f32; 3])>,
     /// The grasped particle the long-range attachments hang from.
     anchor: Option<u32>,
+    /// Squared rest distance of every particle from `anchor` (filled when it is set): the
+    /// attachments need it every substep, and two divisions per particle cost more than the
+    /// rest of their work.
+    anchor_rest2: Vec<f32>,
 }
 
 /// Counters of the work done, for benchmarks.
@@ -161,6 +165,7 @@ impl ClothSim {
         for k in 0..MAX_PICKERS {
             self.pickers[k].grasped.clear();
             self.pickers[k].anchor = None;
+            self.pickers[k].anchor_rest2.clear();
         }
         let w = self.inv_mass;
         self.x = state.positions.iter().map(|p| [p.x, p.y, p.z, w]).collect();
@@ -300,6 +305,14 @@ impl ClothSim {
             self.pickers[index].grasped.push((i as u32, off));
             self.pickers[index].anchor.get_or_insert(i as u32);
         }
+        let picker = &mut self.pickers[index];
+        if let Some(a) = picker.anchor
+            && picker.anchor_rest2.is_empty()
+        {
+            let n = self.mesh.len();
+            picker.anchor_rest2 =
+                (0..n).map(|i| self.mesh.rest_distance_squared(i, a as usize)).collect();
+        }
         Ok(())
     }
 
@@ -310,6 +323,7 @@ impl ClothSim {
             self.x[i as usize][3] = self.inv_mass;
         }
         self.pickers[index].anchor = None;
+        self.pickers[index].anchor_rest2.clear();
         Ok(())
     }
 
@@ -391,7 +405,7 @@ impl ClothSim {
                     solve_long_range(
                         &mut self.x,
                         a,
-                        &self.mesh,
+                        &picker.anchor_rest2,
                         p.table_offset + p.attachment_min_height,
                     );
                 }
@@ -773,13 +787,13 @@ fn norm_sq4(v: f32x4) -> f32 {
 /// (grid) distance, which on a flat rest sheet is also the geodesic distance. Only particles
 /// above `min_z` are tethered: one lying on the table is held by friction, and tethering it
 /// would drag the whole towel towards a lifted corner regardless of friction.
-fn solve_long_range(x: &mut [[f32; 4]], anchor: u32, mesh: &ClothMesh, min_z: f32) {
+/// `rest2[i]`: particle `i`'s squared rest distance from the anchor.
+fn solve_long_range(x: &mut [[f32; 4]], anchor: u32, rest2: &[f32], min_z: f32) {
     let xa = x[anchor as usize];
-    for (i, xi) in x.iter_mut().enumerate() {
+    for (xi, &rest2) in x.iter_mut().zip(rest2) {
         if xi[3] == 0.0 || xi[2] <= min_z {
             continue;
         }
-        let rest2 = mesh.rest_distance_squared(i, anchor as usize);
         let d = [xi[0] - xa[0], xi[1] - xa[1], xi[2] - xa[2]];
         let d2 = norm_sq(d);
         if d2 > rest2 {
@@ -796,7 +810,8 @@ fn solve_long_range(x: &mut [[f32; 4]], anchor: u32, mesh: &ClothMesh, min_z: f3
 struct Contact {
     i: u32,
     j: u32,
-    normal: [f32; 3],
+    /// Lane 3 is 0, so the normal combines with `[f32; 4]` velocities as a SIMD vector.
+    normal: [f32; 4],
     depth: f32,
 }
 
@@ -897,7 +912,7 @@ fn collide_pair(
     let (si, sj) = (depth * wi / w, depth * wj / w);
     x[iu] = [pi[0] + n[0] * si, pi[1] + n[1] * si, pi[2] + n[2] * si, pi[3]];
     x[ju] = [pj[0] - n[0] * sj, pj[1] - n[1] * sj, pj[2] - n[2] * sj, pj[3]];
-    contacts.push(Contact { i, j, normal: n, depth });
+    contacts.push(Contact { i, j, normal: [n[0], n[1], n[2], 0.0], depth });
     d2
 }
 
@@ -912,6 +927,7 @@ fn apply_contact_velocities(
     mu: f32,
     h: f32,
 ) {
+    // One velocity per SIMD vector; every lane does the scalar operations in the same order.
     for c in contacts {
         let (i, j) = (c.i as usize, c.j as usize);
         let (wi, wj) = (x[i][3], x[j][3]);
@@ -919,28 +935,29 @@ fn apply_contact_velocities(
         if w == 0.0 {
             continue;
         }
-        let n = c.normal;
-        let dv = [v[i][0] - v[j][0], v[i][1] - v[j][1], v[i][2] - v[j][2]];
-        let vn = dv[0] * n[0] + dv[1] * n[1] + dv[2] * n[2];
+        let n = f32x4::from(c.normal);
+        let (mut vi, mut vj) = (f32x4::from(v[i]), f32x4::from(v[j]));
+        let dv = vi - vj;
+        let vn = {
+            let s = (dv * n).to_array();
+            s[0] + s[1] + s[2]
+        };
         if vn > 0.0 {
             // Cloth does not bounce: the push that resolved the contact moved the pair apart,
             // and keeping that as a separating velocity made stacked layers jitter at 0.1 m/s.
-            let g = vn / w;
-            for a in 0..3 {
-                v[i][a] -= n[a] * g * wi;
-                v[j][a] += n[a] * g * wj;
-            }
+            let ng = n * f32x4::splat(vn / w);
+            vi -= ng * f32x4::splat(wi);
+            vj += ng * f32x4::splat(wj);
         }
-        let t = [dv[0] - vn * n[0], dv[1] - vn * n[1], dv[2] - vn * n[2]];
-        let vt = norm_sq(t).sqrt();
-        if vt < 1e-12 || mu == 0.0 {
-            continue;
+        let t = dv - f32x4::splat(vn) * n;
+        let vt = norm_sq4(t).sqrt();
+        if !(vt < 1e-12 || mu == 0.0) {
+            let tf = t * f32x4::splat((mu * c.depth / (h * vt)).min(1.0) / w);
+            vi -= tf * f32x4::splat(wi);
+            vj += tf * f32x4::splat(wj);
         }
-        let f = (mu * c.depth / (h * vt)).min(1.0) / w;
-        for a in 0..3 {
-            v[i][a] -= t[a] * f * wi;
-            v[j][a] += t[a] * f * wj;
-        }
+        v[i] = vi.into();
+        v[j] = vj.into();
     }
 }
 
