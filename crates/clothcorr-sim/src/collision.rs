@@ -185,44 +185,31 @@ impl CellGrid {
     pub(crate) fn for_each_pair_within(&self, r2: f32, mut visit: impl FnMut(u32, u32, f32)) {
         let [px, py, _] = self.stored_dims();
         let (px, py) = (px as isize, py as isize);
-        // The 13 neighbours that come later in (z, y, x) order, as offsets of stored indices.
-        const FORWARD: [[isize; 3]; 13] = [
-            [1, 0, 0],
-            [-1, 1, 0],
-            [0, 1, 0],
-            [1, 1, 0],
-            [-1, -1, 1],
-            [0, -1, 1],
-            [1, -1, 1],
-            [-1, 0, 1],
-            [0, 0, 1],
-            [1, 0, 1],
-            [-1, 1, 1],
-            [0, 1, 1],
-            [1, 1, 1],
-        ];
-        let forward = FORWARD.map(|[x, y, z]| (z * py + y) * px + x);
-        let range = |c: usize| (self.cell_start[c] as usize, self.cell_start[c + 1] as usize);
+        // The 13 neighbours that come later in (z, y, x) order are the +x cell, which follows
+        // the own cell in `sorted`, and four rows of three cells (y+1 at z; y−1, y and y+1 at
+        // z+1), each contiguous in `sorted`. So each particle tests five ranges: its cell's later
+        // particles with the +x cell, and the four rows. The order is particle-major.
+        let rows = [(1isize, 0isize), (-1, 1), (0, 1), (1, 1)].map(|(y, z)| (z * py + y) * px);
         let [nx, ny, nz] = self.dims;
         for cz in 0..nz {
             for cy in 0..ny {
                 let row = ((cz as isize * py + cy as isize + 1) * px + 1) as usize;
                 for c in row..row + nx {
-                    let own = range(c);
-                    if own.0 == own.1 {
+                    let (s0, s1) = (self.cell_start[c] as usize, self.cell_start[c + 1] as usize);
+                    if s0 == s1 {
                         continue;
                     }
-                    for a in own.0..own.1 {
-                        self.visit_range(a, (a + 1, own.1), r2, &mut visit);
-                    }
-                    for off in forward {
-                        // Margin cells are empty, so every neighbour index is in range.
-                        let other = range((c as isize + off) as usize);
-                        if other.0 == other.1 {
-                            continue;
-                        }
-                        for a in own.0..own.1 {
-                            self.visit_range(a, other, r2, &mut visit);
+                    let next_end = self.cell_start[c + 2] as usize;
+                    let ranges = rows.map(|off| {
+                        let m = (c as isize + off) as usize;
+                        (self.cell_start[m - 1] as usize, self.cell_start[m + 2] as usize)
+                    });
+                    for a in s0..s1 {
+                        self.visit_range(a, (a + 1, next_end), r2, &mut visit);
+                        for r in ranges {
+                            if r.0 < r.1 {
+                                self.visit_range(a, r, r2, &mut visit);
+                            }
                         }
                     }
                 }
