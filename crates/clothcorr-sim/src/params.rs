@@ -104,10 +104,10 @@ pub struct SimParams {
     /// particle collision distance: 0.005). It is also the layer thickness of a fold.
     pub collision_distance: f32,
     /// Pairs within this many grid steps in both directions in the rest pose are not collided
-    /// (FleX's SelfCollideFilter, by grid distance). 1 filters the 8 stretch/shear partners; 2
-    /// (the default) also the bend partners and the knight's-move pairs, 12.5–17.7 mm apart at
-    /// rest, which bending and stretch keep apart anyway. Their exclusion leaves no pair of a
-    /// flat layer within the search radius, so the pair list holds cross-layer pairs only.
+    /// (FleX's SelfCollideFilter, by grid distance). 1 (the default) filters the 8
+    /// stretch/shear partners; the next ring (the bend partners and the knight's-move pairs) lies
+    /// 12.5–17.7 mm apart at rest, beyond the 12 mm search radius, so a flat layer gives no pairs
+    /// and the pair list holds cross-layer pairs. 2 filters that ring too.
     pub collision_filter_ring: usize,
     /// Extra search radius of the cached self-collision pair list, m (a Verlet skin). The list is
     /// rebuilt once any particle has moved more than half of it relative to the others.
