@@ -18,7 +18,7 @@ fn main() -> anyhow::Result<()> {
     let n = data.mesh.len();
     let (_, val) = data.split(0.1);
     // [stay, move] × [net, zero] sums and counts, for flat / folded observations.
-    let mut rows: Vec<(String, [f64; 4], [usize; 2])> = Vec::new();
+    let mut rows: Vec<(String, [f64; 4], [usize; 2], f64)> = Vec::new();
     for i in val.take(count) {
         let s = &data.samples[i];
         let t =
@@ -65,9 +65,13 @@ fn main() -> anyhow::Result<()> {
             ),
             acc,
             cnt,
+            pick_err,
         ));
     }
-    for (name, acc, cnt) in &rows {
+    // Per goal kind: mean end-point error over all particles, over those that stay, and at
+    // the picked particles (what the place points are made of).
+    let mut summary = [[0.0f64; 4]; 2];
+    for (name, acc, cnt, pick_err) in &rows {
         println!(
             "{name}: stay {} net {:.1} zero {:.1} | move {} net {:.1} zero {:.1} mm",
             cnt[0],
@@ -76,6 +80,21 @@ fn main() -> anyhow::Result<()> {
             cnt[1],
             acc[2] / cnt[1].max(1) as f64 * 1e3,
             acc[3] / cnt[1].max(1) as f64 * 1e3
+        );
+        let k = usize::from(name.contains("goal moved"));
+        summary[k][0] += (acc[0] + acc[2]) / (cnt[0] + cnt[1]) as f64 * 1e3;
+        summary[k][1] += acc[0] / cnt[0].max(1) as f64 * 1e3;
+        summary[k][2] += pick_err * 1e3;
+        summary[k][3] += 1.0;
+    }
+    for (k, label) in ["aligned goals", "moved goals"].iter().enumerate() {
+        let [all, stay, pick, m] = summary[k];
+        let m = m.max(1.0);
+        println!(
+            "{label} ({m} samples): end-point error {:.1} mm, staying particles {:.1} mm, picked particles {:.1} mm",
+            all / m,
+            stay / m,
+            pick / m
         );
     }
     Ok(())

@@ -38,7 +38,7 @@ pub struct FlowNet3dConfig {
     pub transformer: BlockKind,
     /// How the flow is read out (see [`FlowHead`]). A config saved before this field existed
     /// reads as [`FlowHead::Mlp`].
-    #[config(default = "FlowHead::SoftCorrespondence")]
+    #[config(default = "FlowHead::Mlp")]
     pub flow_head: FlowHead,
     /// Hidden width of the 2-layer MLP head.
     #[config(default = 64)]
@@ -50,7 +50,7 @@ pub struct FlowNet3dConfig {
     /// Octaves of the positional encoding of the (scaled) coordinates fed to the first graph
     /// layer beside xyz: `sin(2^k x), cos(2^k x)` per axis for `k < F` (NeRF's). 0: raw xyz
     /// only (the thesis; a config saved before this field existed reads as 0).
-    #[config(default = "Octaves(6)")]
+    #[config(default = "Octaves(0)")]
     pub positional_octaves: Octaves,
 }
 

@@ -96,10 +96,9 @@ mod tests {
         let old: FlowNet3dConfig = serde_json::from_str(old).unwrap();
         assert_eq!((old.flow_head, old.positional_octaves), (FlowHead::Mlp, Octaves(0)));
         let new = FlowNet3dConfig::new();
-        assert_eq!(
-            (new.flow_head, new.positional_octaves),
-            (FlowHead::SoftCorrespondence, Octaves(6))
-        );
+        assert_eq!((new.flow_head, new.positional_octaves), (FlowHead::Mlp, Octaves(0)));
+        let new =
+            new.with_flow_head(FlowHead::SoftCorrespondence).with_positional_octaves(Octaves(6));
         let text = serde_json::to_string(&new).unwrap();
         assert_eq!(serde_json::from_str::<FlowNet3dConfig>(&text).unwrap(), new);
         let device = Device::default();
@@ -124,7 +123,10 @@ mod tests {
             .collect();
         let t =
             |v: &Vec<f32>| Tensor::<3>::from_data(TensorData::new(v.clone(), [1, 64, 3]), &device);
-        let mut model = FlowNet3dConfig::new().init_seeded(&device, 5).unwrap();
+        let soft = FlowNet3dConfig::new()
+            .with_flow_head(FlowHead::SoftCorrespondence)
+            .with_positional_octaves(Octaves(6));
+        let mut model = soft.init_seeded(&device, 5).unwrap();
         let last = model.head.lins.len() - 1;
         let lin = &mut model.head.lins[last];
         lin.weight = burn::module::Param::from_tensor(lin.weight.val().zeros_like());
@@ -141,7 +143,7 @@ mod tests {
         let max = norms.iter().fold(0.0f32, |a, &b| a.max(b));
         // Edge particles have neighbours on one side only, which pulls them inwards a little.
         assert!(mean < 0.5 * 0.00625 && max < 0.00625, "mean {mean} max {max} m");
-        let plain = FlowNet3dConfig::new().with_positional_octaves(Octaves(0));
+        let plain = soft.with_positional_octaves(Octaves(0));
         let mut model = plain.init_seeded(&device, 5).unwrap();
         let lin = &mut model.head.lins[last];
         lin.weight = burn::module::Param::from_tensor(lin.weight.val().zeros_like());

@@ -62,11 +62,11 @@ pub struct TrainArgs {
     pub transformer: Transformer,
     /// 3DFlowNet's flow readout (flownet only): `soft-correspondence` (an attention onto the
     /// goal's points plus an MLP residual, TAX-Pose's) or `mlp` (the thesis' MLP head).
-    #[arg(long, value_enum, default_value_t = FlowHeadArg::SoftCorrespondence)]
+    #[arg(long, value_enum, default_value_t = FlowHeadArg::Mlp)]
     pub flow_head: FlowHeadArg,
     /// Octaves of 3DFlowNet's positional encoding of the input coordinates (flownet only; 0:
     /// raw xyz, the thesis).
-    #[arg(long, default_value_t = 6)]
+    #[arg(long, default_value_t = 0)]
     pub positional_octaves: usize,
 }
 
