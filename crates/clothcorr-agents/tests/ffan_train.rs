@@ -4,7 +4,8 @@
 use std::path::Path;
 
 use clothcorr_agents::train::{
-    FlowNet3dConfig, FoldData, TrainConfig, run_files, train_flownet, train_picknet,
+    FlowNet3dConfig, FoldData, PickNet3dConfig, TrainConfig, run_files, train_flownet,
+    train_picknet,
 };
 use clothcorr_sim::TowelParams;
 use clothcorr_tasks::dataset::{DatasetKind, DatasetSpec, ShardSelection, generate_dataset};
@@ -60,7 +61,8 @@ fn flownet_and_picknet_train_checkpoint_and_resume_on_tiny_data() {
         val_fraction: 0.25,
         ..Default::default()
     };
-    let state = train_picknet(&data, &out, &config, &mut |_| ()).unwrap();
+    let state =
+        train_picknet(&data, &out, &config, &PickNet3dConfig::picknet1(), &mut |_| ()).unwrap();
     assert_eq!((state.step, state.curve.len()), (6, 2));
     for name in ["picknet1", "picknet2"] {
         assert!(run_files(&out, name)[0].is_file());

@@ -17,7 +17,9 @@ mod data;
 mod plot;
 
 pub use clothcorr_nets::layers::BlockKind;
-pub use clothcorr_nets::models::{FlowHead, FlowNet3dConfig, Octaves};
+pub use clothcorr_nets::models::{
+    FlowHead, FlowNet3dConfig, GlobalContext, Octaves, PickNet3dConfig,
+};
 pub use data::{FoldData, FoldSample};
 pub use plot::write_loss_png;
 
@@ -29,9 +31,7 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Tensor, TensorData};
 use clothcorr_nets::NetsError;
 use clothcorr_nets::layers::GraphEdges;
-use clothcorr_nets::models::{
-    FlowNet3d, PickNet3d, PickNet3dConfig, mesh_graph, weighted_flow_loss,
-};
+use clothcorr_nets::models::{FlowNet3d, PickNet3d, mesh_graph, weighted_flow_loss};
 use clothcorr_nets::weights::{load_model, save_model};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -487,6 +487,7 @@ pub fn train_picknet(
     data: &FoldData,
     out: &Path,
     config: &TrainConfig,
+    model_config: &PickNet3dConfig,
     on_step: &mut dyn FnMut(&Progress),
 ) -> Result<TrainState, TrainError> {
     config.validate()?;
@@ -497,7 +498,9 @@ pub fn train_picknet(
     let [_, state_path, csv_path, png_path] = run_files(out, "picknet");
     let [w1_path, ..] = run_files(out, "picknet1");
     let [w2_path, ..] = run_files(out, "picknet2");
-    let (c1, c2) = (PickNet3dConfig::picknet1(), PickNet3dConfig::picknet2());
+    // PickNet1 takes `model_config` as given; PickNet2 the same with the Gaussian channel.
+    let (c1, c2) =
+        (model_config.clone().with_in_channels(6), model_config.clone().with_in_channels(7));
     let (train, val) = data.split(config.val_fraction);
     let mut state = resume_or_start(&state_path, config, data, train.len(), val.len())?;
     let device = Device::default().autodiff();

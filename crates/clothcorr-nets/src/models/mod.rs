@@ -17,7 +17,7 @@ pub use flownet::{FlowHead, FlowNet3d, FlowNet3dConfig, Octaves, weighted_flow_l
 pub use hac::{
     ActorMap, CriticMap, HacMapConfig, PointNet2Config, PointNet2Index, PointNet2Segmentation,
 };
-pub use picknet::{PickNet3d, PickNet3dConfig};
+pub use picknet::{GlobalContext, PickNet3d, PickNet3dConfig};
 
 #[cfg(test)]
 mod tests {
@@ -155,6 +155,32 @@ mod tests {
         let spread =
             flow.chunks_exact(3).map(|f| (f[0] * f[0] + f[1] * f[1]).sqrt()).sum::<f32>() / 64.0;
         assert!(spread > 2.0 * mean, "without the positional term: {spread} m vs {mean} m");
+    }
+
+    #[test]
+    fn picknet_global_context_reads_as_off_in_old_configs_and_sees_the_whole_towel() {
+        let old = r#"{"in_channels":6,"gat_layers":3,"heads":4,"head_channels":16,"mlp_hidden":64,"input_scale":10.0}"#;
+        let old: PickNet3dConfig = serde_json::from_str(old).unwrap();
+        assert_eq!(old.global_context, GlobalContext(false));
+        // On an 8 × 8 towel particle 63 is seven graph hops from particle 0: beyond three GAT
+        // layers, so only the pooled context carries a change of its flow to particle 0.
+        let device = Device::default();
+        let mesh = clothcorr_sim::ClothMesh::grid(8, 8, 0.00625).unwrap();
+        let graph = mesh_graph(&mesh, &device).unwrap();
+        let mut features: Vec<f32> = (0..64 * 6).map(|i| (i as f32 * 0.37).sin() * 0.05).collect();
+        let score_of_first = |config: &PickNet3dConfig, f: &[f32]| -> f32 {
+            let net = config.init_seeded(&device, 4).unwrap();
+            let t = Tensor::<3>::from_data(TensorData::new(f.to_vec(), [1, 64, 6]), &device);
+            let s: Vec<f32> = net.forward(t, &graph).unwrap().into_data().try_to_vec().unwrap();
+            s[0]
+        };
+        let global = PickNet3dConfig::picknet1().with_global_context(GlobalContext(true));
+        let local = PickNet3dConfig::picknet1();
+        let before = [score_of_first(&global, &features), score_of_first(&local, &features)];
+        features[63 * 6 + 3] += 0.05;
+        let after = [score_of_first(&global, &features), score_of_first(&local, &features)];
+        assert_ne!(before[0], after[0]);
+        assert_eq!(before[1], after[1]);
     }
 
     #[test]

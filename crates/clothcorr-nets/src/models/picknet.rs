@@ -34,6 +34,25 @@ pub struct PickNet3dConfig {
     /// its flows (metres) span values of order one.
     #[config(default = 10.0)]
     pub input_scale: f32,
+    /// Whether the head also sees the towel-wide channel-wise maximum of the last graph layer's
+    /// features (PointNet's segmentation head): a pick is an argmax over the towel, which
+    /// per-node scores from three graph hops cannot rank. A config saved before this field
+    /// existed reads as off.
+    #[config(default = "GlobalContext(false)")]
+    pub global_context: GlobalContext,
+}
+
+/// On / off for [`PickNet3dConfig::global_context`]; a missing config field reads as off.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(transparent)]
+pub struct GlobalContext(pub bool);
+
+impl<'de> serde::Deserialize<'de> for GlobalContext {
+    fn deserialize<D: serde::Deserializer<'de>>(
+        deserializer: D,
+    ) -> std::result::Result<Self, D::Error> {
+        Ok(Self(Option::<bool>::deserialize(deserializer)?.unwrap_or(false)))
+    }
 }
 
 impl PickNet3dConfig {
@@ -73,10 +92,17 @@ impl PickNet3dConfig {
             );
             channels = width;
         }
-        let head = MlpConfig::new(vec![width, self.mlp_hidden, 1])
+        let head_in = if self.global_context.0 { 2 * width } else { width };
+        let head = MlpConfig::new(vec![head_in, self.mlp_hidden, 1])
             .with_norm(MlpNorm::None)
             .init(device)?;
-        Ok(PickNet3d { gats, head, in_channels: self.in_channels, input_scale: self.input_scale })
+        Ok(PickNet3d {
+            gats,
+            head,
+            in_channels: self.in_channels,
+            input_scale: self.input_scale,
+            global_context: self.global_context.0,
+        })
     }
 }
 
@@ -95,6 +121,7 @@ pub struct PickNet3d {
     pub head: Mlp,
     in_channels: usize,
     input_scale: f32,
+    global_context: bool,
 }
 
 impl PickNet3d {
@@ -110,6 +137,12 @@ impl PickNet3d {
             (Tensor::cat(vec![xyz, rest], 2) * self.input_scale).reshape([b * n, c]);
         for gat in &self.gats {
             h = relu(gat.forward(h, edges)?);
+        }
+        if self.global_context {
+            let w = h.dims()[1];
+            let per_cloud = h.reshape([b, n, w]);
+            let pooled = per_cloud.clone().max_dim(1).expand([b, n, w]);
+            h = Tensor::cat(vec![per_cloud, pooled], 2).reshape([b * n, 2 * w]);
         }
         Ok(self.head.forward(h)?.reshape([b, n]))
     }

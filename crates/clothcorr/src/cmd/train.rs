@@ -6,8 +6,8 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use clothcorr_agents::train::{
-    BlockKind, FlowHead, FlowNet3dConfig, FoldData, Octaves, Progress, TrainConfig,
-    flow_error_vs_k, load_flownet, train_flownet, train_picknet,
+    BlockKind, FlowHead, FlowNet3dConfig, FoldData, GlobalContext, Octaves, PickNet3dConfig,
+    Progress, TrainConfig, flow_error_vs_k, load_flownet, train_flownet, train_picknet,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -68,6 +68,10 @@ pub struct TrainArgs {
     /// raw xyz, the thesis).
     #[arg(long, default_value_t = 0)]
     pub positional_octaves: usize,
+    /// 3DPickNet1/2's head also sees the towel-wide max of the last graph layer's features
+    /// (picknet only; off: the thesis' per-node head).
+    #[arg(long)]
+    pub global_context: bool,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -161,7 +165,9 @@ fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
             .with_positional_octaves(Octaves(args.positional_octaves));
         train_flownet(&data, &args.out, &config, &model_config, &mut on_step)
     } else {
-        train_picknet(&data, &args.out, &config, &mut on_step)
+        let model_config =
+            PickNet3dConfig::picknet1().with_global_context(GlobalContext(args.global_context));
+        train_picknet(&data, &args.out, &config, &model_config, &mut on_step)
     }
     .with_context(|| format!("training {which} into {}", args.out.display()))?;
     bar.finish_and_clear();
