@@ -1,7 +1,7 @@
 #!/bin/sh
 # FFAN with the shipped 3DFlowNet (models/flownet.safetensors) on the folding suites: the full
-# method (estimated flow, K = 3, RANSAC, pick nets), without alignment, and without iterations
-# (K = 1); one JSON per run under out/ffan/ (the README's Table 4.1 / 4.2 and Fig. 4.7 rows, with
+# method (estimated flow, K = 1 as chosen on validation, RANSAC, pick nets), without alignment,
+# and with the thesis' K = 3 iterations; one JSON per run under out/ffan/ (the README's Table 4.1 / 4.2 and Fig. 4.7 rows, with
 # scripts/ffan_gt_suites.sh for the ground-truth-flow rows). Run from the repository root;
 # `B=path/to/clothcorr` picks another binary.
 set -e
@@ -12,5 +12,5 @@ for s in fold-aligned fold-easy fold-medium fold-hard; do
   $B eval --policy ffan --no-align --suite $s --no-picture --json out/ffan/eval_${s}_net_noalign.json
 done
 for s in fold-aligned fold-hard; do
-  $B eval --policy ffan --iters 1 --suite $s --no-picture --json out/ffan/eval_${s}_net_k1.json
+  $B eval --policy ffan --iters 3 --suite $s --no-picture --json out/ffan/eval_${s}_net_k3.json
 done

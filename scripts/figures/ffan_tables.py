@@ -25,7 +25,7 @@ def ms(suite, key, metric="particle_distance_mm"):
 print("Table 4.1 analogue, fold-aligned, particle distance mm (mean ± std, 40 cases):\n")
 print("| policy | ours | thesis |")
 print("| --- | --- | --- |")
-print(f"| `ffan` (estimated flow, K = 3, RANSAC, pick nets) | {ms('fold-aligned', 'net')} | FFAN 5.54 ± 1.71 |")
+print(f"| `ffan` (estimated flow, K = 1, RANSAC, pick nets) | {ms('fold-aligned', 'net')} | FFAN 5.54 ± 1.71 |")
 print(f"| `ffan --flow gt` (ground-truth flow, pick nets) | {ms('fold-aligned', 'gt')} | |")
 print(f"| `ffan:picks=rule --flow gt` (ground-truth flow, flow rule) | {ms('fold-aligned', 'gt_rule')} | |")
 print(f"| `oracle-flow` | {ms('fold-aligned', 'oracle')} | FFN 4.26 ± 2.62 |")
@@ -40,10 +40,10 @@ for s in ["fold-aligned", "fold-easy", "fold-medium", "fold-hard"]:
 print("\nTable 4.2 analogue, estimated flow with (K = 3) and without (K = 1) iterative correspondences:\n")
 print("| suite (metric) | K = 3 | K = 1 |")
 print("| --- | --- | --- |")
-print(f"| fold-aligned (particle distance) | {ms('fold-aligned', 'net')} | {ms('fold-aligned', 'net_k1')} |")
-print(f"| fold-hard (aligned distance) | {ms('fold-hard', 'net', 'particle_distance_aligned_mm')} | {ms('fold-hard', 'net_k1', 'particle_distance_aligned_mm')} |")
+print(f"| fold-aligned (particle distance) | {ms('fold-aligned', 'net_k3')} | {ms('fold-aligned', 'net')} |")
+print(f"| fold-hard (aligned distance) | {ms('fold-hard', 'net_k3', 'particle_distance_aligned_mm')} | {ms('fold-hard', 'net', 'particle_distance_aligned_mm')} |")
 print("\nInference, policy_ms per action (mean), fold-aligned:")
-for key in ["net", "net_k1", "net_noalign", "gt", "gt_rule"]:
+for key in ["net", "net_k3", "net_noalign", "gt", "gt_rule"]:
     v = m("fold-aligned", key, "policy_ms")
     if v is not None:
         print(f"- {key}: {v['mean']:.1f} ms")

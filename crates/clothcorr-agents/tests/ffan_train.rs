@@ -113,7 +113,7 @@ fn shipped_pick_nets_beat_random() {
     assert!(a * 3.0 < b, "ffan with pick nets {a} mm vs random {b} mm");
 }
 
-/// The full shipped method, what `--policy ffan` runs (3DFlowNet flow, K = 3, RANSAC alignment,
+/// The full shipped method, what `--policy ffan` runs (3DFlowNet flow, K = 1, RANSAC alignment,
 /// pick nets), beats `random` by a wide margin on the first 4 `fold-aligned` cases.
 #[test]
 fn shipped_ffan_beats_random() {

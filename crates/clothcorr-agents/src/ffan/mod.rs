@@ -303,7 +303,10 @@ pub fn action_from_picks(
 /// Settings of [`Ffan`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FfanParams {
-    /// Passes of iterative flow estimation K (thesis: 3).
+    /// Passes of iterative flow estimation K. The thesis chose K = 3 by the flow error on its
+    /// validation set (its Fig. 4.10); the same measurement on the shipped 3DFlowNet
+    /// (`clothcorr train flow-error`, README) gives K = 1 the lowest error (48.2 mm, rising to
+    /// 61.4 at K = 4), so 1 is the default here and `--iters 3` the thesis' setting.
     pub iters: usize,
     /// Align the goal by RANSAC on the flow before choosing the action.
     pub align: bool,
@@ -316,7 +319,7 @@ pub struct FfanParams {
 impl Default for FfanParams {
     fn default() -> Self {
         Self {
-            iters: 3,
+            iters: 1,
             align: true,
             ransac: RansacConfig { iterations: 200, inlier_threshold: 0.01, seed: 0 },
             done_mean_flow_m: OracleFlowParams::default().done_mean_flow_m,
@@ -521,9 +524,9 @@ mod tests {
     #[test]
     fn policy_names_parse() {
         assert_eq!(FfanSpec::parse("ffan").unwrap(), FfanSpec::default());
-        let s = FfanSpec::parse("ffan:flow=gt,iters=1,align=off").unwrap();
-        assert_eq!((s.flow, s.iters, s.align), (FlowSource::Gt, 1, false));
-        assert_eq!(s.name(), "ffan:flow=gt,iters=1,align=off");
+        let s = FfanSpec::parse("ffan:flow=gt,iters=3,align=off").unwrap();
+        assert_eq!((s.flow, s.iters, s.align), (FlowSource::Gt, 3, false));
+        assert_eq!(s.name(), "ffan:flow=gt,iters=3,align=off");
         assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
         for bad in ["ffanx", "ffan:iters=0", "ffan:flow=magic", "ffan:align", "ffan:iters=lots"] {
             assert!(FfanSpec::parse(bad).is_err(), "{bad}");

@@ -44,7 +44,8 @@ pub struct EvalArgs {
     /// FFAN only: where the flow comes from, `net` (3DFlowNet) or `gt` (ground truth).
     #[arg(long)]
     pub flow: Option<String>,
-    /// FFAN only: passes of iterative flow estimation K.
+    /// FFAN only: passes of iterative flow estimation K (default 1, chosen on validation flow
+    /// error; the thesis used 3).
     #[arg(long)]
     pub iters: Option<usize>,
     /// FFAN only: skip the RANSAC alignment of the goal.
