@@ -70,6 +70,10 @@ impl<'de> Deserialize<'de> for Octaves {
 /// points coincide, so an attention can find "the goal point where I am" from the first layer
 /// on; dot products of raw coordinates favour whatever lies farthest along one direction.
 fn positional_encoding(xyz: Tensor<3>, octaves: usize) -> Tensor<3> {
+    if octaves == 0 {
+        // The thesis' input: no concatenation (a copy of both clouds) on the default path.
+        return xyz;
+    }
     let mut parts = vec![xyz.clone()];
     for k in 0..octaves {
         let scaled = xyz.clone() * (1u32 << k) as f64;
