@@ -25,12 +25,18 @@ fn reps() -> usize {
     std::env::var("BENCH_REPS").ok().and_then(|s| s.parse().ok()).unwrap_or(5)
 }
 
-/// Nanoseconds this thread has run on a CPU (Linux `/proc/thread-self/schedstat`), so that a
-/// figure measured while other jobs share the cores still says what one call costs; `None`
-/// elsewhere. burn flex runs single-threaded here, so the thread's time is the call's.
-fn thread_cpu_ns() -> Option<u64> {
-    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
-    text.split_whitespace().next()?.parse().ok()
+/// Nanoseconds all threads of this process have run on a CPU (Linux: the sum of
+/// `/proc/self/task/*/schedstat`), so that a figure measured while other jobs share the cores
+/// still says what one call costs, and counts rayon's workers (the attention runs its heads on
+/// them); `None` elsewhere. A thread that exits between two readings drops out of the sum, but
+/// rayon's pool threads live as long as the process.
+fn process_cpu_ns() -> Option<u64> {
+    let mut total = 0u64;
+    for task in std::fs::read_dir("/proc/self/task").ok()? {
+        let text = std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok()?;
+        total += text.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(total)
 }
 
 /// Median wall time, median CPU time and minimum wall time of `f` in ms over `reps()` calls,
@@ -40,11 +46,11 @@ fn time_ms(mut f: impl FnMut()) -> [f64; 3] {
     let mut wall = Vec::with_capacity(reps());
     let mut cpu = Vec::with_capacity(reps());
     for _ in 0..reps() {
-        let cpu_start = thread_cpu_ns();
+        let cpu_start = process_cpu_ns();
         let start = Instant::now();
         f();
         wall.push(start.elapsed().as_secs_f64() * 1e3);
-        if let (Some(a), Some(b)) = (cpu_start, thread_cpu_ns()) {
+        if let (Some(a), Some(b)) = (cpu_start, process_cpu_ns()) {
             cpu.push((b - a) as f64 * 1e-6);
         }
     }

@@ -16,8 +16,9 @@
 //! ```
 //!
 //! No scale is applied: callers pre-scale `Q` (by `1/√d_k`), and autodiff handles that product.
-//! Heads run one after another on the calling thread, in a fixed order: the same inputs give the
-//! same bits.
+//! Heads (batch × attention heads) run in parallel on rayon's pool: each head reads only its own
+//! slices and writes only its own outputs, and its arithmetic does not depend on the thread it
+//! runs on, so the same inputs give the same bits on any number of threads.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -30,6 +31,7 @@ use burn::backend::{
     Autodiff, Backend, DType, Dispatch, Flex, Shape, TensorMetadata, backend_extension,
 };
 use burn::tensor::{Tensor, TensorData};
+use rayon::prelude::*;
 
 use super::{LayerError, simd};
 
@@ -230,16 +232,18 @@ fn forward_rows(q: FlexTensor, k: FlexTensor, v: FlexTensor) -> FlexTensor {
     let k_t = transposed(k32.storage::<f32>(), [heads, m, d]);
     let (qs, vs) = (q32.storage::<f32>(), v32.storage::<f32>());
     let mut out = vec![0f32; heads * n * d_v];
-    let mut p = vec![0f32; simd::BLOCK_ROWS * m];
-    for h in 0..heads {
-        simd::attention_forward(
-            &qs[h * n * d..(h + 1) * n * d],
-            &k_t[h * d * m..(h + 1) * d * m],
-            &vs[h * m * d_v..(h + 1) * m * d_v],
-            &mut out[h * n * d_v..(h + 1) * n * d_v],
-            &mut p,
-        );
-    }
+    out.par_chunks_mut((n * d_v).max(1)).enumerate().take(heads).for_each_init(
+        || vec![0f32; simd::BLOCK_ROWS * m],
+        |p, (h, out)| {
+            simd::attention_forward(
+                &qs[h * n * d..(h + 1) * n * d],
+                &k_t[h * d * m..(h + 1) * d * m],
+                &vs[h * m * d_v..(h + 1) * m * d_v],
+                out,
+                p,
+            );
+        },
+    );
     tensor(out, with_last(&q, d_v))
 }
 
@@ -268,26 +272,73 @@ fn backward_rows(
     let (mut dq, mut dk_t, mut dv_t) =
         (vec![0f32; heads * n * d], vec![0f32; heads * d * m], vec![0f32; heads * d_v * m]);
     let scratch = simd::BLOCK_ROWS * m;
-    let (mut p, mut ds) = (vec![0f32; scratch], vec![0f32; scratch]);
-    for h in 0..heads {
-        let head = simd::HeadBackward {
-            q: &qs[h * n * d..(h + 1) * n * d],
-            k: &ks[h * m * d..(h + 1) * m * d],
-            k_t: &k_t[h * d * m..(h + 1) * d * m],
-            v_t: &v_t[h * d_v * m..(h + 1) * d_v * m],
-            grad: &gs[h * n * d_v..(h + 1) * n * d_v],
-            row_term: &row_terms[h * n..(h + 1) * n],
-        };
-        simd::attention_backward(
-            &head,
-            &mut dq[h * n * d..(h + 1) * n * d],
-            &mut dk_t[h * d * m..(h + 1) * d * m],
-            &mut dv_t[h * d_v * m..(h + 1) * d_v * m],
-            &mut p,
-            &mut ds,
+    dq.par_chunks_mut((n * d).max(1))
+        .zip(dk_t.par_chunks_mut((d * m).max(1)))
+        .zip(dv_t.par_chunks_mut((d_v * m).max(1)))
+        .enumerate()
+        .take(heads)
+        .for_each_init(
+            || (vec![0f32; scratch], vec![0f32; scratch]),
+            |(p, ds), (h, ((dq, dk_t), dv_t))| {
+                let head = simd::HeadBackward {
+                    q: &qs[h * n * d..(h + 1) * n * d],
+                    k: &ks[h * m * d..(h + 1) * m * d],
+                    k_t: &k_t[h * d * m..(h + 1) * d * m],
+                    v_t: &v_t[h * d_v * m..(h + 1) * d_v * m],
+                    grad: &gs[h * n * d_v..(h + 1) * n * d_v],
+                    row_term: &row_terms[h * n..(h + 1) * n],
+                };
+                simd::attention_backward(&head, dq, dk_t, dv_t, p, ds);
+            },
         );
-    }
     let dk = transposed(&dk_t, [heads, d, m]);
     let dv = transposed(&dv_t, [heads, d_v, m]);
     [tensor(dq, q.shape()), tensor(dk, k.shape()), tensor(dv, v.shape())]
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::tensor::{Device, Tensor, TensorData};
+
+    use super::softmax_attention;
+
+    /// Forward output and the gradients of q, k, v, computed on a rayon pool of `threads`.
+    fn run_on(threads: usize) -> [Vec<f32>; 4] {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let device = Device::default().autodiff();
+            // 3 batch × heads slices, 9 queries (two blocks of four and a remainder), 37 keys.
+            let values = |len: usize, salt: f32| -> Vec<f32> {
+                (0..len).map(|i| (i as f32 * 0.731 + salt).sin()).collect()
+            };
+            let tensor = |dims: [usize; 3], salt: f32| {
+                let data = TensorData::new(values(dims.iter().product(), salt), dims);
+                Tensor::<3>::from_data(data, &device).require_grad()
+            };
+            let (q, k, v) =
+                (tensor([3, 9, 16], 0.1), tensor([3, 37, 16], 0.2), tensor([3, 37, 16], 0.3));
+            let out = softmax_attention(q.clone(), k.clone(), v.clone()).unwrap();
+            let weights = Tensor::<3>::from_data(
+                TensorData::new(values(3 * 9 * 16, 0.4), [3, 9, 16]),
+                &device,
+            );
+            let grads = (out.clone() * weights).sum().backward();
+            let read = |t: Tensor<3>| t.into_data().to_vec::<f32>().unwrap();
+            [
+                read(out),
+                read(q.grad(&grads).unwrap()),
+                read(k.grad(&grads).unwrap()),
+                read(v.grad(&grads).unwrap()),
+            ]
+        })
+    }
+
+    #[test]
+    fn any_number_of_threads_gives_the_same_bits() {
+        let serial = run_on(1);
+        assert!(serial.iter().all(|v| v.iter().all(|x| x.is_finite())));
+        assert!(serial[1].iter().any(|&x| x != 0.0), "q's gradient should not vanish");
+        assert_eq!(serial, run_on(2));
+        assert_eq!(serial, run_on(3));
+    }
 }
