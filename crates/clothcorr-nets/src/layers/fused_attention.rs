@@ -323,7 +323,7 @@ mod tests {
                 &device,
             );
             let grads = (out.clone() * weights).sum().backward();
-            let read = |t: Tensor<3>| t.into_data().to_vec::<f32>().unwrap();
+            let read = |t: Tensor<3>| t.into_data().try_to_vec::<f32>().unwrap();
             [
                 read(out),
                 read(q.grad(&grads).unwrap()),
