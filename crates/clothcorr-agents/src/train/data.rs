@@ -4,6 +4,7 @@ use std::path::{Path, PathBuf};
 
 use clothcorr_sim::ClothMesh;
 use clothcorr_tasks::dataset::DatasetSpec;
+use nalgebra::{Matrix2, Vector2, Vector3};
 use ndarray::{Array1, Array2, Array3};
 use ndarray_npy::NpzReader;
 
@@ -26,6 +27,53 @@ impl FoldSample {
     /// Ground-truth flow `goal − obs`, `N × 3` flattened.
     pub fn flow(&self) -> Vec<f32> {
         self.obs.iter().zip(&self.goal).map(|(o, g)| g - o).collect()
+    }
+
+    /// The flow to the goal with its particles relabelled by `perm` (one of
+    /// `clothcorr_tasks::metrics::grid_symmetries`): `goal[perm[k]] − obs[k]`. When the
+    /// observation looks the same under `perm` (see [`FoldSample::symmetries_of_obs`]), this
+    /// flow reaches the same goal point set as [`FoldSample::flow`] (a turned goal is then a fold of
+    /// another corner): nothing in the two clouds or
+    /// the mesh graph tells the two apart.
+    pub fn flow_relabelled(&self, perm: &[u32]) -> Vec<f32> {
+        let mut flow = Vec::with_capacity(self.obs.len());
+        for (k, &src) in perm.iter().enumerate() {
+            let (o, g) = (&self.obs[3 * k..3 * k + 3], &self.goal[3 * src as usize..][..3]);
+            flow.extend([g[0] - o[0], g[1] - o[1], g[2] - o[2]]);
+        }
+        flow
+    }
+
+    /// Indices into `symmetries` of the relabellings under which the observation is a mirror or
+    /// turn of itself about the vertical: particle `perm[k]` lies within `tolerance_m` of the
+    /// image of particle k under one orthogonal map of the xy plane about the centroid (z kept).
+    /// The physics is the same under such a map, so a goal of this observation can be reached
+    /// along either labelling. The flat towel has all of them; a folded one the identity only,
+    /// which is always listed (index 0).
+    pub fn symmetries_of_obs(&self, symmetries: &[Vec<u32>], tolerance_m: f32) -> Vec<usize> {
+        let n = self.obs.len() / 3;
+        let point =
+            |k: usize| Vector3::new(self.obs[3 * k], self.obs[3 * k + 1], self.obs[3 * k + 2]);
+        let centroid = (0..n).map(point).sum::<Vector3<f32>>() / n.max(1) as f32;
+        let invariant = |perm: &[u32]| {
+            // Procrustes in the plane with reflections allowed: S = U Vᵀ of Σ b aᵀ.
+            let mut cross = Matrix2::<f32>::zeros();
+            for (k, &src) in perm.iter().enumerate() {
+                let (a, b) = (point(k) - centroid, point(src as usize) - centroid);
+                cross += Vector2::new(b.x, b.y) * Vector2::new(a.x, a.y).transpose();
+            }
+            let svd = cross.svd(true, true);
+            let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else { return false };
+            let map = u * v_t;
+            perm.iter().enumerate().all(|(k, &src)| {
+                let (a, b) = (point(k) - centroid, point(src as usize) - centroid);
+                let image = map * Vector2::new(a.x, a.y);
+                (Vector3::new(image.x, image.y, a.z) - b).norm() <= tolerance_m
+            })
+        };
+        let mut valid = vec![0];
+        valid.extend((1..symmetries.len()).filter(|&s| invariant(&symmetries[s])));
+        valid
     }
 }
 

@@ -33,6 +33,7 @@ use clothcorr_nets::NetsError;
 use clothcorr_nets::layers::GraphEdges;
 use clothcorr_nets::models::{FlowNet3d, PickNet3d, mesh_graph, weighted_flow_loss};
 use clothcorr_nets::weights::{load_model, save_model};
+use clothcorr_tasks::metrics::grid_symmetries;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -84,6 +85,13 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Use at most this many samples of the dataset.
     pub limit: Option<usize>,
+    /// Flow net only: when the observation looks the same under some of the towel's grid
+    /// symmetries (the flat towel: all 8), take as the target the relabelled ground-truth flow
+    /// closest to the prediction ([`SYMMETRY_TOLERANCE_M`]). Off (the thesis, and runs saved
+    /// before the field): always the flow of the generator's labels, which for a flat towel and
+    /// a turned goal is one of several flows the inputs cannot tell apart.
+    #[serde(default)]
+    pub symmetric_flow: bool,
 }
 
 impl Default for TrainConfig {
@@ -99,6 +107,7 @@ impl Default for TrainConfig {
             checkpoint_every: 100,
             seed: 0,
             limit: None,
+            symmetric_flow: false,
         }
     }
 }
@@ -215,6 +224,47 @@ fn pick_weights(sample: &FoldSample, n: usize, pick_weight: f32) -> Vec<f32> {
         w[p] = pick_weight;
     }
     w
+}
+
+/// How far (m) a particle of the observation may lie from the one that takes its place under a
+/// grid symmetry for the observation to count as symmetric: the flat towel settles to within
+/// micrometres of its mirror images, while a fold moves some particle by centimetres.
+pub const SYMMETRY_TOLERANCE_M: f32 = 0.002;
+
+/// The flow target and loss weights of `sample` for the prediction `pred` (`N × 3`): the
+/// ground truth, or with `symmetries` the relabelling (among those leaving the observation in
+/// place) whose flow is closest to `pred` in the weighted squared error.
+fn flow_target(
+    sample: &FoldSample,
+    pred: &[f32],
+    symmetries: Option<&[Vec<u32>]>,
+    pick_weight: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    let n = sample.obs.len() / 3;
+    let plain = || (sample.flow(), pick_weights(sample, n, pick_weight));
+    let Some(symmetries) = symmetries else { return plain() };
+    let mut best: Option<(f64, Vec<f32>, Vec<f32>)> = None;
+    for s in sample.symmetries_of_obs(symmetries, SYMMETRY_TOLERANCE_M) {
+        let perm = &symmetries[s];
+        let flow = sample.flow_relabelled(perm);
+        // The particle that plays the picked one's part is the one whose place it takes.
+        let w: Vec<f32> = perm
+            .iter()
+            .map(|src| if sample.picks.contains(&(*src as usize)) { pick_weight } else { 1.0 })
+            .collect();
+        let err: f64 = flow
+            .chunks_exact(3)
+            .zip(pred.chunks_exact(3))
+            .zip(&w)
+            .map(|((f, p), &w)| {
+                f64::from(w) * (0..3).map(|c| f64::from(f[c] - p[c]).powi(2)).sum::<f64>()
+            })
+            .sum();
+        if best.as_ref().is_none_or(|(e, _, _)| err < *e) {
+            best = Some((err, flow, w));
+        }
+    }
+    best.map_or_else(plain, |(_, flow, w)| (flow, w))
 }
 
 /// The paths of a run's files in `out`: weights, state, CSV, PNG.
@@ -339,15 +389,25 @@ pub fn train_flownet(
     let started = Instant::now();
     let base_seconds = state.seconds;
     let (mut sum, mut count) = (0.0f64, 0usize);
+    let symmetries = config.symmetric_flow.then(|| grid_symmetries(&data.mesh));
+    if let Some(symmetries) = &symmetries {
+        let symmetric = train
+            .clone()
+            .filter(|&k| {
+                data.samples[k].symmetries_of_obs(symmetries, SYMMETRY_TOLERANCE_M).len() > 1
+            })
+            .count();
+        tracing::info!(
+            "symmetric flow targets: {symmetric} of {} training observations are symmetric",
+            train.len()
+        );
+    }
     while state.step < config.steps {
         let picks = step_samples(config.seed, state.step, config.batch, &train);
-        let (mut obs, mut goal, mut flow, mut w) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut obs, mut goal) = (Vec::new(), Vec::new());
         for &k in &picks {
-            let s = &data.samples[k];
-            obs.extend_from_slice(&s.obs);
-            goal.extend_from_slice(&s.goal);
-            flow.extend(s.flow());
-            w.extend(pick_weights(s, n, config.pick_weight));
+            obs.extend_from_slice(&data.samples[k].obs);
+            goal.extend_from_slice(&data.samples[k].goal);
         }
         let b = config.batch;
         let pred = model.forward(
@@ -355,6 +415,16 @@ pub fn train_flownet(
             tensor3(goal, [b, n, 3], &device),
             &graph,
         )?;
+        // The prediction picks the target among the symmetric ones, so it is read first.
+        let pred_host = if symmetries.is_some() { host(pred.clone()) } else { Vec::new() };
+        let (mut flow, mut w) = (Vec::new(), Vec::new());
+        for (i, &k) in picks.iter().enumerate() {
+            let p = pred_host.get(3 * n * i..3 * n * (i + 1)).unwrap_or(&[]);
+            let (f, wt) =
+                flow_target(&data.samples[k], p, symmetries.as_deref(), config.pick_weight);
+            flow.extend(f);
+            w.extend(wt);
+        }
         let loss = weighted_flow_loss(
             pred,
             tensor3(flow, [b, n, 3], &device),
@@ -640,4 +710,52 @@ pub fn load_flownet(path: &Path) -> Result<FlowNet3d, TrainError> {
 /// Number of parameters of a module (for the manifest).
 pub fn parameter_count<M: Module>(m: &M) -> usize {
     m.num_params()
+}
+
+#[cfg(test)]
+mod tests {
+    use clothcorr_sim::{ClothMesh, ClothState};
+
+    use super::*;
+
+    /// A sample on a 6 × 6 towel: the flat towel, and as goal the flat towel turned a quarter
+    /// about z (every particle moves, yet the goal's point set is the observation's).
+    fn turned_flat_sample() -> (ClothMesh, FoldSample) {
+        let mesh = ClothMesh::grid(6, 6, 0.01).unwrap();
+        let flat = ClothState::flat(&mesh, 0.0025);
+        let obs: Vec<f32> = flat.positions.iter().flat_map(|p| [p.x, p.y, p.z]).collect();
+        let goal: Vec<f32> = flat.positions.iter().flat_map(|p| [-p.y, p.x, p.z]).collect();
+        (mesh, FoldSample { obs, goal, picks: vec![0], sample_index: 0 })
+    }
+
+    #[test]
+    fn a_flat_towel_has_every_symmetry_and_a_folded_one_only_the_identity() {
+        let (mesh, mut sample) = turned_flat_sample();
+        let symmetries = grid_symmetries(&mesh);
+        assert_eq!(sample.symmetries_of_obs(&symmetries, SYMMETRY_TOLERANCE_M).len(), 8);
+        assert_eq!(sample.flow_relabelled(&symmetries[0]), sample.flow());
+        // Particle 1 (beside the corner) lifted by 1 cm: no symmetry but the identity keeps it
+        // in place (lifting the corner itself would keep the diagonal mirror through it).
+        sample.obs[5] += 0.01;
+        assert_eq!(sample.symmetries_of_obs(&symmetries, SYMMETRY_TOLERANCE_M), vec![0]);
+    }
+
+    #[test]
+    fn the_symmetric_target_is_the_relabelled_flow_nearest_the_prediction() {
+        let (mesh, sample) = turned_flat_sample();
+        let symmetries = grid_symmetries(&mesh);
+        let n = mesh.len();
+        // The turned goal is the flat towel again: some relabelling has zero flow everywhere,
+        // and a prediction of zero flow must be given that one as its target.
+        let zero = vec![0.0; 3 * n];
+        let (plain, _) = flow_target(&sample, &zero, None, 10.0);
+        assert!(plain.iter().any(|f| f.abs() > 0.01), "the labels' flow turns the towel");
+        let (target, w) = flow_target(&sample, &zero, Some(&symmetries), 10.0);
+        assert!(target.iter().all(|f| f.abs() < 1e-6), "{target:?}");
+        // The picked particle 0 is played by the particle whose place it takes.
+        assert_eq!(w.iter().filter(|&&w| w == 10.0).count(), 1);
+        // A prediction equal to the labels' flow keeps the labels.
+        let (kept, _) = flow_target(&sample, &sample.flow(), Some(&symmetries), 10.0);
+        assert_eq!(kept, sample.flow());
+    }
 }

@@ -72,6 +72,12 @@ pub struct TrainArgs {
     /// (picknet only; off: the thesis' per-node head).
     #[arg(long)]
     pub global_context: bool,
+    /// 3DFlowNet's target (flownet only): for a flat (symmetric) observation, the relabelling of
+    /// the goal under the towel's 8 grid symmetries closest to the prediction, since the inputs
+    /// cannot tell a turned goal from a fold of another corner (off: the generator's labels, the
+    /// thesis).
+    #[arg(long)]
+    pub symmetric_flow: bool,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -128,6 +134,7 @@ fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
         checkpoint_every: args.checkpoint_every,
         seed: args.seed,
         limit: args.limit,
+        symmetric_flow: args.symmetric_flow,
     };
     let (train_range, val_range) = data.split(config.val_fraction);
     println!(
