@@ -67,6 +67,14 @@ fn flownet_and_picknet_train_checkpoint_and_resume_on_tiny_data() {
     for name in ["picknet1", "picknet2"] {
         assert!(run_files(&out, name)[0].is_file());
     }
+    // Batches of 4 (the thesis trains at 64): each sample's second-pick target follows its own
+    // predicted first pick.
+    let batched = tmp.path().join("batched");
+    let config = TrainConfig { batch: 4, ..config };
+    let state =
+        train_picknet(&data, &batched, &config, &PickNet3dConfig::picknet1(), &mut |_| ()).unwrap();
+    assert_eq!((state.step, state.curve.len()), (6, 2));
+    assert!(state.curve.iter().all(|row| row.train.is_finite() && row.val.is_finite()));
 }
 
 #[test]

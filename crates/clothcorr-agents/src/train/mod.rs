@@ -561,9 +561,6 @@ pub fn train_picknet(
     on_step: &mut dyn FnMut(&Progress),
 ) -> Result<TrainState, TrainError> {
     config.validate()?;
-    if config.batch != 1 {
-        return Err(TrainError::Config("picknet training runs at --batch 1".into()));
-    }
     std::fs::create_dir_all(out).map_err(write_err(out))?;
     let [_, state_path, csv_path, png_path] = run_files(out, "picknet");
     let [w1_path, ..] = run_files(out, "picknet1");
@@ -583,7 +580,10 @@ pub fn train_picknet(
         (c1.init(&device)?, c2.init(&device)?)
     };
     let n = data.mesh.len();
-    let graph = mesh_graph(&data.mesh, &device)?;
+    let b = config.batch;
+    let graph = mesh_graph(&data.mesh, &device)?
+        .repeat(b)
+        .map_err(|e| TrainError::Config(e.to_string()))?;
     let val_graph = mesh_graph(&data.mesh, &Device::default())?;
     let val_idx: Vec<usize> = val.clone().take(config.val_samples).collect();
     let (mut opt1, mut opt2) = (AdamConfig::new().init(), AdamConfig::new().init());
@@ -592,31 +592,40 @@ pub fn train_picknet(
     let (mut sum, mut count) = (0.0f64, 0usize);
     let bump = config.pick_weight - 1.0;
     while state.step < config.steps {
-        let k = step_samples(config.seed, state.step, 1, &train)[0];
-        let s = &data.samples[k];
-        let pts = points(&s.obs);
-        let flow = s.flow();
-        let y1 = soft_labels(&pts, &s.picks);
-        let w1: Vec<f32> = y1.iter().map(|y| 1.0 + bump * y).collect();
-        let logits1 =
-            net1.forward(tensor3(pick_features(&s.obs, &flow, None), [1, n, 6], &device), &graph)?;
-        let first = argmax(&host2(logits1.clone().detach()));
+        let batch = step_samples(config.seed, state.step, b, &train);
+        let (mut x1, mut y1, mut w1) = (Vec::new(), Vec::new(), Vec::new());
+        for &k in &batch {
+            let s = &data.samples[k];
+            let y = soft_labels(&points(&s.obs), &s.picks);
+            w1.extend(y.iter().map(|y| 1.0 + bump * y));
+            y1.extend(y);
+            x1.extend(pick_features(&s.obs, &s.flow(), None));
+        }
+        let logits1 = net1.forward(tensor3(x1, [b, n, 6], &device), &graph)?;
+        let scores1 = host2(logits1.clone().detach());
         let loss1 =
-            weighted_bce(logits1, tensor2(y1, [1, n], &device), tensor2(w1, [1, n], &device));
-        // The second pick is whichever true pick is farther from the predicted first.
-        let second: Vec<usize> = if s.picks.len() == 2 {
-            let d = |p: usize| (pts[p] - pts[first]).norm();
-            vec![if d(s.picks[0]) > d(s.picks[1]) { s.picks[0] } else { s.picks[1] }]
-        } else {
-            Vec::new()
-        };
-        let y2 = soft_labels(&pts, &second);
-        let w2: Vec<f32> = y2.iter().map(|y| 1.0 + bump * y).collect();
-        let g = first_pick_channel(&pts, first);
-        let logits2 = net2
-            .forward(tensor3(pick_features(&s.obs, &flow, Some(&g)), [1, n, 7], &device), &graph)?;
+            weighted_bce(logits1, tensor2(y1, [b, n], &device), tensor2(w1, [b, n], &device));
+        let (mut x2, mut y2, mut w2) = (Vec::new(), Vec::new(), Vec::new());
+        for (i, &k) in batch.iter().enumerate() {
+            let s = &data.samples[k];
+            let pts = points(&s.obs);
+            let first = argmax(&scores1[i * n..(i + 1) * n]);
+            // The second pick is whichever true pick is farther from the predicted first.
+            let second: Vec<usize> = if s.picks.len() == 2 {
+                let d = |p: usize| (pts[p] - pts[first]).norm();
+                vec![if d(s.picks[0]) > d(s.picks[1]) { s.picks[0] } else { s.picks[1] }]
+            } else {
+                Vec::new()
+            };
+            let y = soft_labels(&pts, &second);
+            w2.extend(y.iter().map(|y| 1.0 + bump * y));
+            y2.extend(y);
+            let g = first_pick_channel(&pts, first);
+            x2.extend(pick_features(&s.obs, &s.flow(), Some(&g)));
+        }
+        let logits2 = net2.forward(tensor3(x2, [b, n, 7], &device), &graph)?;
         let loss2 =
-            weighted_bce(logits2, tensor2(y2, [1, n], &device), tensor2(w2, [1, n], &device));
+            weighted_bce(logits2, tensor2(y2, [b, n], &device), tensor2(w2, [b, n], &device));
         let value =
             f64::from(loss1.clone().into_scalar::<f32>() + loss2.clone().into_scalar::<f32>());
         if !value.is_finite() {
