@@ -18,7 +18,7 @@ mod plot;
 
 pub use clothcorr_nets::layers::BlockKind;
 pub use clothcorr_nets::models::{
-    FlowHead, FlowNet3dConfig, GlobalContext, Octaves, PickNet3dConfig,
+    FlowHead, FlowNet3dConfig, GlobalContext, NodeDegree, Octaves, PickNet3dConfig,
 };
 pub use data::{FoldData, FoldSample};
 pub use plot::write_loss_png;

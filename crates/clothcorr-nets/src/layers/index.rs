@@ -119,6 +119,18 @@ impl GraphEdges {
         self.num_nodes
     }
 
+    /// Edges arriving at each node, self-loops not counted (on the mesh graph: 2 or 3 at a
+    /// corner, fewer on the border than inside).
+    pub fn in_degrees(&self) -> Vec<usize> {
+        let mut degree = vec![0; self.num_nodes];
+        for (&s, &t) in self.sources_host.iter().zip(&self.targets_host) {
+            if s != t {
+                degree[t as usize] += 1;
+            }
+        }
+        degree
+    }
+
     /// Number of directed edges, self-loops included.
     pub fn num_edges(&self) -> usize {
         self.sources_host.len()

@@ -6,7 +6,7 @@ use burn::module::{Module, Param};
 use burn::nn::Initializer;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::relu;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Deserializer, Serialize};
 
 use super::common::{centre, check_cloud, check_graph, init_seeded};
@@ -52,6 +52,23 @@ pub struct FlowNet3dConfig {
     /// only (the thesis; a config saved before this field existed reads as 0).
     #[config(default = "Octaves(0)")]
     pub positional_octaves: Octaves,
+    /// Feed each node's degree in the graph (divided by 8) to the first graph layer beside its
+    /// coordinates. GATConv's softmax averages over neighbours, so it cannot count them: without
+    /// this a corner of the mesh looks like any other node, and the corner that was folded is
+    /// what the flow must find. Off: the thesis (a config saved before this field reads as off).
+    #[config(default = "NodeDegree(false)")]
+    pub node_degree: NodeDegree,
+}
+
+/// On / off for [`FlowNet3dConfig::node_degree`]; a missing config field reads as off.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(transparent)]
+pub struct NodeDegree(pub bool);
+
+impl<'de> Deserialize<'de> for NodeDegree {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> std::result::Result<Self, D::Error> {
+        Ok(Self(Option::<bool>::deserialize(deserializer)?.unwrap_or(false)))
+    }
 }
 
 /// A number of positional-encoding octaves; a missing config field reads as 0.
@@ -159,7 +176,7 @@ impl FlowNet3dConfig {
             GatConvConfig::new(c_in, self.gat_head_channels).with_heads(self.gat_heads).init(device)
         };
         Ok(FlowNet3d {
-            gat1: gat(3 + 6 * self.positional_octaves.0)?,
+            gat1: gat(3 + 6 * self.positional_octaves.0 + usize::from(self.node_degree.0))?,
             gat2: gat(d)?,
             cross: CrossAttentionBlockConfig::new(d)
                 .with_heads(self.attention_heads)
@@ -170,6 +187,7 @@ impl FlowNet3dConfig {
                 .init(device)?,
             input_scale: self.input_scale,
             positional_octaves: self.positional_octaves.0,
+            node_degree: self.node_degree.0,
             correspondence: (self.flow_head == FlowHead::SoftCorrespondence).then(|| {
                 let channels = 6 * self.positional_octaves.0;
                 CorrespondenceAttention {
@@ -204,6 +222,7 @@ pub struct FlowNet3d {
     pub head: Mlp,
     input_scale: f32,
     positional_octaves: usize,
+    node_degree: bool,
     /// The soft-correspondence attention ([`FlowHead::SoftCorrespondence`]); `None` for the
     /// thesis' MLP head.
     pub correspondence: Option<CorrespondenceAttention>,
@@ -231,16 +250,31 @@ impl FlowNet3d {
         let goal = (goal - centroid) * self.input_scale;
         let obs = obs * self.input_scale;
         let c_in = 3 + 6 * self.positional_octaves;
+        let degree = self.node_degree.then(|| {
+            let values: Vec<f32> = edges.in_degrees().iter().map(|&d| d as f32 / 8.0).collect();
+            Tensor::<2>::from_data(TensorData::new(values, [b * n, 1]), &obs.device())
+        });
         let embed = |x: Tensor<3>| -> Result<Tensor<3>> {
-            let h = relu(self.gat1.forward(x.reshape([b * n, c_in]), edges)?);
+            let mut x = x.reshape([b * n, c_in]);
+            if let Some(degree) = &degree {
+                x = Tensor::cat(vec![x, degree.clone()], 1);
+            }
+            let h = relu(self.gat1.forward(x, edges)?);
             let h = self.gat2.forward(h, edges)?;
             let d = h.dims()[1];
             Ok(h.reshape([b, n, d]))
         };
         let obs_code = positional_encoding(obs.clone(), self.positional_octaves);
         let goal_code = positional_encoding(goal.clone(), self.positional_octaves);
-        let obs_emb = embed(obs_code.clone())?;
-        let goal_emb = embed(goal_code.clone())?;
+        // Inference embeds the two clouds on two threads; under autodiff they stay on this one,
+        // because the order in which nodes join the graph fixes the order of the gradient sums
+        // of the shared encoder, and so the bits of training.
+        let (obs_emb, goal_emb) = if obs_code.is_autodiff() {
+            (embed(obs_code.clone())?, embed(goal_code.clone())?)
+        } else {
+            let (a, b) = rayon::join(|| embed(obs_code.clone()), || embed(goal_code.clone()));
+            (a?, b?)
+        };
         let attended = self.cross.forward_embedding(obs_emb.clone(), goal_emb.clone())?;
         let fused = obs_emb + attended;
         let mut flow = self.head.forward(fused.clone())?;

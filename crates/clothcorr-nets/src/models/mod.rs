@@ -13,7 +13,7 @@ mod picknet;
 
 pub use common::{clouds_tensor, init_seeded, knn_index, mesh_graph};
 pub use corrnet::{CorrNet, CorrNetConfig, CorrNetOutput};
-pub use flownet::{FlowHead, FlowNet3d, FlowNet3dConfig, Octaves, weighted_flow_loss};
+pub use flownet::{FlowHead, FlowNet3d, FlowNet3dConfig, NodeDegree, Octaves, weighted_flow_loss};
 pub use hac::{
     ActorMap, CriticMap, HacMapConfig, PointNet2Config, PointNet2Index, PointNet2Segmentation,
 };
@@ -95,6 +95,7 @@ mod tests {
         let old = r#"{"gat_heads":4,"gat_head_channels":4,"attention_heads":4,"transformer":"cross","mlp_hidden":64,"input_scale":10.0}"#;
         let old: FlowNet3dConfig = serde_json::from_str(old).unwrap();
         assert_eq!((old.flow_head, old.positional_octaves), (FlowHead::Mlp, Octaves(0)));
+        assert_eq!(old.node_degree, NodeDegree(false));
         let new = FlowNet3dConfig::new();
         assert_eq!((new.flow_head, new.positional_octaves), (FlowHead::Mlp, Octaves(0)));
         let new =
@@ -105,6 +106,24 @@ mod tests {
         let model = old.init_seeded(&device, 2).unwrap();
         assert!(model.correspondence.is_none());
         assert_eq!(model.gat1.lin.weight.dims()[0], 3);
+        // The degree channel widens the first layer by one and changes the flow.
+        let with_degree = old.clone().with_node_degree(NodeDegree(true));
+        let text = serde_json::to_string(&with_degree).unwrap();
+        assert_eq!(serde_json::from_str::<FlowNet3dConfig>(&text).unwrap(), with_degree);
+        let degree_model = with_degree.init_seeded(&device, 2).unwrap();
+        assert_eq!(degree_model.gat1.lin.weight.dims()[0], 4);
+        let mesh = clothcorr_sim::ClothMesh::grid(5, 5, 0.01).unwrap();
+        let graph = mesh_graph(&mesh, &device).unwrap();
+        let degrees = graph.in_degrees();
+        assert_eq!(degrees.len(), 25);
+        assert!(degrees[0] < degrees[12], "a corner has fewer neighbours than the centre");
+        let cloud = |salt: f32| {
+            let v: Vec<f32> = (0..75).map(|i| (i as f32 * 0.37 + salt).sin() * 0.1).collect();
+            Tensor::<3>::from_data(TensorData::new(v, [1, 25, 3]), &device)
+        };
+        let flow = degree_model.forward(cloud(0.0), cloud(1.0), &graph).unwrap();
+        assert_eq!(flow.dims(), [1, 25, 3]);
+        assert!(flow.into_data().iter::<f32>().all(f32::is_finite));
     }
 
     #[test]

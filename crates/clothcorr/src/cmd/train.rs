@@ -6,8 +6,9 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use clothcorr_agents::train::{
-    BlockKind, FlowHead, FlowNet3dConfig, FoldData, GlobalContext, Octaves, PickNet3dConfig,
-    Progress, TrainConfig, flow_error_vs_k, load_flownet, train_flownet, train_picknet,
+    BlockKind, FlowHead, FlowNet3dConfig, FoldData, GlobalContext, NodeDegree, Octaves,
+    PickNet3dConfig, Progress, TrainConfig, flow_error_vs_k, load_flownet, train_flownet,
+    train_picknet,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -68,6 +69,10 @@ pub struct TrainArgs {
     /// raw xyz, the thesis).
     #[arg(long, default_value_t = 0)]
     pub positional_octaves: usize,
+    /// 3DFlowNet's first layer also sees each node's degree in the mesh graph (flownet only;
+    /// off: the thesis), so that corners and borders are told apart.
+    #[arg(long)]
+    pub node_degree: bool,
     /// 3DPickNet1/2's head also sees the towel-wide max of the last graph layer's features
     /// (picknet only; off: the thesis' per-node head).
     #[arg(long)]
@@ -169,7 +174,8 @@ fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
                 FlowHeadArg::Mlp => FlowHead::Mlp,
                 FlowHeadArg::SoftCorrespondence => FlowHead::SoftCorrespondence,
             })
-            .with_positional_octaves(Octaves(args.positional_octaves));
+            .with_positional_octaves(Octaves(args.positional_octaves))
+            .with_node_degree(NodeDegree(args.node_degree));
         train_flownet(&data, &args.out, &config, &model_config, &mut on_step)
     } else {
         let model_config =
