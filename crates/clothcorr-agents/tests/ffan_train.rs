@@ -4,8 +4,8 @@
 use std::path::Path;
 
 use clothcorr_agents::train::{
-    FlowNet3dConfig, FoldData, PickNet3dConfig, TrainConfig, run_files, train_flownet,
-    train_picknet,
+    FlowNet3dConfig, FoldData, PickNet3dConfig, TrainConfig, estimate_pick_flows, run_files,
+    train_flownet, train_picknet,
 };
 use clothcorr_sim::TowelParams;
 use clothcorr_tasks::dataset::{DatasetKind, DatasetSpec, ShardSelection, generate_dataset};
@@ -75,6 +75,27 @@ fn flownet_and_picknet_train_checkpoint_and_resume_on_tiny_data() {
         train_picknet(&data, &batched, &config, &PickNet3dConfig::picknet1(), &mut |_| ()).unwrap();
     assert_eq!((state.step, state.curve.len()), (6, 2));
     assert!(state.curve.iter().all(|row| row.train.is_finite() && row.val.is_finite()));
+
+    // Pick nets on the flow net's estimate (FFAN's pipeline) instead of the ground truth.
+    let mut data = data;
+    let flownet = run_files(&out, "flownet")[0].clone();
+    let mut seen = 0;
+    estimate_pick_flows(&mut data, &flownet, &mut |_| seen += 1).unwrap();
+    assert_eq!(seen, data.samples.len());
+    for s in &data.samples {
+        let flow = s.pick_flow.as_ref().unwrap();
+        assert_eq!(flow.len(), s.obs.len());
+        assert!(flow.iter().all(|f| f.is_finite()));
+        assert_ne!(*flow, s.flow(), "the estimate is not the ground truth");
+    }
+    let config = TrainConfig { flow_net: Some(flownet.clone()), ..config };
+    let on_estimate = tmp.path().join("on-estimate");
+    let state =
+        train_picknet(&data, &on_estimate, &config, &PickNet3dConfig::picknet1(), &mut |_| ())
+            .unwrap();
+    assert_eq!(state.step, 6);
+    let missing = tmp.path().join("missing.safetensors");
+    assert!(estimate_pick_flows(&mut data, &missing, &mut |_| ()).is_err());
 }
 
 #[test]

@@ -21,12 +21,20 @@ pub struct FoldSample {
     pub picks: Vec<usize>,
     /// The index the generator gave the sample.
     pub sample_index: i64,
+    /// The flow the pick nets are trained on, `N × 3` flattened: `None` for the ground truth
+    /// (the thesis), or a flow network's estimate (`clothcorr train picknet --flow-net`).
+    pub pick_flow: Option<Vec<f32>>,
 }
 
 impl FoldSample {
     /// Ground-truth flow `goal − obs`, `N × 3` flattened.
     pub fn flow(&self) -> Vec<f32> {
         self.obs.iter().zip(&self.goal).map(|(o, g)| g - o).collect()
+    }
+
+    /// The flow the pick nets see: [`FoldSample::pick_flow`], else the ground truth.
+    pub fn pick_input_flow(&self) -> Vec<f32> {
+        self.pick_flow.clone().unwrap_or_else(|| self.flow())
     }
 
     /// The flow to the goal with its particles relabelled by `perm` (one of
@@ -185,7 +193,7 @@ fn read_shard(path: &Path, n: usize, out: &mut Vec<FoldSample>) -> Result<(), Tr
                 p.push(k);
             }
         }
-        out.push(FoldSample { obs: o, goal: g, picks: p, sample_index: index[s] });
+        out.push(FoldSample { obs: o, goal: g, picks: p, sample_index: index[s], pick_flow: None });
     }
     Ok(())
 }

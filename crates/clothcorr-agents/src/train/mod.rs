@@ -92,6 +92,11 @@ pub struct TrainConfig {
     /// a turned goal is one of several flows the inputs cannot tell apart.
     #[serde(default)]
     pub symmetric_flow: bool,
+    /// Pick nets only: the flow network whose estimate (FFAN's pipeline: K = 1, RANSAC
+    /// alignment) the pick nets are trained on, so that they learn the flow they will be given;
+    /// `None`: the ground truth (the thesis).
+    #[serde(default)]
+    pub flow_net: Option<PathBuf>,
 }
 
 impl Default for TrainConfig {
@@ -108,6 +113,7 @@ impl Default for TrainConfig {
             seed: 0,
             limit: None,
             symmetric_flow: false,
+            flow_net: None,
         }
     }
 }
@@ -359,6 +365,36 @@ fn resume_or_start(
     })
 }
 
+/// Sets every sample's [`FoldSample::pick_flow`] to the flow FFAN's pipeline estimates with
+/// the 3DFlowNet weights at `flow_net` (K = 1 pass, RANSAC alignment of the goal, a second
+/// pass), so that the pick nets can be trained on the flow they are given at run time.
+pub fn estimate_pick_flows(
+    data: &mut FoldData,
+    flow_net: &Path,
+    on_sample: &mut dyn FnMut(usize),
+) -> Result<(), TrainError> {
+    use crate::ffan::net::NetFlow;
+    use crate::ffan::{Ffan, FfanParams, FlowPickSelector};
+    let estimator =
+        NetFlow::load(flow_net).map_err(|e| TrainError::Config(format!("--flow-net: {e}")))?;
+    let mut ffan = Ffan::new(
+        "ffan",
+        Box::new(estimator),
+        Box::new(FlowPickSelector::default()),
+        FfanParams::default(),
+    );
+    let mesh = data.mesh.clone();
+    for (i, s) in data.samples.iter_mut().enumerate() {
+        let (obs, goal) = (points(&s.obs), points(&s.goal));
+        let plan = ffan
+            .plan(&obs, &goal, &mesh)
+            .map_err(|e| TrainError::Config(format!("--flow-net on sample {i}: {e}")))?;
+        s.pick_flow = Some(plan.flow.iter().flat_map(|f| [f.x, f.y, f.z]).collect());
+        on_sample(i);
+    }
+    Ok(())
+}
+
 /// Trains 3DFlowNet on `data` into `out` (`flownet.safetensors`, `flownet_state.json`,
 /// `flownet_loss.csv`, `flownet_loss.png`); resumes from them when present.
 pub fn train_flownet(
@@ -599,7 +635,7 @@ pub fn train_picknet(
             let y = soft_labels(&points(&s.obs), &s.picks);
             w1.extend(y.iter().map(|y| 1.0 + bump * y));
             y1.extend(y);
-            x1.extend(pick_features(&s.obs, &s.flow(), None));
+            x1.extend(pick_features(&s.obs, &s.pick_input_flow(), None));
         }
         let logits1 = net1.forward(tensor3(x1, [b, n, 6], &device), &graph)?;
         let scores1 = host2(logits1.clone().detach());
@@ -621,7 +657,7 @@ pub fn train_picknet(
             w2.extend(y.iter().map(|y| 1.0 + bump * y));
             y2.extend(y);
             let g = first_pick_channel(&pts, first);
-            x2.extend(pick_features(&s.obs, &s.flow(), Some(&g)));
+            x2.extend(pick_features(&s.obs, &s.pick_input_flow(), Some(&g)));
         }
         let logits2 = net2.forward(tensor3(x2, [b, n, 7], &device), &graph)?;
         let loss2 =
@@ -680,8 +716,10 @@ pub fn pick_error(
     for &i in idx {
         let s = &data.samples[i];
         let pts = points(&s.obs);
-        let logits = net1
-            .forward(tensor3(pick_features(&s.obs, &s.flow(), None), [1, n, 6], &device), graph)?;
+        let logits = net1.forward(
+            tensor3(pick_features(&s.obs, &s.pick_input_flow(), None), [1, n, 6], &device),
+            graph,
+        )?;
         let y = soft_labels(&pts, &s.picks);
         let w: Vec<f32> = y.iter().map(|y| 1.0 + (pick_weight - 1.0) * y).collect();
         let first = argmax(&host2(logits.clone()));
@@ -734,7 +772,7 @@ mod tests {
         let flat = ClothState::flat(&mesh, 0.0025);
         let obs: Vec<f32> = flat.positions.iter().flat_map(|p| [p.x, p.y, p.z]).collect();
         let goal: Vec<f32> = flat.positions.iter().flat_map(|p| [-p.y, p.x, p.z]).collect();
-        (mesh, FoldSample { obs, goal, picks: vec![0], sample_index: 0 })
+        (mesh, FoldSample { obs, goal, picks: vec![0], sample_index: 0, pick_flow: None })
     }
 
     #[test]

@@ -7,8 +7,8 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use clothcorr_agents::train::{
     BlockKind, FlowHead, FlowNet3dConfig, FoldData, GlobalContext, NodeDegree, Octaves,
-    PickNet3dConfig, Progress, TrainConfig, flow_error_vs_k, load_flownet, train_flownet,
-    train_picknet,
+    PickNet3dConfig, Progress, TrainConfig, estimate_pick_flows, flow_error_vs_k, load_flownet,
+    train_flownet, train_picknet,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -83,6 +83,11 @@ pub struct TrainArgs {
     /// thesis).
     #[arg(long)]
     pub symmetric_flow: bool,
+    /// 3DPickNet1/2 are trained on this 3DFlowNet's estimate of the flow (FFAN's pipeline: one
+    /// pass, RANSAC alignment, a second pass) instead of the ground truth (picknet only), so that
+    /// they learn the flow they are given at run time.
+    #[arg(long)]
+    pub flow_net: Option<PathBuf>,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -126,8 +131,19 @@ pub fn run(command: TrainCommand) -> anyhow::Result<()> {
 }
 
 fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
-    let data = FoldData::load(&args.data, args.limit)
+    let mut data = FoldData::load(&args.data, args.limit)
         .with_context(|| format!("loading {}", args.data.display()))?;
+    if let (Some(net), "picknet") = (&args.flow_net, which) {
+        let bar = ProgressBar::new(data.samples.len() as u64);
+        bar.set_style(
+            ProgressStyle::with_template("{bar:40} {pos}/{len} flows estimated, eta {eta}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        estimate_pick_flows(&mut data, net, &mut |i| bar.set_position(i as u64 + 1)).with_context(
+            || format!("estimating the pick nets' input flow with {}", net.display()),
+        )?;
+        bar.finish_and_clear();
+    }
     let config = TrainConfig {
         steps: args.steps,
         batch: args.batch,
@@ -140,6 +156,7 @@ fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
         seed: args.seed,
         limit: args.limit,
         symmetric_flow: args.symmetric_flow,
+        flow_net: args.flow_net.clone(),
     };
     let (train_range, val_range) = data.split(config.val_fraction);
     println!(
