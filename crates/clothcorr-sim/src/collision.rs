@@ -39,6 +39,8 @@ pub(crate) struct CellGrid {
     sorted_y: Vec<f32>,
     sorted_z: Vec<f32>,
     cell_of: Vec<u32>,
+    /// Reused by `build`: the next free slot of each cell.
+    fill: Vec<u32>,
 }
 
 /// Lanes of the padding after the sorted coordinates: a four-lane load may start at the last
@@ -92,11 +94,12 @@ impl CellGrid {
         }
         self.sorted.clear();
         self.sorted.resize(n, 0);
-        let mut fill: Vec<u32> = self.cell_start[..cells].to_vec();
+        self.fill.clear();
+        self.fill.extend_from_slice(&self.cell_start[..cells]);
         for i in 0..n {
             let c = self.cell_of[i] as usize;
-            self.sorted[fill[c] as usize] = i as u32;
-            fill[c] += 1;
+            self.sorted[self.fill[c] as usize] = i as u32;
+            self.fill[c] += 1;
         }
         for v in [&mut self.sorted_x, &mut self.sorted_y, &mut self.sorted_z] {
             v.clear();

@@ -357,6 +357,8 @@ impl ClothSim {
         for picker in &mut self.pickers {
             picker.position = picker.target;
         }
+        // Only a step's end is observable (`max_speed`, `is_asleep`), so the substeps skip this.
+        self.max_speed_sq = max_norm_sq(self.v.len(), |i| f32x4::from(self.v[i]));
         self.counters.steps += 1;
     }
 
@@ -454,7 +456,6 @@ impl ClothSim {
         if p.self_collision {
             apply_contact_velocities(&self.x, &mut self.v, &self.contacts, p.self_friction, h);
         }
-        self.max_speed_sq = max_norm_sq(self.v.len(), |i| f32x4::from(self.v[i]));
         self.counters.substeps += 1;
     }
 
