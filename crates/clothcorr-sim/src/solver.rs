@@ -440,17 +440,12 @@ impl ClothSim {
                 );
             }
         }
-        solve_table(
-            &mut self.x,
-            &self.prev,
-            p.table_offset,
-            p.table_static_friction,
-            p.table_dynamic_friction,
-        );
-        // Velocity update with damping.
+        // Table contact and the velocity update with damping, in one pass over the particles.
         // Lane 3: (w − w) · damp = 0, as `v` needs it.
         let damp = f32x4::splat((1.0 - p.damping * h) / h);
-        for ((xi, pi), vi) in self.x.iter().zip(&self.prev).zip(&mut self.v) {
+        let (z0, mu_s, mu_k) = (p.table_offset, p.table_static_friction, p.table_dynamic_friction);
+        for ((xi, pi), vi) in self.x.iter_mut().zip(&self.prev).zip(&mut self.v) {
+            table_contact(xi, pi, z0, mu_s, mu_k);
             *vi = ((f32x4::from(*xi) - f32x4::from(*pi)) * damp).into();
         }
         if p.self_collision {
@@ -481,6 +476,13 @@ impl ClothSim {
                 }
             }
             let (lo, hi) = (lo[0].fast_min(lo[1]), hi[0].fast_max(hi[1]));
+            // Every displacement lies within half the box's diagonal of its centre: when that
+            // is well inside the limit (the margin covers rounding), the exact test below would
+            // pass too, and its pass over the particles is skipped.
+            let half_diag = f32x4::splat(0.5) * (hi - lo);
+            if norm_sq4(half_diag) <= 0.999 * half_skin * half_skin {
+                return;
+            }
             let c = f32x4::splat(0.5) * (lo + hi);
             let worst = max_norm_sq(x.len(), |i| f32x4::from(x[i]) - f32x4::from(b[i]) - c);
             if worst <= half_skin * half_skin {
@@ -664,7 +666,7 @@ const NEAR_MARGIN: f32 = 0.0015;
 
 /// The corrections of `LANES` independent constraints between the ends `pa` and `pb` (a
 /// particle's `[x, y, z, w]` as one SIMD vector): transposed into lanes, lane-wise branch-free
-/// arithmetic, one vector update per end. Every lane does the scalar operations of
+/// arithmetic, transposed back. Every lane does the scalar operations of
 /// [`project_one`] in the same order, so the bits are the same. Returns the new ends.
 #[inline(always)]
 fn project_four(
@@ -683,20 +685,11 @@ fn project_four(
     let ok = denom.simd_gt(f32x4::splat(1e-12)) & w.simd_gt(f32x4::ZERO);
     let s = (len - rest) / ok.select(denom, f32x4::ONE);
     let s = ok.select(s, f32x4::ZERO);
-    let (sa, sb) = ((s * wa).to_array(), (s * wb).to_array());
-    // Lane 3 of `d` is zeroed, so each end keeps its inverse mass: w ± s·0 = w (s is finite:
-    // `denom` > 1e-12 wherever it divides).
-    let xyz = f32x4::from([
-        f32::from_bits(u32::MAX),
-        f32::from_bits(u32::MAX),
-        f32::from_bits(u32::MAX),
-        0.0,
-    ]);
-    let d: [f32x4; LANES] = std::array::from_fn(|l| (pb[l] - pa[l]) & xyz);
-    (
-        std::array::from_fn(|l| pa[l] + f32x4::splat(sa[l]) * d[l]),
-        std::array::from_fn(|l| pb[l] - f32x4::splat(sb[l]) * d[l]),
-    )
+    let (sa, sb) = (s * wa, s * wb);
+    // The corrections in lanes, then transposed back with each end's inverse mass unchanged.
+    let na = f32x4::transpose([ax + sa * dx, ay + sa * dy, az + sa * dz, wa]);
+    let nb = f32x4::transpose([bx - sb * dx, by - sb * dy, bz - sb * dz, wb]);
+    (na, nb)
 }
 
 /// Projects `LANES` independent constraints given by index.
@@ -824,9 +817,10 @@ struct Contact {
 /// down takes none of it: its partner moves the whole way. Splitting the push let the table
 /// undo half of it every substep, and a crumpled towel kept pairs 2.3 mm apart at 5 mm.
 ///
-/// Pairs go in groups of four: their squared distances are computed in SIMD lanes, and a group
-/// with no pair closer than `dist` changes no position, so only its near pairs are recorded;
-/// any other group is done pair by pair. Both paths give the bits of the pair-by-pair pass.
+/// Pairs go in groups of four: their squared distances are computed in SIMD lanes, and pairs
+/// before the first one closer than `dist` change no position, so only their near ones are
+/// recorded; the rest of the group is done pair by pair. Both paths give the bits of the
+/// pair-by-pair pass.
 fn solve_self_collisions(
     x: &mut [[f32; 4]],
     pairs: &[[u32; 2]],
@@ -858,17 +852,18 @@ fn solve_self_collisions(
         let d2 = dx * dx + dy * dy + dz * dz;
         let free = (wi + wj).simd_ne(f32x4::ZERO);
         let touching = free & d2.simd_lt(f32x4::splat(dist2)) & d2.simd_ge(f32x4::splat(1e-18));
-        if touching.to_bitmask() != 0 {
-            for &[i, j] in group {
-                if collide_pair(x, i, j, dist, resting, contacts) < r2 {
-                    record([i, j]);
-                }
-            }
-        } else {
-            let mut near = (free & d2.simd_lt(f32x4::splat(r2))).to_bitmask();
-            while near != 0 {
-                record(group[near.trailing_zeros() as usize]);
-                near &= near - 1;
+        // The pairs before the first touching one move nothing, so their lanes stand; from
+        // it on, pair by pair (a push moves particles the later pairs may share).
+        let first = touching.to_bitmask().trailing_zeros() as usize;
+        let before = (1u32 << first.min(4)) - 1;
+        let mut near = (free & d2.simd_lt(f32x4::splat(r2))).to_bitmask() & before;
+        while near != 0 {
+            record(group[near.trailing_zeros() as usize]);
+            near &= near - 1;
+        }
+        for &[i, j] in group.iter().skip(first) {
+            if collide_pair(x, i, j, dist, resting, contacts) < r2 {
+                record([i, j]);
             }
         }
     }
@@ -962,24 +957,24 @@ fn apply_contact_velocities(
     }
 }
 
-/// Keeps free particles at or above `z0`, with static and dynamic friction on the contact.
-fn solve_table(x: &mut [[f32; 4]], prev: &[[f32; 4]], z0: f32, mu_s: f32, mu_k: f32) {
-    for (xi, pi) in x.iter_mut().zip(prev) {
-        if xi[3] == 0.0 || xi[2] >= z0 {
-            continue;
-        }
-        let pen = z0 - xi[2];
-        xi[2] = z0;
-        let (dx, dy) = (xi[0] - pi[0], xi[1] - pi[1]);
-        let lt = (dx * dx + dy * dy).sqrt();
-        if lt <= mu_s * pen {
-            xi[0] = pi[0];
-            xi[1] = pi[1];
-        } else {
-            let f = (mu_k * pen / lt).min(1.0);
-            xi[0] -= dx * f;
-            xi[1] -= dy * f;
-        }
+/// Keeps a free particle at or above `z0`, with static and dynamic friction on the contact
+/// (`pi`: its position at the start of the substep).
+#[inline(always)]
+fn table_contact(xi: &mut [f32; 4], pi: &[f32; 4], z0: f32, mu_s: f32, mu_k: f32) {
+    if xi[3] == 0.0 || xi[2] >= z0 {
+        return;
+    }
+    let pen = z0 - xi[2];
+    xi[2] = z0;
+    let (dx, dy) = (xi[0] - pi[0], xi[1] - pi[1]);
+    let lt = (dx * dx + dy * dy).sqrt();
+    if lt <= mu_s * pen {
+        xi[0] = pi[0];
+        xi[1] = pi[1];
+    } else {
+        let f = (mu_k * pen / lt).min(1.0);
+        xi[0] -= dx * f;
+        xi[1] -= dy * f;
     }
 }
 
