@@ -156,28 +156,34 @@ impl CellGrid {
             f32x4::splat(self.sorted_z[a]),
         );
         // One bounds check per range, not per load: the padding covers the last chunk.
-        let m = hi.saturating_sub(lo).div_ceil(4) * 4;
+        let len = hi.saturating_sub(lo);
+        let m = len.div_ceil(4) * 4;
         let (xs, ys, zs) =
             (&self.sorted_x[lo..lo + m], &self.sorted_y[lo..lo + m], &self.sorted_z[lo..lo + m]);
-        let chunks = xs.chunks_exact(4).zip(ys.chunks_exact(4)).zip(zs.chunks_exact(4));
-        for (k, ((bx, by), bz)) in chunks.enumerate() {
-            let lanes = |v: &[f32]| f32x4::from(<[f32; 4]>::try_from(v).expect("chunk of 4"));
-            let dx = ax - lanes(bx);
-            let dy = ay - lanes(by);
-            let dz = az - lanes(bz);
+        let r2 = f32x4::splat(r2);
+        let lanes = |v: &[f32], b: usize| {
+            f32x4::from(<[f32; 4]>::try_from(&v[b..b + 4]).expect("chunk of 4"))
+        };
+        let mut b = 0;
+        while b < m {
+            let dx = ax - lanes(xs, b);
+            let dy = ay - lanes(ys, b);
+            let dz = az - lanes(zs, b);
             let d2 = dx * dx + dy * dy + dz * dz;
-            let b = lo + 4 * k;
-            let left = hi - b;
-            let valid = if left >= 4 { 0b1111 } else { (1u32 << left) - 1 };
-            let mut hits = d2.simd_lt(f32x4::splat(r2)).to_bitmask() & valid;
+            let mut hits = d2.simd_lt(r2).to_bitmask();
             if hits != 0 {
+                // Lanes past `hi` (the last chunk's) are not candidates.
+                if len - b < 4 {
+                    hits &= (1u32 << (len - b)) - 1;
+                }
                 let d2 = d2.to_array();
                 while hits != 0 {
                     let l = hits.trailing_zeros() as usize;
-                    visit(self.sorted[a], self.sorted[b + l], d2[l]);
+                    visit(self.sorted[a], self.sorted[lo + b + l], d2[l]);
                     hits &= hits - 1;
                 }
             }
+            b += 4;
         }
     }
 
