@@ -70,19 +70,6 @@ pub struct FfanSpec {
     pub align: bool,
     /// Use 3DPickNet1/2 (`picks=net`, the default when their weights exist) or the flow rule.
     pub pick_nets: Option<bool>,
-    /// How a place point is read off the flow (`place=flow|rigid`).
-    pub place: PlaceRule,
-}
-
-/// How FFAN turns the flow at a pick into its place point.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum PlaceRule {
-    /// place = pick + flow at the pick particle (the thesis).
-    Flow,
-    /// place = T · pick, `T` the rigid motion RANSAC fits to the flow of the moving particles
-    /// around the pick ([`rigid_place`]): a fold carries the flap by a half turn about the fold
-    /// line, so hundreds of particles vote for where the picked one goes, instead of one.
-    Rigid,
 }
 
 impl Default for FfanSpec {
@@ -92,14 +79,13 @@ impl Default for FfanSpec {
             iters: FfanParams::default().iters,
             align: true,
             pick_nets: None,
-            place: PlaceRule::Flow,
         }
     }
 }
 
 impl FfanSpec {
     /// Parses `ffan[:key=value,...]` (keys `flow` = `net`|`gt`, `iters` = K ≥ 1, `align` =
-    /// `on`|`off`, `picks` = `net`|`rule`, `place` = `flow`|`rigid`).
+    /// `on`|`off`, `picks` = `net`|`rule`).
     pub fn parse(name: &str) -> Result<Self, TaskError> {
         let bad = |problem: String| TaskError::Policy { policy: name.to_owned(), problem };
         let rest = match name.strip_prefix("ffan") {
@@ -126,11 +112,9 @@ impl FfanSpec {
                 ("align", "off") => spec.align = false,
                 ("picks", "net") => spec.pick_nets = Some(true),
                 ("picks", "rule") => spec.pick_nets = Some(false),
-                ("place", "flow") => spec.place = PlaceRule::Flow,
-                ("place", "rigid") => spec.place = PlaceRule::Rigid,
                 _ => {
                     return Err(bad(format!(
-                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule, place=flow|rigid"
+                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule"
                     )));
                 }
             }
@@ -155,12 +139,6 @@ impl FfanSpec {
             Some(false) => parts.push("picks=rule".to_owned()),
             None => {}
         }
-        if self.place != FfanSpec::default().place {
-            parts.push(match self.place {
-                PlaceRule::Flow => "place=flow".to_owned(),
-                PlaceRule::Rigid => "place=rigid".to_owned(),
-            });
-        }
         if parts.is_empty() { "ffan".to_owned() } else { format!("ffan:{}", parts.join(",")) }
     }
 }
@@ -168,12 +146,7 @@ impl FfanSpec {
 /// Builds the `ffan` policy a name describes ([`FfanSpec::parse`]).
 pub fn make_ffan(name: &str) -> Result<Ffan, TaskError> {
     let spec = FfanSpec::parse(name)?;
-    let params = FfanParams {
-        iters: spec.iters,
-        align: spec.align,
-        place: spec.place,
-        ..FfanParams::default()
-    };
+    let params = FfanParams { iters: spec.iters, align: spec.align, ..FfanParams::default() };
     let estimator: Box<dyn FlowEstimator> = match spec.flow {
         FlowSource::Gt => Box::new(GroundTruthFlow),
         FlowSource::Net => net_flow(name)?,
@@ -341,8 +314,6 @@ pub struct FfanParams {
     pub ransac: RansacConfig,
     /// Stop once the mean estimated flow (after alignment) is below this, m.
     pub done_mean_flow_m: f32,
-    /// How place points are read off the flow.
-    pub place: PlaceRule,
 }
 
 impl Default for FfanParams {
@@ -352,7 +323,6 @@ impl Default for FfanParams {
             align: true,
             ransac: RansacConfig { iterations: 200, inlier_threshold: 0.01, seed: 0 },
             done_mean_flow_m: OracleFlowParams::default().done_mean_flow_m,
-            place: PlaceRule::Flow,
         }
     }
 }
@@ -414,62 +384,17 @@ impl Ffan {
             flow = iterative_flow(self.estimator.as_mut(), obs, &aligned, mesh, k)?;
         }
         let mean = flow.iter().map(|f| f.norm()).sum::<f32>() / flow.len() as f32;
-        let mut action = if mean < self.params.done_mean_flow_m {
+        let action = if mean < self.params.done_mean_flow_m {
             None
         } else {
             self.picks.select(obs, &flow, mesh)?
         };
-        if let (Some(action), PlaceRule::Rigid) = (&mut action, self.params.place) {
-            let config =
-                RansacConfig { seed: self.params.ransac.seed ^ self.seed, ..RIGID_PLACE_RANSAC };
-            for arm in &mut action.arms {
-                if let Some(place) = rigid_place(obs, &flow, arm.pick, &config) {
-                    arm.place = Point3::new(place.x, place.y, 0.0);
-                }
-            }
-        }
         Ok(FfanPlan { goal_from_obs, inliers, flow, action })
     }
 
     fn fail(&self, problem: String) -> TaskError {
         TaskError::Policy { policy: self.name.clone(), problem }
     }
-}
-
-/// RANSAC of [`rigid_place`]: 100 samples, ε = 1 cm.
-const RIGID_PLACE_RANSAC: RansacConfig =
-    RansacConfig { iterations: 100, inlier_threshold: 0.01, seed: 0 };
-
-/// Particles within this distance (m) of a pick vote on where it goes ([`rigid_place`]).
-const RIGID_PLACE_RADIUS_M: f32 = 0.08;
-
-/// Where the particle at `pick` goes under the rigid motion that RANSAC fits to the flow of the
-/// particles within [`RIGID_PLACE_RADIUS_M`] of it whose flow is at least half the pick's own
-/// (the flap it drags along; the hinge bends, so the radius keeps the vote local). `None` when
-/// fewer than 8 particles vote, RANSAC fails, or the pick itself is not an inlier: the caller
-/// then keeps pick + flow.
-pub fn rigid_place(
-    obs: &[Point3<f32>],
-    flow: &[Vector3<f32>],
-    pick: Point3<f32>,
-    config: &RansacConfig,
-) -> Option<Point3<f32>> {
-    let nearest = (0..obs.len()).min_by(|&a, &b| {
-        (obs[a] - pick).norm_squared().total_cmp(&(obs[b] - pick).norm_squared())
-    })?;
-    let own = flow[nearest].norm();
-    let voters: Vec<usize> = (0..obs.len())
-        .filter(|&i| (obs[i] - pick).norm() < RIGID_PLACE_RADIUS_M && flow[i].norm() >= 0.5 * own)
-        .collect();
-    if voters.len() < 8 {
-        return None;
-    }
-    let pts: Vec<Point3<f32>> = voters.iter().map(|&i| obs[i]).collect();
-    let fl: Vec<Vector3<f32>> = voters.iter().map(|&i| flow[i]).collect();
-    let found = ransac_rigid_from_flow(&pts, &fl, config).ok()?;
-    let moved = found.transform * obs[nearest];
-    ((moved - (obs[nearest] + flow[nearest])).norm() < 4.0 * config.inlier_threshold)
-        .then_some(moved + (pick - obs[nearest]))
 }
 
 /// Most tilt of the z axis, degrees, for a RANSAC transform to count as a turn on the table.
