@@ -13,4 +13,5 @@ for s in fold-aligned fold-easy fold-medium fold-hard; do
 done
 for s in fold-aligned fold-hard; do
   $B eval --policy ffan --iters 3 --suite $s --no-picture --json out/ffan/eval_${s}_net_k3.json
+  $B eval --policy ffan:picks=rule --suite $s --no-picture --json out/ffan/eval_${s}_net_rule.json
 done

@@ -26,6 +26,7 @@ print("Table 4.1 analogue, fold-aligned, particle distance mm (mean ± std, 40 c
 print("| policy | ours | thesis |")
 print("| --- | --- | --- |")
 print(f"| `ffan` (estimated flow, K = 1, RANSAC, pick nets) | {ms('fold-aligned', 'net')} | FFAN 5.54 ± 1.71 |")
+print(f"| `ffan:picks=rule` (estimated flow, flow rule picks) | {ms('fold-aligned', 'net_rule')} | |")
 print(f"| `ffan --flow gt` (ground-truth flow, pick nets) | {ms('fold-aligned', 'gt')} | |")
 print(f"| `ffan:picks=rule --flow gt` (ground-truth flow, flow rule) | {ms('fold-aligned', 'gt_rule')} | |")
 print(f"| `oracle-flow` | {ms('fold-aligned', 'oracle')} | FFN 4.26 ± 2.62 |")

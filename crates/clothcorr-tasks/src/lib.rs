@@ -21,7 +21,8 @@ mod suite;
 pub use error::TaskError;
 pub use metrics::{
     EpisodeMetrics, JudgedOn, SUCCESS_THRESHOLDS_MM, Stats, grid_symmetries,
-    particle_distance_aligned_mm, particle_distance_mm, particle_distance_sym_mm,
+    particle_distance_aligned_mm, particle_distance_aligned_sym_mm, particle_distance_mm,
+    particle_distance_sym_mm,
 };
 pub use policy::{
     CaseResult, Decision, Episode, EpisodeOptions, Evaluation, Observation, Policy, SuccessRates,

@@ -125,6 +125,37 @@ pub fn particle_distance_aligned_mm(
     Ok((1e3 * sum / achieved.positions.len() as f64) as f32)
 }
 
+/// [`particle_distance_aligned_mm`] up to the towel's symmetry: its minimum over the
+/// [`grid_symmetries`] relabellings of the achieved particles, mm. A flat towel's fold turned by
+/// 90° is the same cloth as a fold of the neighbouring corner, so on turned goals from a flat
+/// start no method that sees only the two clouds can know which labelling the goal used; this
+/// is the distance such a method can be held to.
+pub fn particle_distance_aligned_sym_mm(
+    mesh: &ClothMesh,
+    achieved: &ClothState,
+    goal: &ClothState,
+) -> Result<f32, TaskError> {
+    // The identity is the aligned distance itself, errors included.
+    let mut best = f64::from(particle_distance_aligned_mm(mesh, achieved, goal)?) * 1e-3;
+    for perm in grid_symmetries(mesh).iter().skip(1) {
+        let relabelled: Vec<Point3<f32>> =
+            perm.iter().map(|&k| achieved.positions[k as usize]).collect();
+        // A relabelling under which no turn relates the clouds is simply not a candidate.
+        let Ok(goal_from_achieved) =
+            clothcorr_geom::fit_rigid_planar(&relabelled, &goal.positions, None)
+        else {
+            continue;
+        };
+        let sum: f64 = relabelled
+            .iter()
+            .zip(&goal.positions)
+            .map(|(p, q)| (goal_from_achieved * p - q).norm() as f64)
+            .sum();
+        best = best.min(sum / relabelled.len() as f64);
+    }
+    Ok((1e3 * best) as f32)
+}
+
 /// Which particle distance a suite is judged on (and its success rates computed from).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -143,6 +174,8 @@ pub struct EpisodeMetrics {
     pub particle_distance_mm: f32,
     pub particle_distance_sym_mm: f32,
     pub particle_distance_aligned_mm: f32,
+    /// [`particle_distance_aligned_sym_mm`].
+    pub particle_distance_aligned_sym_mm: f32,
     /// SoftGym's covered area of the achieved state, m².
     pub covered_area_m2: f32,
     /// Normalized improvement of the covered area, (A − A₀)/(A_max − A₀), ≤ 1; A_max = the flat
@@ -168,6 +201,9 @@ impl EpisodeMetrics {
             particle_distance_mm: particle_distance_mm(mesh, achieved, goal)?,
             particle_distance_sym_mm: particle_distance_sym_mm(mesh, achieved, goal)?,
             particle_distance_aligned_mm: particle_distance_aligned_mm(mesh, achieved, goal)?,
+            particle_distance_aligned_sym_mm: particle_distance_aligned_sym_mm(
+                mesh, achieved, goal,
+            )?,
             covered_area_m2: area,
             ni: clothcorr_vision::normalized_improvement(area, start_area, max_area),
             coverage: clothcorr_vision::normalized_coverage(area, max_area),
@@ -264,6 +300,45 @@ mod tests {
         assert!((plain - 150.0).abs() < 0.01, "plain {plain}");
         let sym = particle_distance_sym_mm(&mesh, &mirrored, &goal).unwrap();
         assert!(sym < 1e-4, "sym {sym}");
+    }
+
+    #[test]
+    fn a_corner_fold_turned_a_quarter_is_the_neighbouring_corners_fold_up_to_symmetry() {
+        // Corner (0, 0) folded over its diagonal, as goal; the achieved state folds the corner
+        // (0, 47) instead, and is then turned and moved. Only the symmetric aligned distance sees
+        // that it is the same cloth.
+        let (mesh, flat) = towel(48, 48);
+        let fold = |state: &ClothState, corner_at_max_x: bool| {
+            let mut s = state.clone();
+            for (k, p) in s.positions.iter_mut().enumerate() {
+                let (i, j) = (k / 48, k % 48);
+                let j = if corner_at_max_x { 47 - j } else { j };
+                if i + j < 20 {
+                    // Reflect across the line i + j = 20 (in grid units) and lift one layer.
+                    let (x, y) = (p.x, p.y);
+                    let sgn = if corner_at_max_x { -1.0 } else { 1.0 };
+                    let h = 20.0 * 0.00625;
+                    let c = -23.5 * 0.00625;
+                    // Line: sgn * (x - c_x) + (y - c) = h, with c_x = sgn * c.
+                    let d = (sgn * (x - sgn * c) + (y - c) - h) / 2.0;
+                    p.x = x - 2.0 * d * sgn;
+                    p.y = y - 2.0 * d;
+                    p.z += 0.005;
+                }
+            }
+            s
+        };
+        let goal = fold(&flat, false);
+        let other = fold(&flat, true);
+        let achieved = scene::translate(
+            &scene::rotate_about_z(&other, std::f32::consts::FRAC_PI_2),
+            Vector3::new(0.02, -0.01, 0.0),
+        );
+        let aligned = particle_distance_aligned_mm(&mesh, &achieved, &goal).unwrap();
+        let sym = particle_distance_aligned_sym_mm(&mesh, &achieved, &goal).unwrap();
+        assert!(aligned > 10.0, "the labels differ: {aligned} mm");
+        assert!(sym < 0.5, "the same cloth up to symmetry: {sym} mm");
+        assert!(particle_distance_aligned_sym_mm(&mesh, &goal, &goal).unwrap() < 1e-3);
     }
 
     #[test]

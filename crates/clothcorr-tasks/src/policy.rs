@@ -203,6 +203,8 @@ pub struct CaseResult {
     pub particle_distance_mm: f32,
     pub particle_distance_sym_mm: f32,
     pub particle_distance_aligned_mm: f32,
+    /// The aligned distance up to the towel's symmetry (`metrics::particle_distance_aligned_sym_mm`).
+    pub particle_distance_aligned_sym_mm: f32,
     pub ni: f32,
     pub coverage: f32,
     /// Number of actions taken.
@@ -230,6 +232,7 @@ pub struct Summary {
     pub particle_distance_mm: Stats,
     pub particle_distance_sym_mm: Stats,
     pub particle_distance_aligned_mm: Stats,
+    pub particle_distance_aligned_sym_mm: Stats,
     pub ni: Stats,
     pub coverage: Stats,
     pub actions: Stats,
@@ -270,6 +273,7 @@ impl Summary {
             particle_distance_mm: col(&|c| c.particle_distance_mm as f64),
             particle_distance_sym_mm: col(&|c| c.particle_distance_sym_mm as f64),
             particle_distance_aligned_mm: col(&|c| c.particle_distance_aligned_mm as f64),
+            particle_distance_aligned_sym_mm: col(&|c| c.particle_distance_aligned_sym_mm as f64),
             ni: col(&|c| c.ni as f64),
             coverage: col(&|c| c.coverage as f64),
             actions: col(&|c| c.actions as f64),
@@ -318,6 +322,7 @@ pub fn evaluate(
             particle_distance_mm: e.metrics.particle_distance_mm,
             particle_distance_sym_mm: e.metrics.particle_distance_sym_mm,
             particle_distance_aligned_mm: e.metrics.particle_distance_aligned_mm,
+            particle_distance_aligned_sym_mm: e.metrics.particle_distance_aligned_sym_mm,
             ni: e.metrics.ni,
             coverage: e.metrics.coverage,
             actions: e.actions.len(),

@@ -158,10 +158,11 @@ pub fn print_table(eval: &Evaluation, verbose: bool) {
         }
     }
     println!("{:<30} {:>9}   {:<8} {:>9}", "metric", "mean", "std", "median");
-    let rows: [(&str, &Stats, usize); 8] = [
+    let rows: [(&str, &Stats, usize); 9] = [
         ("particle_distance_mm", &s.particle_distance_mm, 2),
         ("particle_distance_sym_mm", &s.particle_distance_sym_mm, 2),
         ("particle_distance_aligned_mm", &s.particle_distance_aligned_mm, 2),
+        ("particle_distance_aligned_sym_mm", &s.particle_distance_aligned_sym_mm, 2),
         ("ni", &s.ni, 3),
         ("coverage", &s.coverage, 3),
         ("actions", &s.actions, 2),
