@@ -42,6 +42,14 @@ fn flownet_and_picknet_train_checkpoint_and_resume_on_tiny_data() {
     }
     let first = state.curve[0];
     assert!(first.train.is_finite() && first.val.is_finite() && first.val_mm > 0.0);
+    // The same command into another folder: the same weights (seeded init) and losses, bit for
+    // bit.
+    let again = tmp.path().join("again");
+    let twin = train_flownet(&data, &again, &config, &FlowNet3dConfig::new(), &mut |_| ()).unwrap();
+    let losses = |s: &clothcorr_agents::train::TrainState| -> Vec<[f64; 3]> {
+        s.curve.iter().map(|r| [r.train, r.val, r.val_mm]).collect()
+    };
+    assert_eq!(losses(&twin), losses(&state));
     // Resume to 60 steps: only 20 more are run, the curve grows by one row.
     let more = TrainConfig { steps: 60, ..config.clone() };
     let mut steps = 0;

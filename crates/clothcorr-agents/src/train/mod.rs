@@ -232,25 +232,28 @@ fn pick_weights(sample: &FoldSample, n: usize, pick_weight: f32) -> Vec<f32> {
     w
 }
 
-/// How far (m) a particle of the observation may lie from the one that takes its place under a
-/// grid symmetry for the observation to count as symmetric: the flat towel settles to within
-/// micrometres of its mirror images, while a fold moves some particle by centimetres.
+/// How far (m) the particle that a grid symmetry puts in another's place may lie from that
+/// particle's image under the symmetry's map of the plane for the observation to count as
+/// symmetric ([`FoldSample::symmetries_of_obs`]): the flat towel settles to within micrometres
+/// of its mirror images, while a fold moves some particle by centimetres.
 pub const SYMMETRY_TOLERANCE_M: f32 = 0.002;
 
 /// The flow target and loss weights of `sample` for the prediction `pred` (`N × 3`): the
-/// ground truth, or with `symmetries` the relabelling (among those leaving the observation in
-/// place) whose flow is closest to `pred` in the weighted squared error.
+/// ground truth, or with `(symmetries, candidates)` the relabelling among `symmetries[c]` for
+/// `c` in `candidates` (those under which the observation is a mirror or turn of itself,
+/// [`FoldSample::symmetries_of_obs`]) whose flow is closest to `pred` in the weighted squared
+/// error.
 fn flow_target(
     sample: &FoldSample,
     pred: &[f32],
-    symmetries: Option<&[Vec<u32>]>,
+    symmetries: Option<(&[Vec<u32>], &[usize])>,
     pick_weight: f32,
 ) -> (Vec<f32>, Vec<f32>) {
     let n = sample.obs.len() / 3;
     let plain = || (sample.flow(), pick_weights(sample, n, pick_weight));
-    let Some(symmetries) = symmetries else { return plain() };
+    let Some((symmetries, candidates)) = symmetries else { return plain() };
     let mut best: Option<(f64, Vec<f32>, Vec<f32>)> = None;
-    for s in sample.symmetries_of_obs(symmetries, SYMMETRY_TOLERANCE_M) {
+    for &s in candidates {
         let perm = &symmetries[s];
         let flow = sample.flow_relabelled(perm);
         // The particle that plays the picked one's part is the one whose place it takes.
@@ -413,7 +416,8 @@ pub fn train_flownet(
     let mut model: FlowNet3d = if state.step > 0 {
         load_model::<FlowNet3d>(&weights_path, &device)?.0
     } else {
-        model_config.init(&device)?
+        // Seeded, so that the same command gives the same weights.
+        model_config.init_seeded(&device, config.seed)?
     };
     let n = data.mesh.len();
     let graph = mesh_graph(&data.mesh, &device)?
@@ -426,18 +430,30 @@ pub fn train_flownet(
     let base_seconds = state.seconds;
     let (mut sum, mut count) = (0.0f64, 0usize);
     let symmetries = config.symmetric_flow.then(|| grid_symmetries(&data.mesh));
-    if let Some(symmetries) = &symmetries {
-        let symmetric = train
-            .clone()
-            .filter(|&k| {
-                data.samples[k].symmetries_of_obs(symmetries, SYMMETRY_TOLERANCE_M).len() > 1
-            })
-            .count();
-        tracing::info!(
-            "symmetric flow targets: {symmetric} of {} training observations are symmetric",
-            train.len()
-        );
-    }
+    // Each training observation's symmetries, found once (an observation never changes).
+    let candidates: Vec<Vec<usize>> = match &symmetries {
+        Some(symmetries) => {
+            let found: Vec<Vec<usize>> = data
+                .samples
+                .iter()
+                .enumerate()
+                .map(|(k, s)| {
+                    if train.contains(&k) {
+                        s.symmetries_of_obs(symmetries, SYMMETRY_TOLERANCE_M)
+                    } else {
+                        Vec::new()
+                    }
+                })
+                .collect();
+            let symmetric = found.iter().filter(|c| c.len() > 1).count();
+            tracing::info!(
+                "symmetric flow targets: {symmetric} of {} training observations are symmetric",
+                train.len()
+            );
+            found
+        }
+        None => Vec::new(),
+    };
     while state.step < config.steps {
         let picks = step_samples(config.seed, state.step, config.batch, &train);
         let (mut obs, mut goal) = (Vec::new(), Vec::new());
@@ -456,8 +472,8 @@ pub fn train_flownet(
         let (mut flow, mut w) = (Vec::new(), Vec::new());
         for (i, &k) in picks.iter().enumerate() {
             let p = pred_host.get(3 * n * i..3 * n * (i + 1)).unwrap_or(&[]);
-            let (f, wt) =
-                flow_target(&data.samples[k], p, symmetries.as_deref(), config.pick_weight);
+            let sym = symmetries.as_deref().map(|all| (all, candidates[k].as_slice()));
+            let (f, wt) = flow_target(&data.samples[k], p, sym, config.pick_weight);
             flow.extend(f);
             w.extend(wt);
         }
@@ -613,7 +629,7 @@ pub fn train_picknet(
             load_model::<PickNet3d>(&w2_path, &device)?.0,
         )
     } else {
-        (c1.init(&device)?, c2.init(&device)?)
+        (c1.init_seeded(&device, config.seed)?, c2.init_seeded(&device, config.seed ^ 1)?)
     };
     let n = data.mesh.len();
     let b = config.batch;
@@ -797,12 +813,14 @@ mod tests {
         let zero = vec![0.0; 3 * n];
         let (plain, _) = flow_target(&sample, &zero, None, 10.0);
         assert!(plain.iter().any(|f| f.abs() > 0.01), "the labels' flow turns the towel");
-        let (target, w) = flow_target(&sample, &zero, Some(&symmetries), 10.0);
+        let candidates = sample.symmetries_of_obs(&symmetries, SYMMETRY_TOLERANCE_M);
+        let sym = Some((symmetries.as_slice(), candidates.as_slice()));
+        let (target, w) = flow_target(&sample, &zero, sym, 10.0);
         assert!(target.iter().all(|f| f.abs() < 1e-6), "{target:?}");
         // The picked particle 0 is played by the particle whose place it takes.
         assert_eq!(w.iter().filter(|&&w| w == 10.0).count(), 1);
         // A prediction equal to the labels' flow keeps the labels.
-        let (kept, _) = flow_target(&sample, &sample.flow(), Some(&symmetries), 10.0);
+        let (kept, _) = flow_target(&sample, &sample.flow(), sym, 10.0);
         assert_eq!(kept, sample.flow());
     }
 }
