@@ -114,15 +114,38 @@ pub fn particle_distance_aligned_mm(
     goal: &ClothState,
 ) -> Result<f32, TaskError> {
     check_pair(mesh, achieved, goal)?;
-    let goal_from_achieved =
-        clothcorr_geom::fit_rigid_planar(&achieved.positions, &goal.positions, None)?;
-    let sum: f64 = achieved
-        .positions
-        .iter()
-        .zip(&goal.positions)
-        .map(|(p, q)| (goal_from_achieved * p - q).norm() as f64)
-        .sum();
+    let sum = aligned_distance_sum_m(&achieved.positions, &goal.positions)?;
     Ok((1e3 * sum / achieved.positions.len() as f64) as f32)
+}
+
+/// Summed distance (m) between `goal` and `achieved` after the best turn about z + xy shift of
+/// `achieved` onto it.
+fn aligned_distance_sum_m(
+    achieved: &[Point3<f32>],
+    goal: &[Point3<f32>],
+) -> Result<f64, clothcorr_geom::GeomError> {
+    let goal_from_achieved = clothcorr_geom::fit_rigid_planar(achieved, goal, None)?;
+    Ok(achieved.iter().zip(goal).map(|(p, q)| (goal_from_achieved * p - q).norm() as f64).sum())
+}
+
+/// The smallest [`aligned_distance_sum_m`] over the towel's relabellings other than the
+/// identity, and `identity_m` (the identity's, already measured).
+fn aligned_sym_distance_sum_m(
+    mesh: &ClothMesh,
+    achieved: &ClothState,
+    goal: &ClothState,
+    identity_m: f64,
+) -> f64 {
+    grid_symmetries(mesh)
+        .iter()
+        .skip(1)
+        .filter_map(|perm| {
+            let relabelled: Vec<Point3<f32>> =
+                perm.iter().map(|&k| achieved.positions[k as usize]).collect();
+            // A relabelling under which no turn relates the clouds is simply not a candidate.
+            aligned_distance_sum_m(&relabelled, &goal.positions).ok()
+        })
+        .fold(identity_m, f64::min)
 }
 
 /// [`particle_distance_aligned_mm`] up to the towel's symmetry: its minimum over the
@@ -135,25 +158,10 @@ pub fn particle_distance_aligned_sym_mm(
     achieved: &ClothState,
     goal: &ClothState,
 ) -> Result<f32, TaskError> {
-    // The identity is the aligned distance itself, errors included.
-    let mut best = f64::from(particle_distance_aligned_mm(mesh, achieved, goal)?) * 1e-3;
-    for perm in grid_symmetries(mesh).iter().skip(1) {
-        let relabelled: Vec<Point3<f32>> =
-            perm.iter().map(|&k| achieved.positions[k as usize]).collect();
-        // A relabelling under which no turn relates the clouds is simply not a candidate.
-        let Ok(goal_from_achieved) =
-            clothcorr_geom::fit_rigid_planar(&relabelled, &goal.positions, None)
-        else {
-            continue;
-        };
-        let sum: f64 = relabelled
-            .iter()
-            .zip(&goal.positions)
-            .map(|(p, q)| (goal_from_achieved * p - q).norm() as f64)
-            .sum();
-        best = best.min(sum / relabelled.len() as f64);
-    }
-    Ok((1e3 * best) as f32)
+    check_pair(mesh, achieved, goal)?;
+    let identity = aligned_distance_sum_m(&achieved.positions, &goal.positions)?;
+    let best = aligned_sym_distance_sum_m(mesh, achieved, goal, identity);
+    Ok((1e3 * best / achieved.positions.len() as f64) as f32)
 }
 
 /// Which particle distance a suite is judged on (and its success rates computed from).
@@ -197,13 +205,16 @@ impl EpisodeMetrics {
         let start_area = clothcorr_vision::covered_area(&start.positions, PARTICLE_RADIUS)?;
         let flat = ClothState::flat(mesh, 0.0);
         let max_area = clothcorr_vision::covered_area(&flat.positions, PARTICLE_RADIUS)?;
+        // The aligned fit of the identity serves both aligned columns.
+        check_pair(mesh, achieved, goal)?;
+        let aligned = aligned_distance_sum_m(&achieved.positions, &goal.positions)?;
+        let aligned_sym = aligned_sym_distance_sum_m(mesh, achieved, goal, aligned);
+        let per_particle_mm = |sum: f64| (1e3 * sum / achieved.positions.len() as f64) as f32;
         Ok(Self {
             particle_distance_mm: particle_distance_mm(mesh, achieved, goal)?,
             particle_distance_sym_mm: particle_distance_sym_mm(mesh, achieved, goal)?,
-            particle_distance_aligned_mm: particle_distance_aligned_mm(mesh, achieved, goal)?,
-            particle_distance_aligned_sym_mm: particle_distance_aligned_sym_mm(
-                mesh, achieved, goal,
-            )?,
+            particle_distance_aligned_mm: per_particle_mm(aligned),
+            particle_distance_aligned_sym_mm: per_particle_mm(aligned_sym),
             covered_area_m2: area,
             ni: clothcorr_vision::normalized_improvement(area, start_area, max_area),
             coverage: clothcorr_vision::normalized_coverage(area, max_area),

@@ -39,10 +39,10 @@ impl FoldSample {
 
     /// The flow to the goal with its particles relabelled by `perm` (one of
     /// `clothcorr_tasks::metrics::grid_symmetries`): `goal[perm[k]] − obs[k]`. When the
-    /// observation looks the same under `perm` (see [`FoldSample::symmetries_of_obs`]), this
-    /// flow reaches the same goal point set as [`FoldSample::flow`] (a turned goal is then a fold of
-    /// another corner): nothing in the two clouds or
-    /// the mesh graph tells the two apart.
+    /// observation is a mirror or turn of itself under `perm` (see
+    /// [`FoldSample::symmetries_of_obs`]), this flow reaches the same goal point set as
+    /// [`FoldSample::flow`] (a turned goal is then a fold of another corner): nothing in the two
+    /// clouds or the mesh graph tells the two apart.
     pub fn flow_relabelled(&self, perm: &[u32]) -> Vec<f32> {
         let mut flow = Vec::with_capacity(self.obs.len());
         for (k, &src) in perm.iter().enumerate() {

@@ -646,21 +646,25 @@ pub fn train_picknet(
     while state.step < config.steps {
         let batch = step_samples(config.seed, state.step, b, &train);
         let (mut x1, mut y1, mut w1) = (Vec::new(), Vec::new(), Vec::new());
-        for &k in &batch {
+        // Each sample's particles and input flow, for both nets.
+        let inputs: Vec<(Vec<nalgebra::Point3<f32>>, Vec<f32>)> = batch
+            .iter()
+            .map(|&k| (points(&data.samples[k].obs), data.samples[k].pick_input_flow()))
+            .collect();
+        for (&k, (pts, flow)) in batch.iter().zip(&inputs) {
             let s = &data.samples[k];
-            let y = soft_labels(&points(&s.obs), &s.picks);
+            let y = soft_labels(pts, &s.picks);
             w1.extend(y.iter().map(|y| 1.0 + bump * y));
             y1.extend(y);
-            x1.extend(pick_features(&s.obs, &s.pick_input_flow(), None));
+            x1.extend(pick_features(&s.obs, flow, None));
         }
         let logits1 = net1.forward(tensor3(x1, [b, n, 6], &device), &graph)?;
         let scores1 = host2(logits1.clone().detach());
         let loss1 =
             weighted_bce(logits1, tensor2(y1, [b, n], &device), tensor2(w1, [b, n], &device));
         let (mut x2, mut y2, mut w2) = (Vec::new(), Vec::new(), Vec::new());
-        for (i, &k) in batch.iter().enumerate() {
+        for (i, (&k, (pts, flow))) in batch.iter().zip(&inputs).enumerate() {
             let s = &data.samples[k];
-            let pts = points(&s.obs);
             let first = argmax(&scores1[i * n..(i + 1) * n]);
             // The second pick is whichever true pick is farther from the predicted first.
             let second: Vec<usize> = if s.picks.len() == 2 {
@@ -669,11 +673,11 @@ pub fn train_picknet(
             } else {
                 Vec::new()
             };
-            let y = soft_labels(&pts, &second);
+            let y = soft_labels(pts, &second);
             w2.extend(y.iter().map(|y| 1.0 + bump * y));
             y2.extend(y);
-            let g = first_pick_channel(&pts, first);
-            x2.extend(pick_features(&s.obs, &s.pick_input_flow(), Some(&g)));
+            let g = first_pick_channel(pts, first);
+            x2.extend(pick_features(&s.obs, flow, Some(&g)));
         }
         let logits2 = net2.forward(tensor3(x2, [b, n, 7], &device), &graph)?;
         let loss2 =
