@@ -116,6 +116,13 @@ fn bench_picknet(filter: &str, side: usize, batch: usize) {
     }
 }
 
+/// Whether the filter selects `name`'s forward (or, with `train`, its training step): a filter
+/// may name a whole case (`flownet/40x40/b1`) or one half (`flownet/40x40/b1/forward`).
+fn wanted(name: &str, filter: &str, train: bool) -> bool {
+    let half = if train { "train-step" } else { "forward" };
+    format!("{name}/{half}").contains(filter)
+}
+
 /// Forces the lazy backend to finish by reading one value back.
 fn m_sync<const D: usize>(t: Tensor<D>) -> f32 {
     t.sum().into_scalar::<f32>()
@@ -125,7 +132,7 @@ fn m_sync<const D: usize>(t: Tensor<D>) -> f32 {
 fn bench_flownet(filter: &str, side: usize, batch: usize, kind: BlockKind) {
     let prefix = if kind == BlockKind::Full { "flownet-full" } else { "flownet" };
     let name = format!("{prefix}/{side}x{side}/b{batch}");
-    if !name.contains(filter) {
+    if !wanted(&name, filter, false) && !wanted(&name, filter, true) {
         return;
     }
     let mesh = clothcorr_sim::ClothMesh::grid(side, side, 0.00625).unwrap();
@@ -136,6 +143,10 @@ fn bench_flownet(filter: &str, side: usize, batch: usize, kind: BlockKind) {
         let graph = mesh_graph(&mesh, &device).unwrap().repeat(batch).unwrap();
         let obs = random_tensor(&mut rng, [batch, n, 3], 0.15, &device);
         let goal = random_tensor(&mut rng, [batch, n, 3], 0.15, &device);
+        // After drawing the inputs, so that either half alone times the same inputs.
+        if !wanted(&name, filter, train) {
+            continue;
+        }
         let model: FlowNet3d =
             FlowNet3dConfig::new().with_transformer(kind).init_seeded(&device, 1).unwrap();
         if train {

@@ -3,9 +3,9 @@
 use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::{Initializer, Linear, LinearConfig};
-use burn::tensor::activation::leaky_relu;
-use burn::tensor::{Device, IndexingUpdateOp, Tensor};
+use burn::tensor::{Device, Tensor};
 
+use super::graph_attention::graph_attention;
 use super::{GraphEdges, LayerError, expect_channels};
 
 /// Configuration of a [`GatConv`] (PyG's defaults).
@@ -40,9 +40,9 @@ pub struct GatConvConfig {
 /// ```
 ///
 /// Input `[N, in]` (a batch of graphs is one disjoint union), output `[N, H·C]` (concat) or
-/// `[N, C]`. The softmax is computed per edge with `select` / `select_assign` on 2-D tensors
-/// (gather the node terms per edge, scatter-max for the shift, scatter-add for the denominator
-/// and the messages), so the cost is linear in the number of edges.
+/// `[N, C]`. The edge softmax and the aggregation are one op that walks each node's incoming
+/// edges once (`graph_attention.rs`, with its own backward), so the cost is linear in the
+/// number of edges.
 #[derive(Module, Debug)]
 pub struct GatConv {
     /// Shared node projection `W`, `[in, H·C]`, no bias (PyG: `lin`).
@@ -103,40 +103,61 @@ impl GatConv {
         let in_channels = self.lin.weight.dims()[0];
         expect_channels("GATConv node features", x.dims(), Some(n), in_channels)?;
         let (h, c) = (self.heads, self.out_channels);
-        let e = edges.num_edges();
-        let device = x.device();
-        let src = edges.sources().clone();
-        let dst = edges.targets().clone();
-
         let projected = self.lin.forward(x); // [N, H·C]
         let per_head: Tensor<3> = projected.clone().reshape([n, h, c]);
         let score = |att: &Param<Tensor<2>>| -> Tensor<2> {
             (per_head.clone() * att.val().unsqueeze_dim::<3>(0)).sum_dim(2).reshape([n, h])
         };
-        let alpha_src = score(&self.att_src);
-        let alpha_dst = score(&self.att_dst);
+        let (alpha_src, alpha_dst) = (score(&self.att_src), score(&self.att_dst));
+        let out =
+            graph_attention(projected, alpha_src, alpha_dst, edges.incoming(), self.negative_slope);
+        let out =
+            if self.concat { out } else { out.reshape([n, h, c]).mean_dim(1).reshape([n, c]) };
+        Ok(match &self.bias {
+            Some(bias) => out + bias.val().unsqueeze_dim::<2>(0),
+            None => out,
+        })
+    }
+}
 
+#[cfg(test)]
+mod tests {
+    use burn::module::Param;
+    use burn::tensor::activation::leaky_relu;
+    use burn::tensor::{Device, IndexingUpdateOp, Tensor, TensorData};
+
+    use super::{GatConv, GatConvConfig, GraphEdges};
+
+    /// The layer's aggregation written with tensor ops (gathers and scatters per edge), as it
+    /// was before the fused op: the reference the fused op must reproduce.
+    fn forward_by_tensor_ops(conv: &GatConv, x: Tensor<2>, edges: &GraphEdges) -> Tensor<2> {
+        let (n, h, c) = (edges.num_nodes(), conv.heads, conv.out_channels);
+        let (e, device) = (edges.num_edges(), x.device());
+        let (src, dst) = (edges.sources().clone(), edges.targets().clone());
+        let projected = conv.lin.forward(x);
+        let per_head: Tensor<3> = projected.clone().reshape([n, h, c]);
+        let score = |att: &Param<Tensor<2>>| -> Tensor<2> {
+            (per_head.clone() * att.val().unsqueeze_dim::<3>(0)).sum_dim(2).reshape([n, h])
+        };
+        let (alpha_src, alpha_dst) = (score(&conv.att_src), score(&conv.att_dst));
         let logits = leaky_relu(
             alpha_src.select(0, src.clone()) + alpha_dst.select(0, dst.clone()),
-            self.negative_slope,
-        ); // [E, H]
-        // The per-target max only shifts the softmax for stability: it cancels exactly, so it
-        // is detached (and scatter-max has no usable gradient anyway).
+            conv.negative_slope,
+        );
         let shift = Tensor::<2>::full([n, h], f32::MIN, &device).select_assign(
             0,
             dst.clone(),
             logits.clone().detach(),
             IndexingUpdateOp::Max,
         );
-        let weights = (logits - shift.select(0, dst.clone())).exp(); // [E, H]
+        let weights = (logits - shift.select(0, dst.clone())).exp();
         let denominator = Tensor::<2>::zeros([n, h], &device).select_assign(
             0,
             dst.clone(),
             weights.clone(),
             IndexingUpdateOp::Add,
         );
-        let attention = weights / denominator.select(0, dst.clone()); // [E, H]
-
+        let attention = weights / denominator.select(0, dst.clone());
         let messages: Tensor<3> = projected.select(0, src).reshape([e, h, c]);
         let messages: Tensor<2> = (messages * attention.unsqueeze_dim::<3>(2)).reshape([e, h * c]);
         let out = Tensor::<2>::zeros([n, h * c], &device).select_assign(
@@ -146,10 +167,93 @@ impl GatConv {
             IndexingUpdateOp::Add,
         );
         let out =
-            if self.concat { out } else { out.reshape([n, h, c]).mean_dim(1).reshape([n, c]) };
-        Ok(match &self.bias {
+            if conv.concat { out } else { out.reshape([n, h, c]).mean_dim(1).reshape([n, c]) };
+        match &conv.bias {
             Some(bias) => out + bias.val().unsqueeze_dim::<2>(0),
             None => out,
-        })
+        }
+    }
+
+    /// A two-graph batch with uneven degrees (a hub, a chain, an isolated node), scattered edge
+    /// order, features of a few magnitudes, and a layer with a non-zero bias.
+    fn case(device: &Device, concat: bool) -> (GatConv, Tensor<2>, GraphEdges) {
+        let edges: Vec<[usize; 2]> = vec![
+            [1, 0],
+            [2, 0],
+            [3, 0],
+            [4, 0],
+            [5, 0],
+            [0, 1],
+            [2, 1],
+            [6, 5],
+            [5, 6],
+            [3, 2],
+            [8, 9],
+            [9, 10],
+            [10, 11],
+            [11, 8],
+            [13, 12],
+            [12, 13],
+            [9, 8],
+            [10, 8],
+        ];
+        let graph = GraphEdges::with_self_loops(15, &edges, device).unwrap();
+        let mut conv =
+            GatConvConfig::new(5, 4).with_heads(3).with_concat(concat).init(device).unwrap();
+        let width = conv.output_channels();
+        let bias: Vec<f32> = (0..width).map(|i| 0.1 * i as f32 - 0.3).collect();
+        conv.bias =
+            Some(Param::from_tensor(Tensor::from_data(TensorData::new(bias, [width]), device)));
+        let values: Vec<f32> =
+            (0..15 * 5).map(|i| (i as f32 * 0.37).sin() * (1 + i % 7) as f32).collect();
+        let x = Tensor::<2>::from_data(TensorData::new(values, [15, 5]), device);
+        (conv, x, graph)
+    }
+
+    fn read(t: Tensor<2>) -> Vec<f32> {
+        t.into_data().try_to_vec::<f32>().unwrap()
+    }
+
+    #[test]
+    fn the_fused_forward_gives_the_tensor_ops_bits() {
+        let device = Device::default();
+        for concat in [true, false] {
+            let (conv, x, graph) = case(&device, concat);
+            let fused = read(conv.forward(x.clone(), &graph).unwrap());
+            assert!(fused.iter().any(|&v| v != 0.0));
+            assert_eq!(fused, read(forward_by_tensor_ops(&conv, x, &graph)), "concat {concat}");
+        }
+    }
+
+    #[test]
+    fn the_fused_backward_matches_autodiff_of_the_tensor_ops() {
+        let device = Device::default().autodiff();
+        for concat in [true, false] {
+            let (conv, x, graph) = case(&device, concat);
+            let x = x.require_grad();
+            let weights = |t: &Tensor<2>| {
+                let [r, c] = t.dims();
+                let w: Vec<f32> = (0..r * c).map(|i| (i as f32 * 0.91).cos()).collect();
+                Tensor::<2>::from_data(TensorData::new(w, [r, c]), &device)
+            };
+            let grads_of = |out: Tensor<2>| {
+                let grads = (out.clone() * weights(&out)).sum().backward();
+                let param = |p: &Param<Tensor<2>>| read(p.val().grad(&grads).unwrap());
+                let weight = read(conv.lin.weight.val().grad(&grads).unwrap());
+                [read(x.grad(&grads).unwrap()), weight, param(&conv.att_src), param(&conv.att_dst)]
+            };
+            let fused = grads_of(conv.forward(x.clone(), &graph).unwrap());
+            let reference = grads_of(forward_by_tensor_ops(&conv, x.clone(), &graph));
+            for (k, (a, b)) in fused.iter().zip(&reference).enumerate() {
+                let scale = b.iter().fold(0f32, |m, v| m.max(v.abs()));
+                assert!(scale > 0.0, "gradient {k} vanished");
+                for (u, v) in a.iter().zip(b) {
+                    assert!(
+                        (u - v).abs() <= 1e-5 * scale,
+                        "gradient {k}: {u} vs {v}, concat {concat}"
+                    );
+                }
+            }
+        }
     }
 }

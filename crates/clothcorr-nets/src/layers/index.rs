@@ -1,9 +1,12 @@
 //! Validated index inputs shared by the layers: edge lists with self-loops and fixed-k
 //! neighbour lists, each kept both on the host (to batch them) and as burn `Int` tensors.
 
+use std::sync::Arc;
+
 use burn::tensor::{Device, Int, Tensor, TensorData};
 
 use super::LayerError;
+use super::graph_attention::IncomingEdges;
 
 fn index_tensor(host: &[i64], device: &Device) -> Tensor<1, Int> {
     Tensor::from_data(TensorData::new(host.to_vec(), [host.len()]), device)
@@ -21,6 +24,8 @@ pub struct GraphEdges {
     targets_host: Vec<i64>,
     sources: Tensor<1, Int>,
     targets: Tensor<1, Int>,
+    /// The edges grouped by target, for GATConv's fused aggregation (shared by clones).
+    incoming: Arc<IncomingEdges>,
 }
 
 impl GraphEdges {
@@ -78,7 +83,8 @@ impl GraphEdges {
     ) -> Self {
         let sources = index_tensor(&sources_host, device);
         let targets = index_tensor(&targets_host, device);
-        Self { num_nodes, sources_host, targets_host, sources, targets }
+        let incoming = Arc::new(IncomingEdges::new(num_nodes, &sources_host, &targets_host));
+        Self { num_nodes, sources_host, targets_host, sources, targets, incoming }
     }
 
     /// The disjoint union of `graphs` (a batch): graph `g`'s nodes follow those of graphs `< g`.
@@ -144,6 +150,11 @@ impl GraphEdges {
     /// Target node `i` of every edge, `[E]`.
     pub fn targets(&self) -> &Tensor<1, Int> {
         &self.targets
+    }
+
+    /// The edges grouped by target node.
+    pub(crate) fn incoming(&self) -> &Arc<IncomingEdges> {
+        &self.incoming
     }
 }
 

@@ -16,6 +16,7 @@ mod attention;
 mod edge_conv;
 mod fused_attention;
 mod gat;
+mod graph_attention;
 mod index;
 mod mlp;
 mod pointnet2;
@@ -29,6 +30,7 @@ pub use attention::{
 pub use edge_conv::{Dgcnn, DgcnnConfig, EdgeConv, EdgeConvConfig, edge_features};
 pub use fused_attention::{SoftmaxAttentionBackend, softmax_attention};
 pub use gat::{GatConv, GatConvConfig};
+pub use graph_attention::GraphAttentionBackend;
 pub use index::{GraphEdges, NeighbourIndex};
 pub use mlp::{Mlp, MlpConfig, MlpNorm};
 pub use pointnet2::{

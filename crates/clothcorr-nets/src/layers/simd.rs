@@ -114,22 +114,23 @@ fn scores_row(x: &[f32], t: &[f32], s: &mut [f32]) {
 #[inline(always)]
 fn scores_rows4(x: &[f32], t: &[f32], s: &mut [f32]) {
     let (d, m) = (x.len() / 4, s.len() / 4);
-    s.fill(0.0);
+    if d < 4 {
+        s.fill(0.0);
+    }
     let (s0, rest) = s.split_at_mut(m);
     let (s1, rest) = rest.split_at_mut(m);
     let (s2, s3) = rest.split_at_mut(m);
     let x_at = |c: usize| [x[c], x[d + c], x[2 * d + c], x[3 * d + c]];
     let mut c = 0;
     while c + 4 <= d {
-        let (a, b, e, f) = (x_at(c), x_at(c + 1), x_at(c + 2), x_at(c + 3));
-        let row = |i: usize| &t[(c + i) * m..(c + i + 1) * m];
-        let columns = row(0).iter().zip(row(1)).zip(row(2)).zip(row(3));
-        let outputs = s0.iter_mut().zip(s1.iter_mut()).zip(s2.iter_mut()).zip(s3.iter_mut());
-        for ((((&t0, &t1), &t2), &t3), (((s0, s1), s2), s3)) in columns.zip(outputs) {
-            *s0 = fma4(a[0], t0, b[0], t1, e[0], t2, f[0], t3, *s0);
-            *s1 = fma4(a[1], t0, b[1], t1, e[1], t2, f[1], t3, *s1);
-            *s2 = fma4(a[2], t0, b[2], t1, e[2], t2, f[2], t3, *s2);
-            *s3 = fma4(a[3], t0, b[3], t1, e[3], t2, f[3], t3, *s3);
+        let quad = [x_at(c), x_at(c + 1), x_at(c + 2), x_at(c + 3)];
+        let rows = [0, 1, 2, 3].map(|i| &t[(c + i) * m..(c + i + 1) * m]);
+        // The first pass starts from zero instead of reading a zeroed row: the same sums
+        // (`mul_add(x, y, 0)` either way).
+        if c == 0 {
+            scores_quad::<true>(quad, rows, [&mut *s0, &mut *s1, &mut *s2, &mut *s3]);
+        } else {
+            scores_quad::<false>(quad, rows, [&mut *s0, &mut *s1, &mut *s2, &mut *s3]);
         }
         c += 4;
     }
@@ -142,6 +143,23 @@ fn scores_rows4(x: &[f32], t: &[f32], s: &mut [f32]) {
             *s2 = a[2].mul_add(*t, *s2);
             *s3 = a[3].mul_add(*t, *s3);
         }
+    }
+}
+
+/// Four key dimensions `rows` (of `Kᵀ`) of four queries' scores: `s_r += Σ_k quad[k][r] rows[k]`,
+/// from zero when `FIRST`.
+#[inline(always)]
+fn scores_quad<const FIRST: bool>(quad: [[f32; 4]; 4], rows: [&[f32]; 4], s: [&mut [f32]; 4]) {
+    let [a, b, e, f] = quad;
+    let [s0, s1, s2, s3] = s;
+    let columns = rows[0].iter().zip(rows[1]).zip(rows[2]).zip(rows[3]);
+    let outputs = s0.iter_mut().zip(s1.iter_mut()).zip(s2.iter_mut()).zip(s3.iter_mut());
+    let start = |s: &f32| if FIRST { 0.0 } else { *s };
+    for ((((&t0, &t1), &t2), &t3), (((s0, s1), s2), s3)) in columns.zip(outputs) {
+        *s0 = fma4(a[0], t0, b[0], t1, e[0], t2, f[0], t3, start(s0));
+        *s1 = fma4(a[1], t0, b[1], t1, e[1], t2, f[1], t3, start(s1));
+        *s2 = fma4(a[2], t0, b[2], t1, e[2], t2, f[2], t3, start(s2));
+        *s3 = fma4(a[3], t0, b[3], t1, e[3], t2, f[3], t3, start(s3));
     }
 }
 

@@ -1,0 +1,470 @@
+//! GATConv's edge softmax and aggregation as one op with a hand-written backward.
+//!
+//! Why: written with tensor ops (gather the node terms per edge, scatter-max, `exp`,
+//! scatter-add, gather, divide, gather the messages, multiply, scatter-add) one GATConv layer is
+//! ~12 passes over `[E, H]` and `[E, H·C]` tensors, and the two layers were 28 % of FlowNet3d's
+//! forward, more than everything else outside its attention. Here each target node's incoming
+//! edges are visited once, in a compressed (CSR) index built with the graph:
+//!
+//! ```text
+//! per target i and head h, over i's incoming edges j → i (the edge list's order kept):
+//!   e_j = LeakyReLU(a_src[j] + a_dst[i]);  w_j = exp(e_j − max_j e_j);  α_j = w_j / Σ w
+//!   out[i] = Σ_j α_j x'[j]
+//! backward, with G = dout[i]:
+//!   dα_j = G · x'[j];  dx'[j] += α_j G;  de_j = α_j (dα_j − Σ_k α_k dα_k)
+//!   da_src[j] += LeakyReLU'(·) de_j;  da_dst[i] += LeakyReLU'(·) de_j
+//! ```
+//!
+//! The forward does the tensor-op formulation's IEEE operations in its order (libm `exp`,
+//! products rounded before they are summed, sums in edge order from zero), so it gives the same
+//! bits (`gat` tests check it against that formulation). The max only shifts the softmax and
+//! cancels exactly, so it has no gradient (as in PyG).
+
+use std::ops::{Add, Div, Mul, Sub};
+use std::sync::Arc;
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::FlexTensor;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{Autodiff, Backend, DType, Dispatch, Flex, TensorMetadata, backend_extension};
+use burn::tensor::{Tensor, TensorData};
+
+/// A graph's edges grouped by target node (CSR), each target's in the edge list's order: what
+/// the fused op walks. Built once with [`super::GraphEdges`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct IncomingEdges {
+    /// `offsets[i]..offsets[i + 1]` are node `i`'s incoming edges in `sources`.
+    offsets: Vec<usize>,
+    /// Source node of each edge, grouped by target.
+    sources: Vec<u32>,
+}
+
+impl IncomingEdges {
+    /// Groups the edges `sources[e] → targets[e]` (indices already checked `< num_nodes`) by
+    /// target with a stable counting sort.
+    pub(crate) fn new(num_nodes: usize, sources: &[i64], targets: &[i64]) -> Self {
+        let mut offsets = vec![0usize; num_nodes + 1];
+        for &t in targets {
+            offsets[t as usize + 1] += 1;
+        }
+        for i in 0..num_nodes {
+            offsets[i + 1] += offsets[i];
+        }
+        let mut fill = offsets.clone();
+        let mut grouped = vec![0u32; sources.len()];
+        for (&s, &t) in sources.iter().zip(targets) {
+            grouped[fill[t as usize]] = s as u32;
+            fill[t as usize] += 1;
+        }
+        Self { offsets, sources: grouped }
+    }
+
+    fn num_nodes(&self) -> usize {
+        self.offsets.len() - 1
+    }
+
+    fn of(&self, target: usize) -> &[u32] {
+        &self.sources[self.offsets[target]..self.offsets[target + 1]]
+    }
+}
+
+/// Backends that run [`graph_attention`]: flex directly, autodiff over it with the backward
+/// above.
+#[backend_extension(Flex, Autodiff)]
+pub trait GraphAttentionBackend: Backend {
+    /// GATConv's aggregation: `projected` `[N, H·C]`, `alpha_src`, `alpha_dst` `[N, H]` → `[N, H·C]`.
+    fn graph_attention(
+        projected: FloatTensor<Self>,
+        alpha_src: FloatTensor<Self>,
+        alpha_dst: FloatTensor<Self>,
+        incoming: Arc<IncomingEdges>,
+        negative_slope: f64,
+    ) -> FloatTensor<Self>;
+}
+
+impl GraphAttentionBackend for Flex {
+    fn graph_attention(
+        projected: FloatTensor<Self>,
+        alpha_src: FloatTensor<Self>,
+        alpha_dst: FloatTensor<Self>,
+        incoming: Arc<IncomingEdges>,
+        negative_slope: f64,
+    ) -> FloatTensor<Self> {
+        forward(&projected, &alpha_src, &alpha_dst, &incoming, negative_slope)
+    }
+}
+
+impl<C: CheckpointStrategy> GraphAttentionBackend for Autodiff<Flex, C> {
+    fn graph_attention(
+        projected: FloatTensor<Self>,
+        alpha_src: FloatTensor<Self>,
+        alpha_dst: FloatTensor<Self>,
+        incoming: Arc<IncomingEdges>,
+        negative_slope: f64,
+    ) -> FloatTensor<Self> {
+        #[derive(Debug)]
+        struct GraphAttention {
+            incoming: Arc<IncomingEdges>,
+            negative_slope: f64,
+        }
+
+        impl Backward<Flex, 3> for GraphAttention {
+            /// The three inputs (`[N, H·C]` and two `[N, H]`: nothing per edge is kept).
+            type State = (FlexTensor, FlexTensor, FlexTensor);
+
+            fn backward(
+                self,
+                ops: Ops<Self::State, 3>,
+                grads: &mut Gradients,
+                _checkpointer: &mut Checkpointer,
+            ) {
+                let [node_x, node_src, node_dst] = ops.parents;
+                let grad = grads.consume::<Flex>(&ops.node);
+                let (x, a_src, a_dst) = ops.state;
+                let [dx, d_src, d_dst] =
+                    backward(&x, &a_src, &a_dst, &grad, &self.incoming, self.negative_slope);
+                for (node, grad) in [(node_x, dx), (node_src, d_src), (node_dst, d_dst)] {
+                    if let Some(node) = node {
+                        grads.register::<Flex>(node.id, grad);
+                    }
+                }
+            }
+        }
+
+        let op = GraphAttention { incoming: incoming.clone(), negative_slope };
+        match op
+            .prepare::<C>([projected.node(), alpha_src.node(), alpha_dst.node()])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => {
+                let (x, a_src, a_dst) = (
+                    projected.into_primitive(),
+                    alpha_src.into_primitive(),
+                    alpha_dst.into_primitive(),
+                );
+                let output = forward(&x, &a_src, &a_dst, &incoming, negative_slope);
+                prep.finish((x, a_src, a_dst), output)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(forward(
+                &projected.into_primitive(),
+                &alpha_src.into_primitive(),
+                &alpha_dst.into_primitive(),
+                &incoming,
+                negative_slope,
+            )),
+        }
+    }
+}
+
+/// GATConv's aggregation `[N, H·C]` of `projected` `[N, H·C]` (`x' = W x`) with the per-node
+/// attention terms `alpha_src`, `alpha_dst` `[N, H]`, over `incoming` (see the module docs).
+/// Callers check the shapes.
+pub(crate) fn graph_attention(
+    projected: Tensor<2>,
+    alpha_src: Tensor<2>,
+    alpha_dst: Tensor<2>,
+    incoming: &Arc<IncomingEdges>,
+    negative_slope: f64,
+) -> Tensor<2> {
+    Tensor::from_dispatch(<Dispatch as GraphAttentionBackend>::graph_attention(
+        projected.into_dispatch(),
+        alpha_src.into_dispatch(),
+        alpha_dst.into_dispatch(),
+        incoming.clone(),
+        negative_slope,
+    ))
+}
+
+/// The forward on flex tensors: f64 in f64, every other type in f32 (returned in its type).
+fn forward(
+    x: &FlexTensor,
+    a_src: &FlexTensor,
+    a_dst: &FlexTensor,
+    incoming: &IncomingEdges,
+    slope: f64,
+) -> FlexTensor {
+    fn run<T: Real>(
+        [x, a_src, a_dst]: [&FlexTensor; 3],
+        incoming: &IncomingEdges,
+        slope: f64,
+        dtype: DType,
+    ) -> FlexTensor {
+        let out = forward_kernel::<T>(
+            &read(x),
+            &read(a_src),
+            &read(a_dst),
+            incoming,
+            x.shape()[1],
+            slope,
+        );
+        make(out, x.shape(), dtype)
+    }
+    match x.dtype() {
+        DType::F64 => run::<f64>([x, a_src, a_dst], incoming, slope, DType::F64),
+        dtype => run::<f32>([x, a_src, a_dst], incoming, slope, dtype),
+    }
+}
+
+/// The backward on flex tensors: `[dx, da_src, da_dst]` given `grad` = dout.
+fn backward(
+    x: &FlexTensor,
+    a_src: &FlexTensor,
+    a_dst: &FlexTensor,
+    grad: &FlexTensor,
+    incoming: &IncomingEdges,
+    slope: f64,
+) -> [FlexTensor; 3] {
+    fn run<T: Real>(
+        [x, a_src, a_dst, grad]: [&FlexTensor; 4],
+        incoming: &IncomingEdges,
+        slope: f64,
+        dtype: DType,
+    ) -> [FlexTensor; 3] {
+        let [dx, d_src, d_dst] = backward_kernel::<T>(
+            &read(x),
+            &read(a_src),
+            &read(a_dst),
+            &read(grad),
+            incoming,
+            x.shape()[1],
+            slope,
+        );
+        [
+            make(dx, x.shape(), dtype),
+            make(d_src, a_src.shape(), dtype),
+            make(d_dst, a_dst.shape(), dtype),
+        ]
+    }
+    let inputs = [x, a_src, a_dst, grad];
+    match x.dtype() {
+        DType::F64 => run::<f64>(inputs, incoming, slope, DType::F64),
+        dtype => run::<f32>(inputs, incoming, slope, dtype),
+    }
+}
+
+/// The values of `x` in row-major order as `T` (no conversion when it already holds `T`).
+fn read<T: Real>(x: &FlexTensor) -> Vec<T> {
+    T::read(x)
+}
+
+/// A flex tensor of `shape` and `dtype` holding `values`.
+fn make<T: Real>(values: Vec<T>, shape: burn::backend::Shape, dtype: DType) -> FlexTensor {
+    let data = TensorData::new(values, shape);
+    let data = if data.dtype() == dtype { data } else { data.convert_dtype(dtype) };
+    FlexTensor::from_data(data)
+}
+
+/// The float types the kernels run in: f32 (training and inference) and f64 (the
+/// finite-difference tests).
+trait Real:
+    Copy
+    + PartialOrd
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + burn::tensor::Element
+{
+    const ZERO: Self;
+    /// The scatter-max's start (`MIN` in the tensor-op formulation).
+    const LOWEST: Self;
+    fn exp(self) -> Self;
+    fn from_f64(x: f64) -> Self;
+    fn read(x: &FlexTensor) -> Vec<Self>;
+}
+
+impl Real for f32 {
+    const ZERO: Self = 0.0;
+    const LOWEST: Self = f32::MIN;
+    fn exp(self) -> Self {
+        f32::exp(self)
+    }
+    fn from_f64(x: f64) -> Self {
+        x as f32
+    }
+    fn read(x: &FlexTensor) -> Vec<Self> {
+        if x.dtype() == DType::F32 {
+            x.to_contiguous().storage::<f32>().to_vec()
+        } else {
+            x.to_contiguous().into_data().iter::<f32>().collect()
+        }
+    }
+}
+
+impl Real for f64 {
+    const ZERO: Self = 0.0;
+    const LOWEST: Self = f64::MIN;
+    fn exp(self) -> Self {
+        f64::exp(self)
+    }
+    fn from_f64(x: f64) -> Self {
+        x
+    }
+    fn read(x: &FlexTensor) -> Vec<Self> {
+        if x.dtype() == DType::F64 {
+            x.to_contiguous().storage::<f64>().to_vec()
+        } else {
+            x.to_contiguous().into_data().iter::<f64>().collect()
+        }
+    }
+}
+
+/// Scratch of one target's edge softmax, reused across targets.
+#[derive(Default)]
+struct EdgeSoftmax<T> {
+    /// Pre-activations `a_src[j] + a_dst[i]`, `[edges, H]`.
+    pre: Vec<T>,
+    /// Attention `α`, `[edges, H]`.
+    alpha: Vec<T>,
+    /// Per head: the max logit and the softmax denominator.
+    shifts: Vec<T>,
+    sums: Vec<T>,
+}
+
+impl<T: Real> EdgeSoftmax<T> {
+    /// The softmax over target `i`'s incoming `edges` for every head, into `pre` and `alpha`.
+    /// Each head's max and sum run over the edges in order, as the tensor-op formulation's
+    /// scatters do.
+    #[inline(always)]
+    fn compute(&mut self, edges: &[u32], a_src: &[T], a_dst_i: &[T], slope: T) {
+        let heads = a_dst_i.len();
+        self.pre.clear();
+        self.alpha.clear();
+        self.shifts.clear();
+        self.shifts.resize(heads, T::LOWEST);
+        self.sums.clear();
+        self.sums.resize(heads, T::ZERO);
+        for &j in edges {
+            let src = &a_src[j as usize * heads..][..heads];
+            for ((&a, &b), shift) in src.iter().zip(a_dst_i).zip(&mut self.shifts) {
+                let s = a + b;
+                let e = if s >= T::ZERO { s } else { slope * s };
+                self.pre.push(s);
+                self.alpha.push(e);
+                if e > *shift {
+                    *shift = e;
+                }
+            }
+        }
+        for row in self.alpha.chunks_exact_mut(heads.max(1)) {
+            for ((w, &shift), sum) in row.iter_mut().zip(&self.shifts).zip(&mut self.sums) {
+                *w = (*w - shift).exp();
+                *sum = *sum + *w;
+            }
+        }
+        for row in self.alpha.chunks_exact_mut(heads.max(1)) {
+            for (w, &sum) in row.iter_mut().zip(&self.sums) {
+                *w = *w / sum;
+            }
+        }
+    }
+}
+
+/// `out` `[N, H·C]` from `x` `[N, H·C]`, `a_src`, `a_dst` `[N, H]` (`H` = `a_src.len() / N`).
+fn forward_kernel<T: Real>(
+    x: &[T],
+    a_src: &[T],
+    a_dst: &[T],
+    incoming: &IncomingEdges,
+    width: usize,
+    slope: f64,
+) -> Vec<T> {
+    let n = incoming.num_nodes();
+    let heads = (a_src.len() / n.max(1)).max(1);
+    let c = (width / heads).max(1);
+    let slope = T::from_f64(slope);
+    let mut out = vec![T::ZERO; n * width];
+    let mut softmax = EdgeSoftmax::default();
+    for (i, out_i) in out.chunks_exact_mut(width.max(1)).enumerate().take(n) {
+        let edges = incoming.of(i);
+        softmax.compute(edges, a_src, &a_dst[i * heads..(i + 1) * heads], slope);
+        for (&j, alpha) in edges.iter().zip(softmax.alpha.chunks_exact(heads)) {
+            let xj = &x[j as usize * width..][..width];
+            match c {
+                16 => accumulate::<T, 16>(out_i, xj, alpha),
+                32 => accumulate::<T, 32>(out_i, xj, alpha),
+                _ => {
+                    for ((o, xj), &a) in
+                        out_i.chunks_exact_mut(c).zip(xj.chunks_exact(c)).zip(alpha)
+                    {
+                        for (o, &v) in o.iter_mut().zip(xj) {
+                            *o = *o + v * a;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// `o_h += α_h x_h` for each head `h` of `C` channels: fixed-size rows, so LLVM keeps each in
+/// registers (the dynamic-width loop stayed scalar).
+#[inline(always)]
+fn accumulate<T: Real, const C: usize>(out: &mut [T], x: &[T], alpha: &[T]) {
+    for ((o, xh), &a) in out.chunks_exact_mut(C).zip(x.chunks_exact(C)).zip(alpha) {
+        let (o, xh): (&mut [T; C], &[T; C]) = match (o.try_into(), xh.try_into()) {
+            (Ok(o), Ok(xh)) => (o, xh),
+            _ => continue,
+        };
+        for (o, &v) in o.iter_mut().zip(xh) {
+            *o = *o + v * a;
+        }
+    }
+}
+
+/// `[dx, da_src, da_dst]` of [`forward_kernel`] given `grad` = dout `[N, H·C]`.
+fn backward_kernel<T: Real>(
+    x: &[T],
+    a_src: &[T],
+    a_dst: &[T],
+    grad: &[T],
+    incoming: &IncomingEdges,
+    width: usize,
+    slope: f64,
+) -> [Vec<T>; 3] {
+    let n = incoming.num_nodes();
+    let heads = (a_src.len() / n.max(1)).max(1);
+    let c = (width / heads).max(1);
+    let slope = T::from_f64(slope);
+    let mut dx = vec![T::ZERO; x.len()];
+    let (mut d_src, mut d_dst) = (vec![T::ZERO; a_src.len()], vec![T::ZERO; a_dst.len()]);
+    let mut softmax = EdgeSoftmax::default();
+    let (mut d_alpha, mut weighted) = (Vec::new(), vec![T::ZERO; heads]);
+    for i in 0..n {
+        let edges = incoming.of(i);
+        softmax.compute(edges, a_src, &a_dst[i * heads..(i + 1) * heads], slope);
+        let g = &grad[i * width..][..width];
+        d_alpha.clear();
+        weighted.fill(T::ZERO);
+        for (&j, alpha) in edges.iter().zip(softmax.alpha.chunks_exact(heads)) {
+            let xj = &x[j as usize * width..][..width];
+            let dxj = &mut dx[j as usize * width..][..width];
+            let heads_of = g.chunks_exact(c).zip(xj.chunks_exact(c)).zip(dxj.chunks_exact_mut(c));
+            for ((((g, xj), dxj), &a), sum) in heads_of.zip(alpha).zip(&mut weighted) {
+                let da = g.iter().zip(xj).fold(T::ZERO, |sum, (&g, &v)| sum + g * v);
+                d_alpha.push(da);
+                *sum = *sum + a * da;
+                for (d, &g) in dxj.iter_mut().zip(g) {
+                    *d = *d + a * g;
+                }
+            }
+        }
+        let per_edge = edges.iter().zip(softmax.alpha.chunks_exact(heads));
+        for ((&j, alpha), (da, pre)) in
+            per_edge.zip(d_alpha.chunks_exact(heads).zip(softmax.pre.chunks_exact(heads)))
+        {
+            for h in 0..heads {
+                let de = alpha[h] * (da[h] - weighted[h]);
+                let ds = if pre[h] >= T::ZERO { de } else { slope * de };
+                d_src[j as usize * heads + h] = d_src[j as usize * heads + h] + ds;
+                d_dst[i * heads + h] = d_dst[i * heads + h] + ds;
+            }
+        }
+    }
+    [dx, d_src, d_dst]
+}
