@@ -32,6 +32,8 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Backend, DType, Dispatch, Flex, TensorMetadata, backend_extension};
 use burn::tensor::{Tensor, TensorData};
 
+use super::simd::dispatched;
+
 /// A graph's edges grouped by target node (CSR), each target's in the edge list's order: what
 /// the fused op walks. Built once with [`super::GraphEdges`].
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -193,14 +195,7 @@ fn forward(
         slope: f64,
         dtype: DType,
     ) -> FlexTensor {
-        let out = forward_kernel::<T>(
-            &read(x),
-            &read(a_src),
-            &read(a_dst),
-            incoming,
-            x.shape()[1],
-            slope,
-        );
+        let out = T::forward(&read(x), &read(a_src), &read(a_dst), incoming, x.shape()[1], slope);
         make(out, x.shape(), dtype)
     }
     match x.dtype() {
@@ -224,7 +219,7 @@ fn backward(
         slope: f64,
         dtype: DType,
     ) -> [FlexTensor; 3] {
-        let [dx, d_src, d_dst] = backward_kernel::<T>(
+        let [dx, d_src, d_dst] = T::backward(
             &read(x),
             &read(a_src),
             &read(a_dst),
@@ -275,6 +270,25 @@ trait Real:
     fn exp(self) -> Self;
     fn from_f64(x: f64) -> Self;
     fn read(x: &FlexTensor) -> Vec<Self>;
+    /// [`forward_kernel`] in this type.
+    fn forward(
+        x: &[Self],
+        a_src: &[Self],
+        a_dst: &[Self],
+        incoming: &IncomingEdges,
+        width: usize,
+        slope: f64,
+    ) -> Vec<Self>;
+    /// [`backward_kernel`] in this type.
+    fn backward(
+        x: &[Self],
+        a_src: &[Self],
+        a_dst: &[Self],
+        grad: &[Self],
+        incoming: &IncomingEdges,
+        width: usize,
+        slope: f64,
+    ) -> [Vec<Self>; 3];
 }
 
 impl Real for f32 {
@@ -293,6 +307,27 @@ impl Real for f32 {
             x.to_contiguous().into_data().iter::<f32>().collect()
         }
     }
+    fn forward(
+        x: &[Self],
+        a_src: &[Self],
+        a_dst: &[Self],
+        incoming: &IncomingEdges,
+        width: usize,
+        slope: f64,
+    ) -> Vec<Self> {
+        forward_f32(x, a_src, a_dst, incoming, width, slope)
+    }
+    fn backward(
+        x: &[Self],
+        a_src: &[Self],
+        a_dst: &[Self],
+        grad: &[Self],
+        incoming: &IncomingEdges,
+        width: usize,
+        slope: f64,
+    ) -> [Vec<Self>; 3] {
+        backward_f32(x, a_src, a_dst, grad, incoming, width, slope)
+    }
 }
 
 impl Real for f64 {
@@ -310,6 +345,27 @@ impl Real for f64 {
         } else {
             x.to_contiguous().into_data().iter::<f64>().collect()
         }
+    }
+    fn forward(
+        x: &[Self],
+        a_src: &[Self],
+        a_dst: &[Self],
+        incoming: &IncomingEdges,
+        width: usize,
+        slope: f64,
+    ) -> Vec<Self> {
+        forward_kernel(x, a_src, a_dst, incoming, width, slope)
+    }
+    fn backward(
+        x: &[Self],
+        a_src: &[Self],
+        a_dst: &[Self],
+        grad: &[Self],
+        incoming: &IncomingEdges,
+        width: usize,
+        slope: f64,
+    ) -> [Vec<Self>; 3] {
+        backward_kernel(x, a_src, a_dst, grad, incoming, width, slope)
     }
 }
 
@@ -332,19 +388,26 @@ impl<T: Real> EdgeSoftmax<T> {
     #[inline(always)]
     fn compute(&mut self, edges: &[u32], a_src: &[T], a_dst_i: &[T], slope: T) {
         let heads = a_dst_i.len();
+        let len = edges.len() * heads;
         self.pre.clear();
+        self.pre.resize(len, T::ZERO);
         self.alpha.clear();
+        self.alpha.resize(len, T::ZERO);
         self.shifts.clear();
         self.shifts.resize(heads, T::LOWEST);
         self.sums.clear();
         self.sums.resize(heads, T::ZERO);
-        for &j in edges {
+        let rows =
+            self.pre.chunks_exact_mut(heads.max(1)).zip(self.alpha.chunks_exact_mut(heads.max(1)));
+        for (&j, (pre, logits)) in edges.iter().zip(rows) {
             let src = &a_src[j as usize * heads..][..heads];
-            for ((&a, &b), shift) in src.iter().zip(a_dst_i).zip(&mut self.shifts) {
+            for ((((&a, &b), shift), p), l) in
+                src.iter().zip(a_dst_i).zip(&mut self.shifts).zip(pre).zip(logits)
+            {
                 let s = a + b;
                 let e = if s >= T::ZERO { s } else { slope * s };
-                self.pre.push(s);
-                self.alpha.push(e);
+                *p = s;
+                *l = e;
                 if e > *shift {
                     *shift = e;
                 }
@@ -364,7 +427,33 @@ impl<T: Real> EdgeSoftmax<T> {
     }
 }
 
+dispatched!(
+    /// [`forward_kernel`] in f32, vectorised for the CPU's widest instruction set.
+    forward_f32(
+        x: &[f32],
+        a_src: &[f32],
+        a_dst: &[f32],
+        incoming: &IncomingEdges,
+        width: usize,
+        slope: f64
+    ) -> Vec<f32> => forward_kernel
+);
+
+dispatched!(
+    /// [`backward_kernel`] in f32, vectorised for the CPU's widest instruction set.
+    backward_f32(
+        x: &[f32],
+        a_src: &[f32],
+        a_dst: &[f32],
+        grad: &[f32],
+        incoming: &IncomingEdges,
+        width: usize,
+        slope: f64
+    ) -> [Vec<f32>; 3] => backward_kernel
+);
+
 /// `out` `[N, H·C]` from `x` `[N, H·C]`, `a_src`, `a_dst` `[N, H]` (`H` = `a_src.len() / N`).
+#[inline(always)]
 fn forward_kernel<T: Real>(
     x: &[T],
     a_src: &[T],
@@ -382,16 +471,15 @@ fn forward_kernel<T: Real>(
     for (i, out_i) in out.chunks_exact_mut(width.max(1)).enumerate().take(n) {
         let edges = incoming.of(i);
         softmax.compute(edges, a_src, &a_dst[i * heads..(i + 1) * heads], slope);
-        for (&j, alpha) in edges.iter().zip(softmax.alpha.chunks_exact(heads)) {
-            let xj = &x[j as usize * width..][..width];
+        for (h, out_ih) in out_i.chunks_exact_mut(c).enumerate() {
+            let alpha = softmax.alpha.iter().skip(h).step_by(heads);
+            let rows = edges.iter().map(|&j| &x[j as usize * width + h * c..][..c]);
             match c {
-                16 => accumulate::<T, 16>(out_i, xj, alpha),
-                32 => accumulate::<T, 32>(out_i, xj, alpha),
+                16 => accumulate::<T, 16>(out_ih, rows, alpha),
+                32 => accumulate::<T, 32>(out_ih, rows, alpha),
                 _ => {
-                    for ((o, xj), &a) in
-                        out_i.chunks_exact_mut(c).zip(xj.chunks_exact(c)).zip(alpha)
-                    {
-                        for (o, &v) in o.iter_mut().zip(xj) {
+                    for (xj, &a) in rows.zip(alpha) {
+                        for (o, &v) in out_ih.iter_mut().zip(xj) {
                             *o = *o + v * a;
                         }
                     }
@@ -402,22 +490,26 @@ fn forward_kernel<T: Real>(
     out
 }
 
-/// `o_h += α_h x_h` for each head `h` of `C` channels: fixed-size rows, so LLVM keeps each in
-/// registers (the dynamic-width loop stayed scalar).
+/// `out = Σ_k α_k x_k` (from zero, in order) over the `C`-channel `rows` of one head, summed in
+/// registers (`C` fixed, so LLVM keeps the sum in vector registers and writes it once).
 #[inline(always)]
-fn accumulate<T: Real, const C: usize>(out: &mut [T], x: &[T], alpha: &[T]) {
-    for ((o, xh), &a) in out.chunks_exact_mut(C).zip(x.chunks_exact(C)).zip(alpha) {
-        let (o, xh): (&mut [T; C], &[T; C]) = match (o.try_into(), xh.try_into()) {
-            (Ok(o), Ok(xh)) => (o, xh),
-            _ => continue,
-        };
-        for (o, &v) in o.iter_mut().zip(xh) {
-            *o = *o + v * a;
+fn accumulate<'a, T: Real + 'a, const C: usize>(
+    out: &mut [T],
+    rows: impl Iterator<Item = &'a [T]>,
+    alpha: impl Iterator<Item = &'a T>,
+) {
+    let mut sum = [T::ZERO; C];
+    for (xj, &a) in rows.zip(alpha) {
+        let Ok(xj) = <&[T; C]>::try_from(xj) else { continue };
+        for (s, &v) in sum.iter_mut().zip(xj) {
+            *s = *s + v * a;
         }
     }
+    out.copy_from_slice(&sum);
 }
 
 /// `[dx, da_src, da_dst]` of [`forward_kernel`] given `grad` = dout `[N, H·C]`.
+#[inline(always)]
 fn backward_kernel<T: Real>(
     x: &[T],
     a_src: &[T],

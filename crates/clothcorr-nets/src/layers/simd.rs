@@ -389,18 +389,20 @@ fn rank4_rows(x: &[f32], w: &[f32], t: &mut [f32]) {
 }
 
 /// Defines `$name`, which runs `$body` compiled for the best instruction set found at run time.
+/// (The crate is built for baseline x86-64, where LLVM vectorises these loops 4 lanes wide at
+/// most; `$body` must be `#[inline(always)]` so that it is compiled inside each version.)
 macro_rules! dispatched {
-    ($(#[$doc:meta])* $name:ident($($arg:ident: $ty:ty),*) => $body:ident) => {
+    ($(#[$doc:meta])* $name:ident($($arg:ident: $ty:ty),*) $(-> $ret:ty)? => $body:ident) => {
         $(#[$doc])*
-        pub(crate) fn $name($($arg: $ty),*) {
+        pub(crate) fn $name($($arg: $ty),*) $(-> $ret)? {
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx512f,fma")]
-                fn avx512($($arg: $ty),*) {
+                fn avx512($($arg: $ty),*) $(-> $ret)? {
                     $body($($arg),*)
                 }
                 #[target_feature(enable = "avx2,fma")]
-                fn avx2($($arg: $ty),*) {
+                fn avx2($($arg: $ty),*) $(-> $ret)? {
                     $body($($arg),*)
                 }
                 let fma = std::arch::is_x86_feature_detected!("fma");
@@ -417,6 +419,7 @@ macro_rules! dispatched {
         }
     };
 }
+pub(crate) use dispatched;
 
 dispatched!(
     /// One head's forward, see [`attention_forward_body`].
