@@ -202,6 +202,42 @@ mod tests {
         assert_eq!(before[1], after[1]);
     }
 
+    /// The gradients of every FlowNet3d parameter after a backward on a rayon pool of `threads`.
+    fn flownet_gradients_on(threads: usize) -> Vec<Vec<f32>> {
+        use burn::module::ModuleVisitor;
+        use burn::module::Param;
+        struct Collect<'a>(&'a burn::tensor::Gradients, Vec<Vec<f32>>);
+        impl ModuleVisitor for Collect<'_> {
+            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                if let Some(g) = param.val().grad(self.0) {
+                    self.1.push(g.into_data().try_to_vec::<f32>().unwrap());
+                }
+            }
+        }
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let device = Device::default().autodiff();
+            let (obs, goal, graph) = small_towel(&device);
+            let model = FlowNet3dConfig::new().with_gat_head_channels(4).init_seeded(&device, 3);
+            let model = model.unwrap();
+            let flow = model.forward(obs, goal, &graph).unwrap();
+            let grads = (flow.clone() * flow).sum().backward();
+            let mut collect = Collect(&grads, Vec::new());
+            model.visit(&mut collect);
+            collect.1
+        })
+    }
+
+    #[test]
+    fn flownet_training_gradients_do_not_depend_on_the_thread_count() {
+        let serial = flownet_gradients_on(1);
+        assert!(serial.len() > 10 && serial.iter().all(|g| g.iter().all(|v| v.is_finite())));
+        assert!(serial.iter().any(|g| g.iter().any(|&v| v != 0.0)));
+        for _ in 0..3 {
+            assert_eq!(serial, flownet_gradients_on(2));
+        }
+    }
+
     #[test]
     fn same_seed_same_weights() {
         let device = Device::default();
