@@ -195,8 +195,9 @@ fn forward(
         slope: f64,
         dtype: DType,
     ) -> FlexTensor {
-        let out = T::forward(&read(x), &read(a_src), &read(a_dst), incoming, x.shape()[1], slope);
-        make(out, x.shape(), dtype)
+        let (x_values, src, dst) = (read(x), read(a_src), read(a_dst));
+        let op = Operands { x: &x_values, a_src: &src, a_dst: &dst, incoming, slope };
+        make(T::forward(&op), x.shape(), dtype)
     }
     match x.dtype() {
         DType::F64 => run::<f64>([x, a_src, a_dst], incoming, slope, DType::F64),
@@ -219,15 +220,9 @@ fn backward(
         slope: f64,
         dtype: DType,
     ) -> [FlexTensor; 3] {
-        let [dx, d_src, d_dst] = T::backward(
-            &read(x),
-            &read(a_src),
-            &read(a_dst),
-            &read(grad),
-            incoming,
-            x.shape()[1],
-            slope,
-        );
+        let (x_values, src, dst) = (read(x), read(a_src), read(a_dst));
+        let op = Operands { x: &x_values, a_src: &src, a_dst: &dst, incoming, slope };
+        let [dx, d_src, d_dst] = T::backward(&op, &read(grad));
         [
             make(dx, x.shape(), dtype),
             make(d_src, a_src.shape(), dtype),
@@ -271,102 +266,53 @@ trait Real:
     fn from_f64(x: f64) -> Self;
     fn read(x: &FlexTensor) -> Vec<Self>;
     /// [`forward_kernel`] in this type.
-    fn forward(
-        x: &[Self],
-        a_src: &[Self],
-        a_dst: &[Self],
-        incoming: &IncomingEdges,
-        width: usize,
-        slope: f64,
-    ) -> Vec<Self>;
+    fn forward(op: &Operands<'_, Self>) -> Vec<Self>;
     /// [`backward_kernel`] in this type.
-    fn backward(
-        x: &[Self],
-        a_src: &[Self],
-        a_dst: &[Self],
-        grad: &[Self],
-        incoming: &IncomingEdges,
-        width: usize,
-        slope: f64,
-    ) -> [Vec<Self>; 3];
+    fn backward(op: &Operands<'_, Self>, grad: &[Self]) -> [Vec<Self>; 3];
 }
 
-impl Real for f32 {
-    const ZERO: Self = 0.0;
-    const LOWEST: Self = f32::MIN;
-    fn exp(self) -> Self {
-        f32::exp(self)
-    }
-    fn from_f64(x: f64) -> Self {
-        x as f32
-    }
-    fn read(x: &FlexTensor) -> Vec<Self> {
-        if x.dtype() == DType::F32 {
-            x.to_contiguous().storage::<f32>().to_vec()
-        } else {
-            x.to_contiguous().into_data().iter::<f32>().collect()
+/// `impl Real` for a float type: its dtype and the kernels it runs (f32 takes the
+/// instruction-set dispatched versions).
+macro_rules! impl_real {
+    ($t:ident, $dtype:ident, $forward:ident, $backward:ident) => {
+        impl Real for $t {
+            const ZERO: Self = 0.0;
+            const LOWEST: Self = $t::MIN;
+            fn exp(self) -> Self {
+                $t::exp(self)
+            }
+            fn from_f64(x: f64) -> Self {
+                x as $t
+            }
+            fn read(x: &FlexTensor) -> Vec<Self> {
+                if x.dtype() == DType::$dtype {
+                    x.to_contiguous().storage::<$t>().to_vec()
+                } else {
+                    x.to_contiguous().into_data().iter::<$t>().collect()
+                }
+            }
+            fn forward(op: &Operands<'_, Self>) -> Vec<Self> {
+                $forward(op)
+            }
+            fn backward(op: &Operands<'_, Self>, grad: &[Self]) -> [Vec<Self>; 3] {
+                $backward(op, grad)
+            }
         }
-    }
-    fn forward(
-        x: &[Self],
-        a_src: &[Self],
-        a_dst: &[Self],
-        incoming: &IncomingEdges,
-        width: usize,
-        slope: f64,
-    ) -> Vec<Self> {
-        forward_f32(x, a_src, a_dst, incoming, width, slope)
-    }
-    fn backward(
-        x: &[Self],
-        a_src: &[Self],
-        a_dst: &[Self],
-        grad: &[Self],
-        incoming: &IncomingEdges,
-        width: usize,
-        slope: f64,
-    ) -> [Vec<Self>; 3] {
-        backward_f32(x, a_src, a_dst, grad, incoming, width, slope)
-    }
+    };
 }
 
-impl Real for f64 {
-    const ZERO: Self = 0.0;
-    const LOWEST: Self = f64::MIN;
-    fn exp(self) -> Self {
-        f64::exp(self)
-    }
-    fn from_f64(x: f64) -> Self {
-        x
-    }
-    fn read(x: &FlexTensor) -> Vec<Self> {
-        if x.dtype() == DType::F64 {
-            x.to_contiguous().storage::<f64>().to_vec()
-        } else {
-            x.to_contiguous().into_data().iter::<f64>().collect()
-        }
-    }
-    fn forward(
-        x: &[Self],
-        a_src: &[Self],
-        a_dst: &[Self],
-        incoming: &IncomingEdges,
-        width: usize,
-        slope: f64,
-    ) -> Vec<Self> {
-        forward_kernel(x, a_src, a_dst, incoming, width, slope)
-    }
-    fn backward(
-        x: &[Self],
-        a_src: &[Self],
-        a_dst: &[Self],
-        grad: &[Self],
-        incoming: &IncomingEdges,
-        width: usize,
-        slope: f64,
-    ) -> [Vec<Self>; 3] {
-        backward_kernel(x, a_src, a_dst, grad, incoming, width, slope)
-    }
+impl_real!(f32, F32, forward_f32, backward_f32);
+impl_real!(f64, F64, forward_kernel, backward_kernel);
+
+/// The inputs of one layer's kernels: `x` `[N, H·C]`, `a_src`, `a_dst` `[N, H]` (row-major),
+/// the graph and the LeakyReLU slope.
+#[derive(Clone, Copy)]
+pub(crate) struct Operands<'a, T> {
+    x: &'a [T],
+    a_src: &'a [T],
+    a_dst: &'a [T],
+    incoming: &'a IncomingEdges,
+    slope: f64,
 }
 
 /// Scratch of one target's edge softmax, reused across targets.
@@ -429,40 +375,20 @@ impl<T: Real> EdgeSoftmax<T> {
 
 dispatched!(
     /// [`forward_kernel`] in f32, vectorised for the CPU's widest instruction set.
-    forward_f32(
-        x: &[f32],
-        a_src: &[f32],
-        a_dst: &[f32],
-        incoming: &IncomingEdges,
-        width: usize,
-        slope: f64
-    ) -> Vec<f32> => forward_kernel
+    forward_f32(op: &Operands<'_, f32>) -> Vec<f32> => forward_kernel
 );
 
 dispatched!(
     /// [`backward_kernel`] in f32, vectorised for the CPU's widest instruction set.
-    backward_f32(
-        x: &[f32],
-        a_src: &[f32],
-        a_dst: &[f32],
-        grad: &[f32],
-        incoming: &IncomingEdges,
-        width: usize,
-        slope: f64
-    ) -> [Vec<f32>; 3] => backward_kernel
+    backward_f32(op: &Operands<'_, f32>, grad: &[f32]) -> [Vec<f32>; 3] => backward_kernel
 );
 
 /// `out` `[N, H·C]` from `x` `[N, H·C]`, `a_src`, `a_dst` `[N, H]` (`H` = `a_src.len() / N`).
 #[inline(always)]
-fn forward_kernel<T: Real>(
-    x: &[T],
-    a_src: &[T],
-    a_dst: &[T],
-    incoming: &IncomingEdges,
-    width: usize,
-    slope: f64,
-) -> Vec<T> {
+fn forward_kernel<T: Real>(op: &Operands<'_, T>) -> Vec<T> {
+    let Operands { x, a_src, a_dst, incoming, slope } = *op;
     let n = incoming.num_nodes();
+    let width = x.len() / n.max(1);
     let heads = (a_src.len() / n.max(1)).max(1);
     let c = (width / heads).max(1);
     let slope = T::from_f64(slope);
@@ -510,16 +436,10 @@ fn accumulate<'a, T: Real + 'a, const C: usize>(
 
 /// `[dx, da_src, da_dst]` of [`forward_kernel`] given `grad` = dout `[N, H·C]`.
 #[inline(always)]
-fn backward_kernel<T: Real>(
-    x: &[T],
-    a_src: &[T],
-    a_dst: &[T],
-    grad: &[T],
-    incoming: &IncomingEdges,
-    width: usize,
-    slope: f64,
-) -> [Vec<T>; 3] {
+fn backward_kernel<T: Real>(op: &Operands<'_, T>, grad: &[T]) -> [Vec<T>; 3] {
+    let Operands { x, a_src, a_dst, incoming, slope } = *op;
     let n = incoming.num_nodes();
+    let width = x.len() / n.max(1);
     let heads = (a_src.len() / n.max(1)).max(1);
     let c = (width / heads).max(1);
     let slope = T::from_f64(slope);
