@@ -2,6 +2,7 @@
 //! models built from them (FlowNet3d, PickNet3d, CorrNet, actor/critic maps), in burn.
 
 pub mod backend;
+mod config_fields;
 pub mod error;
 pub mod layers;
 pub mod loss;

@@ -6,7 +6,7 @@ use burn::module::{Module, Param};
 use burn::nn::{Initializer, Linear, LinearConfig};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
-use serde::{Deserialize, Deserializer, Serialize};
+use serde::Serialize;
 
 use super::{LayerError, softmax_attention, softmax_last_dim};
 
@@ -163,22 +163,7 @@ pub enum BlockKind {
     Full,
 }
 
-impl<'de> Deserialize<'de> for BlockKind {
-    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
-        #[derive(Deserialize)]
-        #[serde(rename_all = "snake_case")]
-        enum Named {
-            Cross,
-            Full,
-        }
-        // Through `Option`: serde hands a missing struct field to `deserialize_option` as
-        // `None`, which is how an old config (no field) reads as `Full`.
-        Ok(match Option::<Named>::deserialize(deserializer)? {
-            Some(Named::Cross) => Self::Cross,
-            Some(Named::Full) | None => Self::Full,
-        })
-    }
-}
+crate::config_fields::absent_variant_reads_as!(BlockKind { Cross, Full } = Full);
 
 /// Configuration of a [`CrossAttentionBlock`] (DCP / TAX-Pose: 4 heads, `d_ff = 2 d`).
 #[derive(Config, Debug)]

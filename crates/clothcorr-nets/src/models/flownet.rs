@@ -7,7 +7,7 @@ use burn::nn::Initializer;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
-use serde::{Deserialize, Deserializer, Serialize};
+use serde::Serialize;
 
 use super::common::{centre, check_cloud, check_graph, init_seeded};
 use crate::error::{NetsError, Result};
@@ -65,22 +65,14 @@ pub struct FlowNet3dConfig {
 #[serde(transparent)]
 pub struct NodeDegree(pub bool);
 
-impl<'de> Deserialize<'de> for NodeDegree {
-    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> std::result::Result<Self, D::Error> {
-        Ok(Self(Option::<bool>::deserialize(deserializer)?.unwrap_or(false)))
-    }
-}
+crate::config_fields::absent_field_reads_as!(NodeDegree(bool) = false);
 
 /// A number of positional-encoding octaves; a missing config field reads as 0.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(transparent)]
 pub struct Octaves(pub usize);
 
-impl<'de> Deserialize<'de> for Octaves {
-    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> std::result::Result<Self, D::Error> {
-        Ok(Self(Option::<usize>::deserialize(deserializer)?.unwrap_or(0)))
-    }
-}
+crate::config_fields::absent_field_reads_as!(Octaves(usize) = 0);
 
 /// `[x, sin(2^k x), cos(2^k x) for k < octaves]` per point: `[B, N, 3]` → `[B, N, 3 + 6F]`.
 /// Why: a dot product of two such codes is a sum of `cos(2^k (x − y))`, largest where the two
@@ -118,21 +110,7 @@ pub enum FlowHead {
     SoftCorrespondence,
 }
 
-impl<'de> Deserialize<'de> for FlowHead {
-    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> std::result::Result<Self, D::Error> {
-        #[derive(Deserialize)]
-        #[serde(rename_all = "snake_case")]
-        enum Named {
-            Mlp,
-            SoftCorrespondence,
-        }
-        // Through `Option`, as `BlockKind` does: a missing field reads as `Mlp`.
-        Ok(match Option::<Named>::deserialize(deserializer)? {
-            Some(Named::SoftCorrespondence) => Self::SoftCorrespondence,
-            Some(Named::Mlp) | None => Self::Mlp,
-        })
-    }
-}
+crate::config_fields::absent_variant_reads_as!(FlowHead { Mlp, SoftCorrespondence } = Mlp);
 
 /// The extra attention of [`FlowHead::SoftCorrespondence`]: query and key projections, and
 /// a weight per positional-encoding channel.

@@ -47,13 +47,7 @@ pub struct PickNet3dConfig {
 #[serde(transparent)]
 pub struct GlobalContext(pub bool);
 
-impl<'de> serde::Deserialize<'de> for GlobalContext {
-    fn deserialize<D: serde::Deserializer<'de>>(
-        deserializer: D,
-    ) -> std::result::Result<Self, D::Error> {
-        Ok(Self(Option::<bool>::deserialize(deserializer)?.unwrap_or(false)))
-    }
-}
+crate::config_fields::absent_field_reads_as!(GlobalContext(bool) = false);
 
 impl PickNet3dConfig {
     /// PickNet1: `[xyz, flow]` per node.
