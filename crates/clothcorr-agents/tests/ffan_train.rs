@@ -59,8 +59,43 @@ fn flownet_and_picknet_train_checkpoint_and_resume_on_tiny_data() {
     // Learning, not noise: the training loss of the last 20 steps is below the first 20's.
     assert!(state.curve[2].train < state.curve[0].train, "{:?}", state.curve);
     // Other settings into the same folder are refused.
-    let other = TrainConfig { lr: 1e-4, ..more };
+    let other = TrainConfig { lr: 1e-4, ..more.clone() };
     assert!(train_flownet(&data, &out, &other, &FlowNet3dConfig::new(), &mut |_| ()).is_err());
+    // Fine-tuning (`--init`): one step at a negligible rate from the 60-step weights scores what
+    // they scored, while one step from scratch does not; another architecture is refused.
+    let init = run_files(&out, "flownet")[0].clone();
+    let one = TrainConfig { steps: 1, checkpoint_every: 1, ..more };
+    let tuned = TrainConfig { lr: 1e-12, init: Some(init.clone()), ..one.clone() };
+    let from_init = train_flownet(
+        &data,
+        &tmp.path().join("tuned"),
+        &tuned,
+        &FlowNet3dConfig::new(),
+        &mut |_| (),
+    )
+    .unwrap();
+    let scratch = train_flownet(
+        &data,
+        &tmp.path().join("scratch"),
+        &one,
+        &FlowNet3dConfig::new(),
+        &mut |_| (),
+    )
+    .unwrap();
+    let val_mm = |s: &clothcorr_agents::train::TrainState| s.curve.last().unwrap().val_mm;
+    let trained = state.curve[2].val_mm;
+    assert!(
+        (val_mm(&from_init) - trained).abs() < 1e-3 * trained,
+        "{} vs {trained}",
+        val_mm(&from_init)
+    );
+    assert!(
+        (val_mm(&scratch) - trained).abs() > 1e-2 * trained,
+        "{} vs {trained}",
+        val_mm(&scratch)
+    );
+    let wider = FlowNet3dConfig::new().with_mlp_hidden(32);
+    assert!(train_flownet(&data, &tmp.path().join("wider"), &tuned, &wider, &mut |_| ()).is_err());
 
     let config = TrainConfig {
         steps: 6,

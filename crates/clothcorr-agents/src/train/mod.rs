@@ -97,6 +97,11 @@ pub struct TrainConfig {
     /// `None`: the ground truth (the thesis).
     #[serde(default)]
     pub flow_net: Option<PathBuf>,
+    /// Flow net only: start from these weights instead of a seeded initialisation (fine-tuning,
+    /// e.g. a decaying learning rate after a constant one); the architecture is the file's,
+    /// which must equal the run's. `None` (and runs saved before the field): from scratch.
+    #[serde(default)]
+    pub init: Option<PathBuf>,
 }
 
 impl Default for TrainConfig {
@@ -114,6 +119,7 @@ impl Default for TrainConfig {
             limit: None,
             symmetric_flow: false,
             flow_net: None,
+            init: None,
         }
     }
 }
@@ -415,6 +421,16 @@ pub fn train_flownet(
     let device = Device::default().autodiff();
     let mut model: FlowNet3d = if state.step > 0 {
         load_model::<FlowNet3d>(&weights_path, &device)?.0
+    } else if let Some(init) = &config.init {
+        let (model, init_config) = load_model::<FlowNet3d>(init, &device)?;
+        if init_config != *model_config {
+            return Err(TrainError::Config(format!(
+                "--init {} is a FlowNet3d of {init_config:?}, not the {model_config:?} these \
+                 flags ask for; give the architecture flags it was trained with",
+                init.display()
+            )));
+        }
+        model
     } else {
         // Seeded, so that the same command gives the same weights.
         model_config.init_seeded(&device, config.seed)?

@@ -88,6 +88,11 @@ pub struct TrainArgs {
     /// they learn the flow they are given at run time.
     #[arg(long)]
     pub flow_net: Option<PathBuf>,
+    /// 3DFlowNet starts from these weights instead of a seeded initialisation (flownet only;
+    /// fine-tuning, e.g. `--lr 1e-4 --lr-end 1e-5` after a constant-rate run); the architecture
+    /// flags must match the file's.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -133,6 +138,9 @@ pub fn run(command: TrainCommand) -> anyhow::Result<()> {
 fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
     let mut data = FoldData::load(&args.data, args.limit)
         .with_context(|| format!("loading {}", args.data.display()))?;
+    if which == "picknet" && args.init.is_some() {
+        anyhow::bail!("--init is for train flownet; the pick nets resume from --out instead");
+    }
     if let (Some(net), "picknet") = (&args.flow_net, which) {
         let bar = ProgressBar::new(data.samples.len() as u64);
         bar.set_style(
@@ -157,6 +165,7 @@ fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
         limit: args.limit,
         symmetric_flow: args.symmetric_flow,
         flow_net: args.flow_net.clone(),
+        init: args.init.clone(),
     };
     let (train_range, val_range) = data.split(config.val_fraction);
     println!(
