@@ -83,10 +83,13 @@ impl CellGrid {
         let cells = px * py * pz;
         self.cell_start.clear();
         self.cell_start.resize(cells + 1, 0);
+        // Indexed writes into vectors sized up front, not pushes (no capacity checks), and the
+        // sorted coordinates written where each particle lands (one pass fewer).
         self.cell_of.clear();
+        self.cell_of.resize(n, 0);
         for i in 0..n {
             let c = self.cell_index(positions(i));
-            self.cell_of.push(c as u32);
+            self.cell_of[i] = c as u32;
             self.cell_start[c + 1] += 1;
         }
         for c in 0..cells {
@@ -94,24 +97,21 @@ impl CellGrid {
         }
         self.sorted.clear();
         self.sorted.resize(n, 0);
+        for v in [&mut self.sorted_x, &mut self.sorted_y, &mut self.sorted_z] {
+            v.clear();
+            v.resize(n + PAD, f32::INFINITY);
+        }
         self.fill.clear();
         self.fill.extend_from_slice(&self.cell_start[..cells]);
         for i in 0..n {
             let c = self.cell_of[i] as usize;
-            self.sorted[self.fill[c] as usize] = i as u32;
+            let slot = self.fill[c] as usize;
             self.fill[c] += 1;
-        }
-        for v in [&mut self.sorted_x, &mut self.sorted_y, &mut self.sorted_z] {
-            v.clear();
-        }
-        for &i in &self.sorted {
-            let p = positions(i as usize);
-            self.sorted_x.push(p[0]);
-            self.sorted_y.push(p[1]);
-            self.sorted_z.push(p[2]);
-        }
-        for v in [&mut self.sorted_x, &mut self.sorted_y, &mut self.sorted_z] {
-            v.resize(n + PAD, f32::INFINITY);
+            let p = positions(i);
+            self.sorted[slot] = i as u32;
+            self.sorted_x[slot] = p[0];
+            self.sorted_y[slot] = p[1];
+            self.sorted_z[slot] = p[2];
         }
     }
 
