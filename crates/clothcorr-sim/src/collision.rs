@@ -138,40 +138,33 @@ impl CellGrid {
         (c[2] * py + c[1] + 1) * px + c[0] + 1
     }
 
-    /// Calls `visit` for each particle in `sorted[lo..hi]` closer than `sqrt(r2)` to the one at
-    /// `a`, in order, four candidates at a time. The squared distance is summed as [`dist2`]
-    /// sums it (`dx² + dy² + dz²` of `a − b`, in that order),
+    /// Calls `visit` for each particle in `sorted[lo..hi]` closer than `sqrt(r2)` to particle
+    /// `id` at `(ax, ay, az)` (splatted), in order, four candidates at a time. The squared
+    /// distance is summed as [`dist2`] sums it (`dx² + dy² + dz²` of `a − b`, in that order),
     /// so it has the same bits as the scalar sum.
     #[inline(always)]
     fn visit_range(
         &self,
-        a: usize,
+        id: u32,
+        (ax, ay, az): (f32x4, f32x4, f32x4),
         (lo, hi): (usize, usize),
-        r2: f32,
+        r2: f32x4,
         visit: &mut impl FnMut(u32, u32, f32),
     ) {
-        let (ax, ay, az) = (
-            f32x4::splat(self.sorted_x[a]),
-            f32x4::splat(self.sorted_y[a]),
-            f32x4::splat(self.sorted_z[a]),
-        );
         // One bounds check per range, not per load: the padding covers the last chunk.
         let len = hi.saturating_sub(lo);
-        let m = len.div_ceil(4) * 4;
-        let (xs, ys, zs) =
-            (&self.sorted_x[lo..lo + m], &self.sorted_y[lo..lo + m], &self.sorted_z[lo..lo + m]);
-        let r2 = f32x4::splat(r2);
-        let lanes = |v: &[f32], b: usize| {
-            f32x4::from(<[f32; 4]>::try_from(&v[b..b + 4]).expect("chunk of 4"))
-        };
-        let mut b = 0;
-        while b < m {
-            let dx = ax - lanes(xs, b);
-            let dy = ay - lanes(ys, b);
-            let dz = az - lanes(zs, b);
+        let m = (len + 3) & !3;
+        let (xs, _) = self.sorted_x[lo..lo + m].as_chunks::<4>();
+        let (ys, _) = self.sorted_y[lo..lo + m].as_chunks::<4>();
+        let (zs, _) = self.sorted_z[lo..lo + m].as_chunks::<4>();
+        for (k, ((&cx, &cy), &cz)) in xs.iter().zip(ys).zip(zs).enumerate() {
+            let dx = ax - f32x4::from(cx);
+            let dy = ay - f32x4::from(cy);
+            let dz = az - f32x4::from(cz);
             let d2 = dx * dx + dy * dy + dz * dz;
             let mut hits = d2.simd_lt(r2).to_bitmask();
             if hits != 0 {
+                let b = 4 * k;
                 // Lanes past `hi` (the last chunk's) are not candidates.
                 if len - b < 4 {
                     hits &= (1u32 << (len - b)) - 1;
@@ -179,11 +172,10 @@ impl CellGrid {
                 let d2 = d2.to_array();
                 while hits != 0 {
                     let l = hits.trailing_zeros() as usize;
-                    visit(self.sorted[a], self.sorted[lo + b + l], d2[l]);
+                    visit(id, self.sorted[lo + b + l], d2[l]);
                     hits &= hits - 1;
                 }
             }
-            b += 4;
         }
     }
 
@@ -200,6 +192,7 @@ impl CellGrid {
         // particles with the +x cell, and the four rows. The order is particle-major.
         let rows = [(1isize, 0isize), (-1, 1), (0, 1), (1, 1)].map(|(y, z)| (z * py + y) * px);
         let [nx, ny, nz] = self.dims;
+        let r2v = f32x4::splat(r2);
         for cz in 0..nz {
             for cy in 0..ny {
                 let row = ((cz as isize * py + cy as isize + 1) * px + 1) as usize;
@@ -214,10 +207,16 @@ impl CellGrid {
                         (self.cell_start[m - 1] as usize, self.cell_start[m + 2] as usize)
                     });
                     for a in s0..s1 {
-                        self.visit_range(a, (a + 1, next_end), r2, &mut visit);
+                        let id = self.sorted[a];
+                        let at = (
+                            f32x4::splat(self.sorted_x[a]),
+                            f32x4::splat(self.sorted_y[a]),
+                            f32x4::splat(self.sorted_z[a]),
+                        );
+                        self.visit_range(id, at, (a + 1, next_end), r2v, &mut visit);
                         for r in ranges {
                             if r.0 < r.1 {
-                                self.visit_range(a, r, r2, &mut visit);
+                                self.visit_range(id, at, r, r2v, &mut visit);
                             }
                         }
                     }
