@@ -567,7 +567,11 @@ impl ConstraintSet {
         let mut colours = Vec::new();
         let mut start = 0;
         for &end in &colour_ends {
-            colours.push(find_runs(&cons[start..end], n_particles));
+            let (mut runs, others) = find_runs(&cons[start..end], n_particles);
+            // By pattern, so `project` takes each pattern's runs in one loop: the constraints
+            // of a colour share no particle, so their order does not change the result.
+            runs.sort_by_key(|r| r.pattern);
+            colours.push((runs, others));
             start = end;
         }
         Self { colours }
@@ -593,13 +597,20 @@ impl ConstraintSet {
     /// One XPBD projection of every constraint with scaled compliance `alpha` (α / h²).
     fn project(&self, x: &mut [[f32; 4]], alpha: f32) {
         for (runs, others) in &self.colours {
-            for run in runs {
-                let (a0, off) = (run.a0 as usize, run.off as usize);
-                match run.pattern {
-                    0 => project_run(x, a0, off, run.rest, alpha, RUN_PATTERNS[0]),
-                    1 => project_run(x, a0, off, run.rest, alpha, RUN_PATTERNS[1]),
-                    _ => project_run(x, a0, off, run.rest, alpha, RUN_PATTERNS[2]),
-                }
+            // The runs are sorted by pattern: one loop per pattern, with it a constant.
+            let n0 = runs.partition_point(|r| r.pattern == 0);
+            let n1 = n0 + runs[n0..].partition_point(|r| r.pattern == 1);
+            let run = |x: &mut [[f32; 4]], r: &Run, pattern| {
+                project_run(x, r.a0 as usize, r.off as usize, r.rest, alpha, pattern)
+            };
+            for r in &runs[..n0] {
+                run(x, r, RUN_PATTERNS[0]);
+            }
+            for r in &runs[n0..n1] {
+                run(x, r, RUN_PATTERNS[1]);
+            }
+            for r in &runs[n1..] {
+                run(x, r, RUN_PATTERNS[2]);
             }
             let mut chunks = others.chunks_exact(LANES);
             for chunk in &mut chunks {
