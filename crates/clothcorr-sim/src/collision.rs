@@ -39,8 +39,6 @@ pub(crate) struct CellGrid {
     sorted_y: Vec<f32>,
     sorted_z: Vec<f32>,
     cell_of: Vec<u32>,
-    /// Reused by `build`: the next free slot of each cell.
-    fill: Vec<u32>,
 }
 
 /// Lanes of the padding after the sorted coordinates: a four-lane load may start at the last
@@ -81,8 +79,12 @@ impl CellGrid {
         self.inv_cell = 1.0 / cell;
         let [px, py, pz] = self.stored_dims();
         let cells = px * py * pz;
+        // A counting sort whose cursors end up as the cell starts: cell c's count goes to
+        // `cell_start[c + 2]`, the prefix sums leave its start in `cell_start[c + 1]`, and
+        // placing its particles moves that to its end, the start of cell c + 1. (One slot more
+        // than the cells' starts and the end; no copy of the starts as cursors.)
         self.cell_start.clear();
-        self.cell_start.resize(cells + 1, 0);
+        self.cell_start.resize(cells + 2, 0);
         // Indexed writes into vectors sized up front, not pushes (no capacity checks), and the
         // sorted coordinates written where each particle lands (one pass fewer).
         self.cell_of.clear();
@@ -90,10 +92,10 @@ impl CellGrid {
         for i in 0..n {
             let c = self.cell_index(positions(i));
             self.cell_of[i] = c as u32;
-            self.cell_start[c + 1] += 1;
+            self.cell_start[c + 2] += 1;
         }
         for c in 0..cells {
-            self.cell_start[c + 1] += self.cell_start[c];
+            self.cell_start[c + 2] += self.cell_start[c + 1];
         }
         self.sorted.clear();
         self.sorted.resize(n, 0);
@@ -101,12 +103,10 @@ impl CellGrid {
             v.clear();
             v.resize(n + PAD, f32::INFINITY);
         }
-        self.fill.clear();
-        self.fill.extend_from_slice(&self.cell_start[..cells]);
         for i in 0..n {
-            let c = self.cell_of[i] as usize;
-            let slot = self.fill[c] as usize;
-            self.fill[c] += 1;
+            let cursor = &mut self.cell_start[self.cell_of[i] as usize + 1];
+            let slot = *cursor as usize;
+            *cursor += 1;
             let p = positions(i);
             self.sorted[slot] = i as u32;
             self.sorted_x[slot] = p[0];
