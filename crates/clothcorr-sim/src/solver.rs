@@ -370,16 +370,39 @@ impl ClothSim {
         // Predict.
         // One particle per SIMD vector: lane 3 of `v` is 0, so `x + v h` keeps the inverse mass.
         let (hv, gv) = (f32x4::splat(h), f32x4::from([0.0, 0.0, gh, 0.0]));
-        for ((xi, pi), vi) in self.x.iter_mut().zip(&mut self.prev).zip(&mut self.v) {
-            *pi = *xi;
-            if xi[3] > 0.0 {
-                let mut v = f32x4::from(*vi) - gv;
-                let s2 = norm_sq4(v);
-                if s2 > vmax2 {
-                    v *= f32x4::splat((vmax2 / s2).sqrt());
+        let predict = |xi: &mut [f32; 4], vi: &mut [f32; 4]| {
+            let mut v = f32x4::from(*vi) - gv;
+            let s2 = norm_sq4(v);
+            if s2 > vmax2 {
+                v *= f32x4::splat((vmax2 / s2).sqrt());
+            }
+            *vi = v.into();
+            *xi = (f32x4::from(*xi) + v * hv).into();
+        };
+        // With a pair list to check, the lane-wise box of the displacements since its build is
+        // taken here, where the positions are at hand: the free particles' here, the grasped
+        // ones' below (every particle is one or the other). Min / max over the same set, so
+        // the same box as a pass of its own (up to the sign of a zero, which no test sees).
+        let mut lo = f32x4::splat(f32::INFINITY);
+        let mut hi = f32x4::splat(f32::NEG_INFINITY);
+        let check = p.self_collision && self.pairs_valid;
+        if check {
+            let x = self.x.iter_mut().zip(&self.x_at_build);
+            for (((xi, bi), pi), vi) in x.zip(&mut self.prev).zip(&mut self.v) {
+                *pi = *xi;
+                if xi[3] > 0.0 {
+                    predict(xi, vi);
+                    let d = f32x4::from(*xi) - f32x4::from(*bi);
+                    lo = lo.fast_min(d);
+                    hi = hi.fast_max(d);
                 }
-                *vi = v.into();
-                *xi = (f32x4::from(*xi) + v * hv).into();
+            }
+        } else {
+            for ((xi, pi), vi) in self.x.iter_mut().zip(&mut self.prev).zip(&mut self.v) {
+                *pi = *xi;
+                if xi[3] > 0.0 {
+                    predict(xi, vi);
+                }
             }
         }
         for (picker, now) in self.pickers.iter().zip(pickers_now) {
@@ -388,10 +411,15 @@ impl ClothSim {
                 xi[0] = now.x + off[0];
                 xi[1] = now.y + off[1];
                 xi[2] = now.z + off[2];
+                if check {
+                    let d = f32x4::from(*xi) - f32x4::from(self.x_at_build[i as usize]);
+                    lo = lo.fast_min(d);
+                    hi = hi.fast_max(d);
+                }
             }
         }
         if p.self_collision {
-            self.maintain_pairs();
+            self.maintain_pairs(lo, hi);
         }
         // Constraints: with one projection per substep λ starts at 0, so Δλ = −C / (w + α/h²).
         let inv_h2 = 1.0 / (h * h);
@@ -460,22 +488,12 @@ impl ClothSim {
     /// whole, and a common shift changes no distance.
     // Out of line: inlined into `substep` its loops ran short of registers.
     #[inline(never)]
-    fn maintain_pairs(&mut self) {
+    fn maintain_pairs(&mut self, lo: f32x4, hi: f32x4) {
         let half_skin = 0.5 * self.params.collision_skin;
         if self.pairs_valid {
-            // Lane-wise min / max of the displacements (lane 3 unused; positions are finite).
-            // Two accumulators each, so the min / max chains overlap.
-            let mut lo = [f32x4::splat(f32::INFINITY); 2];
-            let mut hi = [f32x4::splat(f32::NEG_INFINITY); 2];
+            // `lo`, `hi`: the lane-wise min / max of the displacements since the build (lane 3
+            // unused; positions are finite), taken in `substep`'s predict loop.
             let (x, b) = (&self.x, &self.x_at_build);
-            for (xs, bs) in x.chunks(2).zip(b.chunks(2)) {
-                for (k, (xi, bi)) in xs.iter().zip(bs).enumerate() {
-                    let d = f32x4::from(*xi) - f32x4::from(*bi);
-                    lo[k] = lo[k].fast_min(d);
-                    hi[k] = hi[k].fast_max(d);
-                }
-            }
-            let (lo, hi) = (lo[0].fast_min(lo[1]), hi[0].fast_max(hi[1]));
             // Every displacement lies within half the box's diagonal of its centre: when that
             // is well inside the limit (the margin covers rounding), the exact test below would
             // pass too, and its pass over the particles is skipped.
