@@ -477,7 +477,7 @@ impl ClothSim {
             *vi = ((f32x4::from(*xi) - f32x4::from(*pi)) * damp).into();
         }
         if p.self_collision {
-            apply_contact_velocities(&self.x, &mut self.v, &self.contacts, p.self_friction, h);
+            apply_contact_velocities(&mut self.v, &self.contacts, p.self_friction, h);
         }
         self.counters.substeps += 1;
     }
@@ -836,6 +836,9 @@ struct Contact {
     /// Lane 3 is 0, so the normal combines with `[f32; 4]` velocities as a SIMD vector.
     normal: [f32; 4],
     depth: f32,
+    /// The particles' inverse masses (they do not change within a substep), so the velocity
+    /// response need not load the positions.
+    w: [f32; 2],
 }
 
 /// Pushes apart pairs closer than `dist` and records each contact (a pair pushed in several
@@ -858,16 +861,29 @@ fn solve_self_collisions(
     contacts: &mut Vec<Contact>,
     near: Option<(&mut Vec<[u32; 2]>, f32)>,
 ) {
-    let resting = table_z + 1e-5;
-    let (mut list, r2) = match near {
+    // One copy of the pass with the recording, one without (the later passes').
+    match near {
         Some((list, r2)) => {
             list.clear();
-            (Some(list), r2)
+            collision_pass::<true>(x, pairs, dist, table_z, contacts, Some(list), r2)
         }
-        None => (None, f32::NEG_INFINITY),
-    };
+        None => collision_pass::<false>(x, pairs, dist, table_z, contacts, None, f32::NEG_INFINITY),
+    }
+}
+
+/// [`solve_self_collisions`], recording the near pairs into `list` when `RECORD`.
+fn collision_pass<const RECORD: bool>(
+    x: &mut [[f32; 4]],
+    pairs: &[[u32; 2]],
+    dist: f32,
+    table_z: f32,
+    contacts: &mut Vec<Contact>,
+    mut list: Option<&mut Vec<[u32; 2]>>,
+    r2: f32,
+) {
+    let resting = table_z + 1e-5;
     let mut record = |pair: [u32; 2]| {
-        if let Some(list) = list.as_mut() {
+        if RECORD && let Some(list) = list.as_mut() {
             list.push(pair);
         }
     };
@@ -885,7 +901,8 @@ fn solve_self_collisions(
         // it on, pair by pair (a push moves particles the later pairs may share).
         let first = touching.to_bitmask().trailing_zeros() as usize;
         let before = (1u32 << first.min(4)) - 1;
-        let mut near = (free & d2.simd_lt(f32x4::splat(r2))).to_bitmask() & before;
+        let mut near =
+            if RECORD { (free & d2.simd_lt(f32x4::splat(r2))).to_bitmask() & before } else { 0 };
         while near != 0 {
             record(group[near.trailing_zeros() as usize]);
             near &= near - 1;
@@ -937,7 +954,7 @@ fn collide_pair(
     let (si, sj) = (depth * wi / w, depth * wj / w);
     x[iu] = [pi[0] + n[0] * si, pi[1] + n[1] * si, pi[2] + n[2] * si, pi[3]];
     x[ju] = [pj[0] - n[0] * sj, pj[1] - n[1] * sj, pj[2] - n[2] * sj, pj[3]];
-    contacts.push(Contact { i, j, normal: [n[0], n[1], n[2], 0.0], depth });
+    contacts.push(Contact { i, j, normal: [n[0], n[1], n[2], 0.0], depth, w: [pi[3], pj[3]] });
     d2
 }
 
@@ -945,17 +962,11 @@ fn collide_pair(
 /// Coulomb friction (Macklin et al. 2019): the relative tangential velocity shrinks by at most
 /// `mu × (normal push / h)`. Both only ever remove relative motion, so they cannot add energy
 /// (position-level friction here made resting folds jitter at 0.1 m/s).
-fn apply_contact_velocities(
-    x: &[[f32; 4]],
-    v: &mut [[f32; 4]],
-    contacts: &[Contact],
-    mu: f32,
-    h: f32,
-) {
+fn apply_contact_velocities(v: &mut [[f32; 4]], contacts: &[Contact], mu: f32, h: f32) {
     // One velocity per SIMD vector; every lane does the scalar operations in the same order.
     for c in contacts {
         let (i, j) = (c.i as usize, c.j as usize);
-        let (wi, wj) = (x[i][3], x[j][3]);
+        let [wi, wj] = c.w;
         let w = wi + wj;
         if w == 0.0 {
             continue;
