@@ -41,6 +41,33 @@ pub(crate) struct CellGrid {
     cell_of: Vec<u32>,
 }
 
+/// Where a [`CellGrid`]'s cells lie: what the stored index of a point's cell needs.
+#[derive(Clone, Copy)]
+struct Geometry {
+    origin: [f32; 3],
+    inv_cell: f32,
+    /// Real cells along x, y, z.
+    dims: [usize; 3],
+    /// Stored cells along x and y.
+    px: usize,
+    py: usize,
+}
+
+impl Geometry {
+    /// The stored index of the cell holding `p`.
+    #[inline(always)]
+    fn index(&self, p: [f32; 3]) -> usize {
+        let mut c = [0usize; 3];
+        for a in 0..3 {
+            // Through i32 (saturating, NaN to 0, as `as usize` is) because f32 to i32 is one
+            // instruction on x86-64; a grid has far fewer than 2^31 cells per axis.
+            let v = ((p[a] - self.origin[a]) * self.inv_cell) as i32;
+            c[a] = (v.max(0) as usize).min(self.dims[a] - 1);
+        }
+        (c[2] * self.py + c[1] + 1) * self.px + c[0] + 1
+    }
+}
+
 /// Lanes of the padding after the sorted coordinates: a four-lane load may start at the last
 /// particle.
 const PAD: usize = 4;
@@ -86,16 +113,22 @@ impl CellGrid {
         self.cell_start.clear();
         self.cell_start.resize(cells + 2, 0);
         // Indexed writes into vectors sized up front, not pushes (no capacity checks), and the
-        // sorted coordinates written where each particle lands (one pass fewer).
+        // sorted coordinates written where each particle lands (one pass fewer). The loops
+        // work on local slices and a copy of the cell geometry: through `self` every field
+        // was reloaded after each store.
         self.cell_of.clear();
         self.cell_of.resize(n, 0);
-        for i in 0..n {
-            let c = self.cell_index(positions(i));
-            self.cell_of[i] = c as u32;
-            self.cell_start[c + 2] += 1;
+        let geometry = self.geometry();
+        let cell_start = &mut self.cell_start[..];
+        for (i, cell) in self.cell_of.iter_mut().enumerate() {
+            let c = geometry.index(positions(i));
+            *cell = c as u32;
+            cell_start[c + 2] += 1;
         }
-        for c in 0..cells {
-            self.cell_start[c + 2] += self.cell_start[c + 1];
+        let mut sum = 0;
+        for s in &mut cell_start[1..] {
+            sum += *s;
+            *s = sum;
         }
         self.sorted.clear();
         self.sorted.resize(n, 0);
@@ -103,15 +136,21 @@ impl CellGrid {
             v.clear();
             v.resize(n + PAD, f32::INFINITY);
         }
-        for i in 0..n {
-            let cursor = &mut self.cell_start[self.cell_of[i] as usize + 1];
+        let (sorted, xs, ys, zs) = (
+            &mut self.sorted[..],
+            &mut self.sorted_x[..],
+            &mut self.sorted_y[..],
+            &mut self.sorted_z[..],
+        );
+        for (i, &c) in self.cell_of.iter().enumerate() {
+            let cursor = &mut cell_start[c as usize + 1];
             let slot = *cursor as usize;
             *cursor += 1;
             let p = positions(i);
-            self.sorted[slot] = i as u32;
-            self.sorted_x[slot] = p[0];
-            self.sorted_y[slot] = p[1];
-            self.sorted_z[slot] = p[2];
+            sorted[slot] = i as u32;
+            xs[slot] = p[0];
+            ys[slot] = p[1];
+            zs[slot] = p[2];
         }
     }
 
@@ -120,22 +159,9 @@ impl CellGrid {
         [self.dims[0] + 2, self.dims[1] + 2, self.dims[2] + 1]
     }
 
-    fn cell_coords(&self, p: [f32; 3]) -> [usize; 3] {
-        let mut c = [0usize; 3];
-        for a in 0..3 {
-            // Through i32 (saturating, NaN to 0, as `as usize` is) because f32 to i32 is one
-            // instruction on x86-64; a grid has far fewer than 2^31 cells per axis.
-            let v = ((p[a] - self.origin[a]) * self.inv_cell) as i32;
-            c[a] = (v.max(0) as usize).min(self.dims[a] - 1);
-        }
-        c
-    }
-
-    /// The stored index of the cell holding `p`.
-    fn cell_index(&self, p: [f32; 3]) -> usize {
-        let c = self.cell_coords(p);
+    fn geometry(&self) -> Geometry {
         let [px, py, _] = self.stored_dims();
-        (c[2] * py + c[1] + 1) * px + c[0] + 1
+        Geometry { origin: self.origin, inv_cell: self.inv_cell, dims: self.dims, px, py }
     }
 
     /// Calls `visit` for each particle in `sorted[lo..hi]` closer than `sqrt(r2)` to particle
