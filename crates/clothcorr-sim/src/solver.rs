@@ -512,10 +512,12 @@ impl ClothSim {
         self.grid.build(|i| [x[i][0], x[i][1], x[i][2]], x.len(), radius);
         let r2 = radius * radius;
         let ring = self.params.collision_filter_ring as u16;
-        let grid_rc = &self.grid_rc;
+        // The slice and the list moved into the closure: captured by reference, the slice's
+        // pointer and length would be reloaded after every push.
+        let grid_rc = &self.grid_rc[..];
         let pairs = &mut self.pairs;
         pairs.clear();
-        self.grid.for_each_pair_within(r2, |i, j, _| {
+        self.grid.for_each_pair_within(r2, move |i, j, _| {
             let (ga, gb) = (grid_rc[i as usize], grid_rc[j as usize]);
             if ga[0].abs_diff(gb[0]) > ring || ga[1].abs_diff(gb[1]) > ring {
                 pairs.push([i.min(j), i.max(j)]);
