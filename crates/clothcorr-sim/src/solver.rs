@@ -473,8 +473,12 @@ impl ClothSim {
         let damp = f32x4::splat((1.0 - p.damping * h) / h);
         let (z0, mu_s, mu_k) = (p.table_offset, p.table_static_friction, p.table_dynamic_friction);
         for ((xi, pi), vi) in self.x.iter_mut().zip(&self.prev).zip(&mut self.v) {
-            table_contact(xi, pi, z0, mu_s, mu_k);
-            *vi = ((f32x4::from(*xi) - f32x4::from(*pi)) * damp).into();
+            // On a copy, stored whole: the velocity's vector load right after the contact's
+            // scalar stores to `x` could not be forwarded from them and stalled.
+            let mut x = *xi;
+            table_contact(&mut x, pi, z0, mu_s, mu_k);
+            *xi = x;
+            *vi = ((f32x4::from(x) - f32x4::from(*pi)) * damp).into();
         }
         if p.self_collision {
             apply_contact_velocities(&mut self.v, &self.contacts, p.self_friction, h);
