@@ -958,9 +958,13 @@ fn collide_pair(
         return d2;
     }
     let (si, sj) = (depth * wi / w, depth * wj / w);
-    x[iu] = [pi[0] + n[0] * si, pi[1] + n[1] * si, pi[2] + n[2] * si, pi[3]];
-    x[ju] = [pj[0] - n[0] * sj, pj[1] - n[1] * sj, pj[2] - n[2] * sj, pj[3]];
-    contacts.push(Contact { i, j, normal: [n[0], n[1], n[2], 0.0], depth, w: [pi[3], pj[3]] });
+    // Whole vectors (lane 3: w ± 0 · s = w, s being finite), not three scalar stores: the
+    // next pair of the same particle, often the very next one, loads it as a vector, and a
+    // load the stores cannot forward to stalls.
+    let n4 = f32x4::from([n[0], n[1], n[2], 0.0]);
+    x[iu] = (f32x4::from(pi) + n4 * f32x4::splat(si)).into();
+    x[ju] = (f32x4::from(pj) - n4 * f32x4::splat(sj)).into();
+    contacts.push(Contact { i, j, normal: n4.into(), depth, w: [pi[3], pj[3]] });
     d2
 }
 
