@@ -636,11 +636,11 @@ impl ConstraintSet {
             for r in &runs[n1..] {
                 run(x, r, RUN_PATTERNS[2]);
             }
-            let mut chunks = others.chunks_exact(LANES);
-            for chunk in &mut chunks {
-                project_lanes(x, chunk.try_into().expect("chunk of LANES"), alpha);
+            let (chunks, remainder) = others.as_chunks::<LANES>();
+            for chunk in chunks {
+                project_lanes(x, chunk, alpha);
             }
-            for c in chunks.remainder() {
+            for c in remainder {
                 project_one(x, c, alpha);
             }
         }
@@ -894,8 +894,8 @@ fn collision_pass<const RECORD: bool>(
         }
     };
     let dist2 = dist * dist;
-    let mut groups = pairs.chunks_exact(4);
-    for group in &mut groups {
+    let (groups, remainder) = pairs.as_chunks::<4>();
+    for group in groups {
         let load = |k: usize, e: usize| f32x4::from(x[group[k][e] as usize]);
         let [xi, yi, zi, wi] = f32x4::transpose([load(0, 0), load(1, 0), load(2, 0), load(3, 0)]);
         let [xj, yj, zj, wj] = f32x4::transpose([load(0, 1), load(1, 1), load(2, 1), load(3, 1)]);
@@ -919,7 +919,7 @@ fn collision_pass<const RECORD: bool>(
             }
         }
     }
-    for &[i, j] in groups.remainder() {
+    for &[i, j] in remainder {
         if collide_pair(x, i, j, dist, resting, contacts) < r2 {
             record([i, j]);
         }
