@@ -39,8 +39,33 @@ pub(crate) struct CellGrid {
     sorted_y: Vec<f32>,
     sorted_z: Vec<f32>,
     cell_of: Vec<u32>,
-    /// Reused by `build`: the next free slot of each cell.
-    fill: Vec<u32>,
+}
+
+/// Where a [`CellGrid`]'s cells lie: what the stored index of a point's cell needs.
+#[derive(Clone, Copy)]
+struct Geometry {
+    origin: [f32; 3],
+    inv_cell: f32,
+    /// Real cells along x, y, z.
+    dims: [usize; 3],
+    /// Stored cells along x and y.
+    px: usize,
+    py: usize,
+}
+
+impl Geometry {
+    /// The stored index of the cell holding `p`.
+    #[inline(always)]
+    fn index(&self, p: [f32; 3]) -> usize {
+        let mut c = [0usize; 3];
+        for a in 0..3 {
+            // Through i32 (saturating, NaN to 0, as `as usize` is) because f32 to i32 is one
+            // instruction on x86-64; a grid has far fewer than 2^31 cells per axis.
+            let v = ((p[a] - self.origin[a]) * self.inv_cell) as i32;
+            c[a] = (v.max(0) as usize).min(self.dims[a] - 1);
+        }
+        (c[2] * self.py + c[1] + 1) * self.px + c[0] + 1
+    }
 }
 
 /// Lanes of the padding after the sorted coordinates: a four-lane load may start at the last
@@ -81,37 +106,51 @@ impl CellGrid {
         self.inv_cell = 1.0 / cell;
         let [px, py, pz] = self.stored_dims();
         let cells = px * py * pz;
+        // A counting sort whose cursors end up as the cell starts: cell c's count goes to
+        // `cell_start[c + 2]`, the prefix sums leave its start in `cell_start[c + 1]`, and
+        // placing its particles moves that to its end, the start of cell c + 1. (One slot more
+        // than the cells' starts and the end; no copy of the starts as cursors.)
         self.cell_start.clear();
-        self.cell_start.resize(cells + 1, 0);
+        self.cell_start.resize(cells + 2, 0);
+        // Indexed writes into vectors sized up front, not pushes (no capacity checks), and the
+        // sorted coordinates written where each particle lands (one pass fewer). The loops
+        // work on local slices and a copy of the cell geometry: through `self` every field
+        // was reloaded after each store.
         self.cell_of.clear();
-        for i in 0..n {
-            let c = self.cell_index(positions(i));
-            self.cell_of.push(c as u32);
-            self.cell_start[c + 1] += 1;
+        self.cell_of.resize(n, 0);
+        let geometry = self.geometry();
+        let cell_start = &mut self.cell_start[..];
+        for (i, cell) in self.cell_of.iter_mut().enumerate() {
+            let c = geometry.index(positions(i));
+            *cell = c as u32;
+            cell_start[c + 2] += 1;
         }
-        for c in 0..cells {
-            self.cell_start[c + 1] += self.cell_start[c];
+        let mut sum = 0;
+        for s in &mut cell_start[1..] {
+            sum += *s;
+            *s = sum;
         }
         self.sorted.clear();
         self.sorted.resize(n, 0);
-        self.fill.clear();
-        self.fill.extend_from_slice(&self.cell_start[..cells]);
-        for i in 0..n {
-            let c = self.cell_of[i] as usize;
-            self.sorted[self.fill[c] as usize] = i as u32;
-            self.fill[c] += 1;
-        }
         for v in [&mut self.sorted_x, &mut self.sorted_y, &mut self.sorted_z] {
             v.clear();
-        }
-        for &i in &self.sorted {
-            let p = positions(i as usize);
-            self.sorted_x.push(p[0]);
-            self.sorted_y.push(p[1]);
-            self.sorted_z.push(p[2]);
-        }
-        for v in [&mut self.sorted_x, &mut self.sorted_y, &mut self.sorted_z] {
             v.resize(n + PAD, f32::INFINITY);
+        }
+        let (sorted, xs, ys, zs) = (
+            &mut self.sorted[..],
+            &mut self.sorted_x[..],
+            &mut self.sorted_y[..],
+            &mut self.sorted_z[..],
+        );
+        for (i, &c) in self.cell_of.iter().enumerate() {
+            let cursor = &mut cell_start[c as usize + 1];
+            let slot = *cursor as usize;
+            *cursor += 1;
+            let p = positions(i);
+            sorted[slot] = i as u32;
+            xs[slot] = p[0];
+            ys[slot] = p[1];
+            zs[slot] = p[2];
         }
     }
 
@@ -120,58 +159,38 @@ impl CellGrid {
         [self.dims[0] + 2, self.dims[1] + 2, self.dims[2] + 1]
     }
 
-    fn cell_coords(&self, p: [f32; 3]) -> [usize; 3] {
-        let mut c = [0usize; 3];
-        for a in 0..3 {
-            // Through i32 (saturating, NaN to 0, as `as usize` is) because f32 to i32 is one
-            // instruction on x86-64; a grid has far fewer than 2^31 cells per axis.
-            let v = ((p[a] - self.origin[a]) * self.inv_cell) as i32;
-            c[a] = (v.max(0) as usize).min(self.dims[a] - 1);
-        }
-        c
-    }
-
-    /// The stored index of the cell holding `p`.
-    fn cell_index(&self, p: [f32; 3]) -> usize {
-        let c = self.cell_coords(p);
+    fn geometry(&self) -> Geometry {
         let [px, py, _] = self.stored_dims();
-        (c[2] * py + c[1] + 1) * px + c[0] + 1
+        Geometry { origin: self.origin, inv_cell: self.inv_cell, dims: self.dims, px, py }
     }
 
-    /// Calls `visit` for each particle in `sorted[lo..hi]` closer than `sqrt(r2)` to the one at
-    /// `a`, in order, four candidates at a time. The squared distance is summed as [`dist2`]
-    /// sums it (`dx² + dy² + dz²` of `a − b`, in that order),
+    /// Calls `visit` for each particle in `sorted[lo..hi]` closer than `sqrt(r2)` to particle
+    /// `id` at `(ax, ay, az)` (splatted), in order, four candidates at a time. The squared
+    /// distance is summed as [`dist2`] sums it (`dx² + dy² + dz²` of `a − b`, in that order),
     /// so it has the same bits as the scalar sum.
     #[inline(always)]
     fn visit_range(
         &self,
-        a: usize,
+        id: u32,
+        (ax, ay, az): (f32x4, f32x4, f32x4),
         (lo, hi): (usize, usize),
-        r2: f32,
+        r2: f32x4,
         visit: &mut impl FnMut(u32, u32, f32),
     ) {
-        let (ax, ay, az) = (
-            f32x4::splat(self.sorted_x[a]),
-            f32x4::splat(self.sorted_y[a]),
-            f32x4::splat(self.sorted_z[a]),
-        );
         // One bounds check per range, not per load: the padding covers the last chunk.
         let len = hi.saturating_sub(lo);
-        let m = len.div_ceil(4) * 4;
-        let (xs, ys, zs) =
-            (&self.sorted_x[lo..lo + m], &self.sorted_y[lo..lo + m], &self.sorted_z[lo..lo + m]);
-        let r2 = f32x4::splat(r2);
-        let lanes = |v: &[f32], b: usize| {
-            f32x4::from(<[f32; 4]>::try_from(&v[b..b + 4]).expect("chunk of 4"))
-        };
-        let mut b = 0;
-        while b < m {
-            let dx = ax - lanes(xs, b);
-            let dy = ay - lanes(ys, b);
-            let dz = az - lanes(zs, b);
+        let m = (len + 3) & !3;
+        let (xs, _) = self.sorted_x[lo..lo + m].as_chunks::<4>();
+        let (ys, _) = self.sorted_y[lo..lo + m].as_chunks::<4>();
+        let (zs, _) = self.sorted_z[lo..lo + m].as_chunks::<4>();
+        for (k, ((&cx, &cy), &cz)) in xs.iter().zip(ys).zip(zs).enumerate() {
+            let dx = ax - f32x4::from(cx);
+            let dy = ay - f32x4::from(cy);
+            let dz = az - f32x4::from(cz);
             let d2 = dx * dx + dy * dy + dz * dz;
             let mut hits = d2.simd_lt(r2).to_bitmask();
             if hits != 0 {
+                let b = 4 * k;
                 // Lanes past `hi` (the last chunk's) are not candidates.
                 if len - b < 4 {
                     hits &= (1u32 << (len - b)) - 1;
@@ -179,11 +198,10 @@ impl CellGrid {
                 let d2 = d2.to_array();
                 while hits != 0 {
                     let l = hits.trailing_zeros() as usize;
-                    visit(self.sorted[a], self.sorted[lo + b + l], d2[l]);
+                    visit(id, self.sorted[lo + b + l], d2[l]);
                     hits &= hits - 1;
                 }
             }
-            b += 4;
         }
     }
 
@@ -200,6 +218,7 @@ impl CellGrid {
         // particles with the +x cell, and the four rows. The order is particle-major.
         let rows = [(1isize, 0isize), (-1, 1), (0, 1), (1, 1)].map(|(y, z)| (z * py + y) * px);
         let [nx, ny, nz] = self.dims;
+        let r2v = f32x4::splat(r2);
         for cz in 0..nz {
             for cy in 0..ny {
                 let row = ((cz as isize * py + cy as isize + 1) * px + 1) as usize;
@@ -214,10 +233,16 @@ impl CellGrid {
                         (self.cell_start[m - 1] as usize, self.cell_start[m + 2] as usize)
                     });
                     for a in s0..s1 {
-                        self.visit_range(a, (a + 1, next_end), r2, &mut visit);
+                        let id = self.sorted[a];
+                        let at = (
+                            f32x4::splat(self.sorted_x[a]),
+                            f32x4::splat(self.sorted_y[a]),
+                            f32x4::splat(self.sorted_z[a]),
+                        );
+                        self.visit_range(id, at, (a + 1, next_end), r2v, &mut visit);
                         for r in ranges {
                             if r.0 < r.1 {
-                                self.visit_range(a, r, r2, &mut visit);
+                                self.visit_range(id, at, r, r2v, &mut visit);
                             }
                         }
                     }

@@ -370,16 +370,39 @@ impl ClothSim {
         // Predict.
         // One particle per SIMD vector: lane 3 of `v` is 0, so `x + v h` keeps the inverse mass.
         let (hv, gv) = (f32x4::splat(h), f32x4::from([0.0, 0.0, gh, 0.0]));
-        for ((xi, pi), vi) in self.x.iter_mut().zip(&mut self.prev).zip(&mut self.v) {
-            *pi = *xi;
-            if xi[3] > 0.0 {
-                let mut v = f32x4::from(*vi) - gv;
-                let s2 = norm_sq4(v);
-                if s2 > vmax2 {
-                    v *= f32x4::splat((vmax2 / s2).sqrt());
+        let predict = |xi: &mut [f32; 4], vi: &mut [f32; 4]| {
+            let mut v = f32x4::from(*vi) - gv;
+            let s2 = norm_sq4(v);
+            if s2 > vmax2 {
+                v *= f32x4::splat((vmax2 / s2).sqrt());
+            }
+            *vi = v.into();
+            *xi = (f32x4::from(*xi) + v * hv).into();
+        };
+        // With a pair list to check, the lane-wise box of the displacements since its build is
+        // taken here, where the positions are at hand: the free particles' here, the grasped
+        // ones' below (every particle is one or the other). Min / max over the same set, so
+        // the same box as a pass of its own (up to the sign of a zero, which no test sees).
+        let mut lo = f32x4::splat(f32::INFINITY);
+        let mut hi = f32x4::splat(f32::NEG_INFINITY);
+        let check = p.self_collision && self.pairs_valid;
+        if check {
+            let x = self.x.iter_mut().zip(&self.x_at_build);
+            for (((xi, bi), pi), vi) in x.zip(&mut self.prev).zip(&mut self.v) {
+                *pi = *xi;
+                if xi[3] > 0.0 {
+                    predict(xi, vi);
+                    let d = f32x4::from(*xi) - f32x4::from(*bi);
+                    lo = lo.fast_min(d);
+                    hi = hi.fast_max(d);
                 }
-                *vi = v.into();
-                *xi = (f32x4::from(*xi) + v * hv).into();
+            }
+        } else {
+            for ((xi, pi), vi) in self.x.iter_mut().zip(&mut self.prev).zip(&mut self.v) {
+                *pi = *xi;
+                if xi[3] > 0.0 {
+                    predict(xi, vi);
+                }
             }
         }
         for (picker, now) in self.pickers.iter().zip(pickers_now) {
@@ -388,10 +411,15 @@ impl ClothSim {
                 xi[0] = now.x + off[0];
                 xi[1] = now.y + off[1];
                 xi[2] = now.z + off[2];
+                if check {
+                    let d = f32x4::from(*xi) - f32x4::from(self.x_at_build[i as usize]);
+                    lo = lo.fast_min(d);
+                    hi = hi.fast_max(d);
+                }
             }
         }
         if p.self_collision {
-            self.maintain_pairs();
+            self.maintain_pairs(lo, hi);
         }
         // Constraints: with one projection per substep λ starts at 0, so Δλ = −C / (w + α/h²).
         let inv_h2 = 1.0 / (h * h);
@@ -445,11 +473,15 @@ impl ClothSim {
         let damp = f32x4::splat((1.0 - p.damping * h) / h);
         let (z0, mu_s, mu_k) = (p.table_offset, p.table_static_friction, p.table_dynamic_friction);
         for ((xi, pi), vi) in self.x.iter_mut().zip(&self.prev).zip(&mut self.v) {
-            table_contact(xi, pi, z0, mu_s, mu_k);
-            *vi = ((f32x4::from(*xi) - f32x4::from(*pi)) * damp).into();
+            // On a copy, stored whole: the velocity's vector load right after the contact's
+            // scalar stores to `x` could not be forwarded from them and stalled.
+            let mut x = *xi;
+            table_contact(&mut x, pi, z0, mu_s, mu_k);
+            *xi = x;
+            *vi = ((f32x4::from(x) - f32x4::from(*pi)) * damp).into();
         }
         if p.self_collision {
-            apply_contact_velocities(&self.x, &mut self.v, &self.contacts, p.self_friction, h);
+            apply_contact_velocities(&mut self.v, &self.contacts, p.self_friction, h);
         }
         self.counters.substeps += 1;
     }
@@ -460,22 +492,12 @@ impl ClothSim {
     /// whole, and a common shift changes no distance.
     // Out of line: inlined into `substep` its loops ran short of registers.
     #[inline(never)]
-    fn maintain_pairs(&mut self) {
+    fn maintain_pairs(&mut self, lo: f32x4, hi: f32x4) {
         let half_skin = 0.5 * self.params.collision_skin;
         if self.pairs_valid {
-            // Lane-wise min / max of the displacements (lane 3 unused; positions are finite).
-            // Two accumulators each, so the min / max chains overlap.
-            let mut lo = [f32x4::splat(f32::INFINITY); 2];
-            let mut hi = [f32x4::splat(f32::NEG_INFINITY); 2];
+            // `lo`, `hi`: the lane-wise min / max of the displacements since the build (lane 3
+            // unused; positions are finite), taken in `substep`'s predict loop.
             let (x, b) = (&self.x, &self.x_at_build);
-            for (xs, bs) in x.chunks(2).zip(b.chunks(2)) {
-                for (k, (xi, bi)) in xs.iter().zip(bs).enumerate() {
-                    let d = f32x4::from(*xi) - f32x4::from(*bi);
-                    lo[k] = lo[k].fast_min(d);
-                    hi[k] = hi[k].fast_max(d);
-                }
-            }
-            let (lo, hi) = (lo[0].fast_min(lo[1]), hi[0].fast_max(hi[1]));
             // Every displacement lies within half the box's diagonal of its centre: when that
             // is well inside the limit (the margin covers rounding), the exact test below would
             // pass too, and its pass over the particles is skipped.
@@ -494,10 +516,12 @@ impl ClothSim {
         self.grid.build(|i| [x[i][0], x[i][1], x[i][2]], x.len(), radius);
         let r2 = radius * radius;
         let ring = self.params.collision_filter_ring as u16;
-        let grid_rc = &self.grid_rc;
+        // The slice and the list moved into the closure: captured by reference, the slice's
+        // pointer and length would be reloaded after every push.
+        let grid_rc = &self.grid_rc[..];
         let pairs = &mut self.pairs;
         pairs.clear();
-        self.grid.for_each_pair_within(r2, |i, j, _| {
+        self.grid.for_each_pair_within(r2, move |i, j, _| {
             let (ga, gb) = (grid_rc[i as usize], grid_rc[j as usize]);
             if ga[0].abs_diff(gb[0]) > ring || ga[1].abs_diff(gb[1]) > ring {
                 pairs.push([i.min(j), i.max(j)]);
@@ -567,7 +591,11 @@ impl ConstraintSet {
         let mut colours = Vec::new();
         let mut start = 0;
         for &end in &colour_ends {
-            colours.push(find_runs(&cons[start..end], n_particles));
+            let (mut runs, others) = find_runs(&cons[start..end], n_particles);
+            // By pattern, so `project` takes each pattern's runs in one loop: the constraints
+            // of a colour share no particle, so their order does not change the result.
+            runs.sort_by_key(|r| r.pattern);
+            colours.push((runs, others));
             start = end;
         }
         Self { colours }
@@ -593,19 +621,26 @@ impl ConstraintSet {
     /// One XPBD projection of every constraint with scaled compliance `alpha` (α / h²).
     fn project(&self, x: &mut [[f32; 4]], alpha: f32) {
         for (runs, others) in &self.colours {
-            for run in runs {
-                let (a0, off) = (run.a0 as usize, run.off as usize);
-                match run.pattern {
-                    0 => project_run(x, a0, off, run.rest, alpha, RUN_PATTERNS[0]),
-                    1 => project_run(x, a0, off, run.rest, alpha, RUN_PATTERNS[1]),
-                    _ => project_run(x, a0, off, run.rest, alpha, RUN_PATTERNS[2]),
-                }
+            // The runs are sorted by pattern: one loop per pattern, with it a constant.
+            let n0 = runs.partition_point(|r| r.pattern == 0);
+            let n1 = n0 + runs[n0..].partition_point(|r| r.pattern == 1);
+            let run = |x: &mut [[f32; 4]], r: &Run, pattern| {
+                project_run(x, r.a0 as usize, r.off as usize, r.rest, alpha, pattern)
+            };
+            for r in &runs[..n0] {
+                run(x, r, RUN_PATTERNS[0]);
             }
-            let mut chunks = others.chunks_exact(LANES);
-            for chunk in &mut chunks {
-                project_lanes(x, chunk.try_into().expect("chunk of LANES"), alpha);
+            for r in &runs[n0..n1] {
+                run(x, r, RUN_PATTERNS[1]);
             }
-            for c in chunks.remainder() {
+            for r in &runs[n1..] {
+                run(x, r, RUN_PATTERNS[2]);
+            }
+            let (chunks, remainder) = others.as_chunks::<LANES>();
+            for chunk in chunks {
+                project_lanes(x, chunk, alpha);
+            }
+            for c in remainder {
                 project_one(x, c, alpha);
             }
         }
@@ -807,6 +842,9 @@ struct Contact {
     /// Lane 3 is 0, so the normal combines with `[f32; 4]` velocities as a SIMD vector.
     normal: [f32; 4],
     depth: f32,
+    /// The particles' inverse masses (they do not change within a substep), so the velocity
+    /// response need not load the positions.
+    w: [f32; 2],
 }
 
 /// Pushes apart pairs closer than `dist` and records each contact (a pair pushed in several
@@ -829,22 +867,35 @@ fn solve_self_collisions(
     contacts: &mut Vec<Contact>,
     near: Option<(&mut Vec<[u32; 2]>, f32)>,
 ) {
-    let resting = table_z + 1e-5;
-    let (mut list, r2) = match near {
+    // One copy of the pass with the recording, one without (the later passes').
+    match near {
         Some((list, r2)) => {
             list.clear();
-            (Some(list), r2)
+            collision_pass::<true>(x, pairs, dist, table_z, contacts, Some(list), r2)
         }
-        None => (None, f32::NEG_INFINITY),
-    };
+        None => collision_pass::<false>(x, pairs, dist, table_z, contacts, None, f32::NEG_INFINITY),
+    }
+}
+
+/// [`solve_self_collisions`], recording the near pairs into `list` when `RECORD`.
+fn collision_pass<const RECORD: bool>(
+    x: &mut [[f32; 4]],
+    pairs: &[[u32; 2]],
+    dist: f32,
+    table_z: f32,
+    contacts: &mut Vec<Contact>,
+    mut list: Option<&mut Vec<[u32; 2]>>,
+    r2: f32,
+) {
+    let resting = table_z + 1e-5;
     let mut record = |pair: [u32; 2]| {
-        if let Some(list) = list.as_mut() {
+        if RECORD && let Some(list) = list.as_mut() {
             list.push(pair);
         }
     };
     let dist2 = dist * dist;
-    let mut groups = pairs.chunks_exact(4);
-    for group in &mut groups {
+    let (groups, remainder) = pairs.as_chunks::<4>();
+    for group in groups {
         let load = |k: usize, e: usize| f32x4::from(x[group[k][e] as usize]);
         let [xi, yi, zi, wi] = f32x4::transpose([load(0, 0), load(1, 0), load(2, 0), load(3, 0)]);
         let [xj, yj, zj, wj] = f32x4::transpose([load(0, 1), load(1, 1), load(2, 1), load(3, 1)]);
@@ -856,7 +907,8 @@ fn solve_self_collisions(
         // it on, pair by pair (a push moves particles the later pairs may share).
         let first = touching.to_bitmask().trailing_zeros() as usize;
         let before = (1u32 << first.min(4)) - 1;
-        let mut near = (free & d2.simd_lt(f32x4::splat(r2))).to_bitmask() & before;
+        let mut near =
+            if RECORD { (free & d2.simd_lt(f32x4::splat(r2))).to_bitmask() & before } else { 0 };
         while near != 0 {
             record(group[near.trailing_zeros() as usize]);
             near &= near - 1;
@@ -867,7 +919,7 @@ fn solve_self_collisions(
             }
         }
     }
-    for &[i, j] in groups.remainder() {
+    for &[i, j] in remainder {
         if collide_pair(x, i, j, dist, resting, contacts) < r2 {
             record([i, j]);
         }
@@ -906,9 +958,13 @@ fn collide_pair(
         return d2;
     }
     let (si, sj) = (depth * wi / w, depth * wj / w);
-    x[iu] = [pi[0] + n[0] * si, pi[1] + n[1] * si, pi[2] + n[2] * si, pi[3]];
-    x[ju] = [pj[0] - n[0] * sj, pj[1] - n[1] * sj, pj[2] - n[2] * sj, pj[3]];
-    contacts.push(Contact { i, j, normal: [n[0], n[1], n[2], 0.0], depth });
+    // Whole vectors (lane 3: w ± 0 · s = w, s being finite), not three scalar stores: the
+    // next pair of the same particle, often the very next one, loads it as a vector, and a
+    // load the stores cannot forward to stalls.
+    let n4 = f32x4::from([n[0], n[1], n[2], 0.0]);
+    x[iu] = (f32x4::from(pi) + n4 * f32x4::splat(si)).into();
+    x[ju] = (f32x4::from(pj) - n4 * f32x4::splat(sj)).into();
+    contacts.push(Contact { i, j, normal: n4.into(), depth, w: [pi[3], pj[3]] });
     d2
 }
 
@@ -916,17 +972,11 @@ fn collide_pair(
 /// Coulomb friction (Macklin et al. 2019): the relative tangential velocity shrinks by at most
 /// `mu × (normal push / h)`. Both only ever remove relative motion, so they cannot add energy
 /// (position-level friction here made resting folds jitter at 0.1 m/s).
-fn apply_contact_velocities(
-    x: &[[f32; 4]],
-    v: &mut [[f32; 4]],
-    contacts: &[Contact],
-    mu: f32,
-    h: f32,
-) {
+fn apply_contact_velocities(v: &mut [[f32; 4]], contacts: &[Contact], mu: f32, h: f32) {
     // One velocity per SIMD vector; every lane does the scalar operations in the same order.
     for c in contacts {
         let (i, j) = (c.i as usize, c.j as usize);
-        let (wi, wj) = (x[i][3], x[j][3]);
+        let [wi, wj] = c.w;
         let w = wi + wj;
         if w == 0.0 {
             continue;
