@@ -244,13 +244,16 @@ impl FlowNet3d {
         };
         let obs_code = positional_encoding(obs.clone(), self.positional_octaves);
         let goal_code = positional_encoding(goal.clone(), self.positional_octaves);
-        // The two clouds are embedded on two threads, in training too: burn's backward orders
-        // its steps by the graph's structure (depth, then a walk from the root), not by the
-        // order in which nodes were made, so the interleaving of the two threads cannot change
-        // the order of any gradient sum (tested on pools of 1 and 2 threads).
-        let (obs_emb, goal_emb) =
-            rayon::join(|| embed(obs_code.clone()), || embed(goal_code.clone()));
-        let (obs_emb, goal_emb) = (obs_emb?, goal_emb?);
+        // Inference embeds the two clouds on two threads; under autodiff they stay on this one:
+        // burn 0.22's autodiff graph is not safe to grow from two threads at once (a 3000-step
+        // training run with the embeddings on two threads panicked after ~500 steps with "graph
+        // tape has already been consumed").
+        let (obs_emb, goal_emb) = if obs_code.is_autodiff() {
+            (embed(obs_code.clone())?, embed(goal_code.clone())?)
+        } else {
+            let (a, b) = rayon::join(|| embed(obs_code.clone()), || embed(goal_code.clone()));
+            (a?, b?)
+        };
         let attended = self.cross.forward_embedding(obs_emb.clone(), goal_emb.clone())?;
         let fused = obs_emb + attended;
         let mut flow = self.head.forward(fused.clone())?;
