@@ -8,6 +8,7 @@ use nalgebra::Point3;
 use wide::f32x4;
 
 use crate::ClothMesh;
+use crate::isa::dispatched;
 
 /// Whether particles `a` and `b` of a grid with `cols` columns are rest-pose grid neighbours
 /// (the 8-neighbourhood, which includes every mesh edge).
@@ -75,8 +76,13 @@ const PAD: usize = 4;
 impl CellGrid {
     /// Sorts `positions` into cells of at least `cell` metres (larger when the bounding box would
     /// need more than ~4 cells per particle).
-    #[inline(never)]
     pub(crate) fn build(&mut self, positions: impl Fn(usize) -> [f32; 3], n: usize, cell: f32) {
+        build_grid(self, positions, n, cell);
+    }
+
+    /// [`build`](Self::build)'s body.
+    #[inline(always)]
+    fn build_body(&mut self, positions: impl Fn(usize) -> [f32; 3], n: usize, cell: f32) {
         let mut lo = [f32::INFINITY; 3];
         let mut hi = [f32::NEG_INFINITY; 3];
         for i in 0..n {
@@ -208,8 +214,13 @@ impl CellGrid {
     /// Calls `visit(i, j, d²)` once for every unordered pair of particles closer than
     /// `sqrt(r2)` that lie in the same or adjacent cells (the cell and its 13 "forward"
     /// neighbours), in a deterministic order. Complete when `r2` ≤ (cell size)².
-    #[inline(never)]
-    pub(crate) fn for_each_pair_within(&self, r2: f32, mut visit: impl FnMut(u32, u32, f32)) {
+    pub(crate) fn for_each_pair_within(&self, r2: f32, visit: impl FnMut(u32, u32, f32)) {
+        pairs_within(self, r2, visit);
+    }
+
+    /// [`for_each_pair_within`](Self::for_each_pair_within)'s body.
+    #[inline(always)]
+    fn pairs_within_body(&self, r2: f32, mut visit: impl FnMut(u32, u32, f32)) {
         let [px, py, _] = self.stored_dims();
         let (px, py) = (px as isize, py as isize);
         // The 13 neighbours that come later in (z, y, x) order are the +x cell, which follows
@@ -251,6 +262,20 @@ impl CellGrid {
         }
     }
 }
+
+// Out of line, each compiled once per instruction set (the solver's `dispatched!` functions
+// call them).
+dispatched!(
+    /// [`CellGrid::build`].
+    fn build_grid(grid: &mut CellGrid, positions: impl Fn(usize) -> [f32; 3], n: usize, cell: f32)
+        => CellGrid::build_body
+);
+
+dispatched!(
+    /// [`CellGrid::for_each_pair_within`].
+    fn pairs_within(grid: &CellGrid, r2: f32, visit: impl FnMut(u32, u32, f32))
+        => CellGrid::pairs_within_body
+);
 
 /// The smallest distance between two particles that are not rest-pose grid neighbours (the 8
 /// around each particle, which include all mesh edges), with the pair; `None` when no such pair

@@ -17,6 +17,7 @@
 
 mod collision;
 pub mod io;
+mod isa;
 mod mesh;
 mod npz;
 mod params;

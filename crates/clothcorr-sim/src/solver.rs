@@ -8,6 +8,7 @@ use nalgebra::{Point3, Vector3};
 use wide::f32x4;
 
 use crate::collision::CellGrid;
+use crate::isa::dispatched;
 use crate::{ClothMesh, ClothState, PARTICLE_RADIUS, SimError, SimParams, TowelParams};
 
 /// Number of pickers (robot arms) a simulation has.
@@ -352,7 +353,7 @@ impl ClothSim {
             let now: [Point3<f32>; MAX_PICKERS] =
                 std::array::from_fn(|k| starts[k] + (targets[k] - starts[k]) * t);
             let bend_h = (s % bend_every == bend_every - 1).then_some(h * bend_every as f32);
-            self.substep(h, &now, bend_h);
+            substep(self, h, &now, bend_h);
         }
         for picker in &mut self.pickers {
             picker.position = picker.target;
@@ -362,8 +363,14 @@ impl ClothSim {
         self.counters.steps += 1;
     }
 
-    /// One substep of length `h`; bending is projected when `bend_h` gives its step length.
-    fn substep(&mut self, h: f32, pickers_now: &[Point3<f32>; MAX_PICKERS], bend_h: Option<f32>) {
+    /// [`substep`]'s body.
+    #[inline(always)]
+    fn substep_body(
+        &mut self,
+        h: f32,
+        pickers_now: &[Point3<f32>; MAX_PICKERS],
+        bend_h: Option<f32>,
+    ) {
         let p = &self.params;
         let gh = p.gravity * h;
         let vmax2 = p.max_speed * p.max_speed;
@@ -419,7 +426,7 @@ impl ClothSim {
             }
         }
         if p.self_collision {
-            self.maintain_pairs(lo, hi);
+            maintain_pairs(self, lo, hi);
         }
         // Constraints: with one projection per substep λ starts at 0, so Δλ = −C / (w + α/h²).
         let inv_h2 = 1.0 / (h * h);
@@ -490,9 +497,10 @@ impl ClothSim {
     /// skin relative to the others since the last build. Moving relative to the centre of the
     /// displacements' bounding box, not to zero: a towel carried by a picker moves mostly as a
     /// whole, and a common shift changes no distance.
-    // Out of line: inlined into `substep` its loops ran short of registers.
-    #[inline(never)]
-    fn maintain_pairs(&mut self, lo: f32x4, hi: f32x4) {
+    // Out of line (a `dispatched!` function): inlined into `substep` its loops ran short of
+    // registers.
+    #[inline(always)]
+    fn maintain_pairs_body(&mut self, lo: f32x4, hi: f32x4) {
         let half_skin = 0.5 * self.params.collision_skin;
         if self.pairs_valid {
             // `lo`, `hi`: the lane-wise min / max of the displacements since the build (lane 3
@@ -538,6 +546,28 @@ impl ClothSim {
         self.pairs.len()
     }
 }
+
+dispatched!(
+    /// One substep of length `h`; bending is projected when `bend_h` gives its step length.
+    fn substep(
+        sim: &mut ClothSim,
+        h: f32,
+        pickers_now: &[Point3<f32>; MAX_PICKERS],
+        bend_h: Option<f32>
+    ) => ClothSim::substep_body
+);
+
+dispatched!(
+    /// Rebuilds the self-collision pair list when needed, see
+    /// [`ClothSim::maintain_pairs_body`].
+    fn maintain_pairs(sim: &mut ClothSim, lo: f32x4, hi: f32x4) => ClothSim::maintain_pairs_body
+);
+
+dispatched!(
+    /// [`ConstraintSet::project`].
+    fn project_set(set: &ConstraintSet, x: &mut [[f32; 4]], alpha: f32)
+        => ConstraintSet::project_body
+);
 
 /// Distance constraints ordered by a greedy graph colouring: within one colour no two
 /// constraints share a particle, so a colour can be projected in any order, and in SIMD lanes,
@@ -620,6 +650,12 @@ impl ConstraintSet {
 
     /// One XPBD projection of every constraint with scaled compliance `alpha` (α / h²).
     fn project(&self, x: &mut [[f32; 4]], alpha: f32) {
+        project_set(self, x, alpha);
+    }
+
+    /// [`project_set`]'s body.
+    #[inline(always)]
+    fn project_body(&self, x: &mut [[f32; 4]], alpha: f32) {
         for (runs, others) in &self.colours {
             // The runs are sorted by pattern: one loop per pattern, with it a constant.
             let n0 = runs.partition_point(|r| r.pattern == 0);
@@ -847,19 +883,32 @@ struct Contact {
     w: [f32; 2],
 }
 
-/// Pushes apart pairs closer than `dist` and records each contact (a pair pushed in several
-/// passes is recorded once a pass: friction's limit grows with the total push, as Coulomb's
-/// does with the normal impulse).
-///
-/// A particle resting on the table (at most 10 µm above `table_z`) that the push would press
-/// down takes none of it: its partner moves the whole way. Splitting the push let the table
-/// undo half of it every substep, and a crumpled towel kept pairs 2.3 mm apart at 5 mm.
-///
-/// Pairs go in groups of four: their squared distances are computed in SIMD lanes, and pairs
-/// before the first one closer than `dist` change no position, so only their near ones are
-/// recorded; the rest of the group is done pair by pair. Both paths give the bits of the
-/// pair-by-pair pass.
-fn solve_self_collisions(
+dispatched!(
+    /// Pushes apart pairs closer than `dist` and records each contact (a pair pushed in several
+    /// passes is recorded once a pass: friction's limit grows with the total push, as Coulomb's
+    /// does with the normal impulse).
+    ///
+    /// A particle resting on the table (at most 10 µm above `table_z`) that the push would press
+    /// down takes none of it: its partner moves the whole way. Splitting the push let the table
+    /// undo half of it every substep, and a crumpled towel kept pairs 2.3 mm apart at 5 mm.
+    ///
+    /// Pairs go in groups of four: their squared distances are computed in SIMD lanes, and pairs
+    /// before the first one closer than `dist` change no position, so only their near ones are
+    /// recorded; the rest of the group is done pair by pair. Both paths give the bits of the
+    /// pair-by-pair pass.
+    fn solve_self_collisions(
+        x: &mut [[f32; 4]],
+        pairs: &[[u32; 2]],
+        dist: f32,
+        table_z: f32,
+        contacts: &mut Vec<Contact>,
+        near: Option<(&mut Vec<[u32; 2]>, f32)>
+    ) => solve_self_collisions_body
+);
+
+/// [`solve_self_collisions`]'s body.
+#[inline(always)]
+fn solve_self_collisions_body(
     x: &mut [[f32; 4]],
     pairs: &[[u32; 2]],
     dist: f32,
@@ -878,6 +927,7 @@ fn solve_self_collisions(
 }
 
 /// [`solve_self_collisions`], recording the near pairs into `list` when `RECORD`.
+#[inline(always)]
 fn collision_pass<const RECORD: bool>(
     x: &mut [[f32; 4]],
     pairs: &[[u32; 2]],
