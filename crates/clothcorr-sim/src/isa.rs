@@ -44,6 +44,22 @@ pub(crate) fn isa() -> Isa {
     }
 }
 
+/// Makes [`isa`] choose `isa` from now on (tests compare the versions; every version gives the
+/// same bits, so tests running meanwhile are not disturbed).
+#[cfg(test)]
+pub(crate) fn force(isa: Isa) {
+    CHOSEN.store(isa as u8, Ordering::Relaxed);
+}
+
+/// The versions this CPU can run, lowest first.
+#[cfg(test)]
+pub(crate) fn supported() -> Vec<Isa> {
+    [Isa::Baseline, Isa::Avx2, Isa::Avx512]
+        .into_iter()
+        .filter(|&i| i as u8 <= detect() as u8)
+        .collect()
+}
+
 #[cold]
 fn choose() -> Isa {
     let best = detect();
@@ -123,9 +139,8 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_choice_is_stable_and_supported() {
-        let first = isa();
-        assert_eq!(isa(), first);
-        assert!(first as u8 <= detect() as u8);
+    fn the_choice_is_supported() {
+        // Not that it is stable: a test running meanwhile may `force` another one.
+        assert!(isa() as u8 <= detect() as u8);
     }
 }

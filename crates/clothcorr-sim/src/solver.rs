@@ -1134,6 +1134,31 @@ mod tests {
     }
 
     #[test]
+    fn every_instruction_set_gives_the_same_bits() {
+        // A corner fold of a small towel with self-collision, run with each version of the
+        // dispatched functions (see `isa`), must give the baseline's bits.
+        let towel = TowelParams { rows: 16, cols: 16, ..TowelParams::default() };
+        let fold = crate::PickPlace::one_arm(
+            Point3::new(-0.045, -0.045, 0.0),
+            Point3::new(0.045, 0.045, 0.0),
+        );
+        let run = |isa| {
+            crate::isa::force(isa);
+            let mut sim = ClothSim::flat(&towel, SimParams::default()).unwrap();
+            sim.pick_place(&fold).unwrap();
+            let bits = |v: &[[f32; 4]]| v.iter().flatten().map(|c| c.to_bits()).collect::<Vec<_>>();
+            (bits(&sim.x), bits(&sim.v), sim.counters())
+        };
+        let isas = crate::isa::supported();
+        let want = run(crate::isa::Isa::Baseline);
+        assert!(want.2.pair_list_rebuilds > 0, "the fold should exercise the pair list");
+        for &isa in &isas[1..] {
+            assert!(run(isa) == want, "{isa:?} differs from the baseline");
+        }
+        crate::isa::force(*isas.last().unwrap());
+    }
+
+    #[test]
     fn free_fall_follows_gravity() {
         let params = SimParams { damping: 0.0, self_collision: false, ..SimParams::default() };
         let mesh = ClothMesh::grid(4, 4, 0.00625).unwrap();
