@@ -211,6 +211,78 @@ impl CellGrid {
         }
     }
 
+    /// [`visit_range`](Self::visit_range) for particle `a`'s five ranges (`a + 1..next_end`,
+    /// then `rows`), sixteen candidates at a time: masked loads read only the range (no
+    /// padding needed, nothing past it touched), so a range of up to sixteen particles takes
+    /// one test where four lanes took up to four. The same sums in the same order (no FMA),
+    /// the same comparison and the same visit order as the four-lane search: the same calls.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    fn visit_ranges16(
+        &self,
+        id: u32,
+        a: usize,
+        next_end: usize,
+        rows: &[(usize, usize); 4],
+        r2: f32,
+        visit: &mut impl FnMut(u32, u32, f32),
+    ) {
+        use std::arch::x86_64::*;
+        let (ax, ay, az) = (
+            _mm512_set1_ps(self.sorted_x[a]),
+            _mm512_set1_ps(self.sorted_y[a]),
+            _mm512_set1_ps(self.sorted_z[a]),
+        );
+        let r2 = _mm512_set1_ps(r2);
+        let mut range = |(lo, hi): (usize, usize)| {
+            if lo >= hi {
+                return;
+            }
+            // One bounds check per range; the loads stay inside these slices.
+            let (xs, ys, zs) =
+                (&self.sorted_x[lo..hi], &self.sorted_y[lo..hi], &self.sorted_z[lo..hi]);
+            let ids = &self.sorted[lo..hi];
+            let len = hi - lo;
+            let mut b = 0;
+            while b < len {
+                let mask: __mmask16 = if len - b >= 16 { !0 } else { (1 << (len - b)) - 1 };
+                // SAFETY: the mask's lanes are `b..min(b + 16, len)`, inside the slices;
+                // masked-off lanes are not read (AVX-512 suppresses their faults).
+                let (cx, cy, cz) = unsafe {
+                    (
+                        _mm512_maskz_loadu_ps(mask, xs.as_ptr().add(b)),
+                        _mm512_maskz_loadu_ps(mask, ys.as_ptr().add(b)),
+                        _mm512_maskz_loadu_ps(mask, zs.as_ptr().add(b)),
+                    )
+                };
+                let (dx, dy, dz) =
+                    (_mm512_sub_ps(ax, cx), _mm512_sub_ps(ay, cy), _mm512_sub_ps(az, cz));
+                let d2 = _mm512_add_ps(
+                    _mm512_add_ps(_mm512_mul_ps(dx, dx), _mm512_mul_ps(dy, dy)),
+                    _mm512_mul_ps(dz, dz),
+                );
+                // `_CMP_LT_OS`: the predicate of SSE's `cmpltps`, which the four lanes use.
+                let mut hits = _mm512_mask_cmp_ps_mask::<_CMP_LT_OS>(mask, d2, r2) as u32;
+                if hits != 0 {
+                    let mut d2s = [0f32; 16];
+                    // SAFETY: `d2s` holds sixteen f32s.
+                    unsafe { _mm512_storeu_ps(d2s.as_mut_ptr(), d2) };
+                    while hits != 0 {
+                        let l = hits.trailing_zeros() as usize;
+                        visit(id, ids[b + l], d2s[l]);
+                        hits &= hits - 1;
+                    }
+                }
+                b += 16;
+            }
+        };
+        range((a + 1, next_end));
+        for &r in rows {
+            range(r);
+        }
+    }
+
     /// Calls `visit(i, j, d²)` once for every unordered pair of particles closer than
     /// `sqrt(r2)` that lie in the same or adjacent cells (the cell and its 13 "forward"
     /// neighbours), in a deterministic order. Complete when `r2` ≤ (cell size)².
@@ -220,7 +292,11 @@ impl CellGrid {
 
     /// [`for_each_pair_within`](Self::for_each_pair_within)'s body.
     #[inline(always)]
-    fn pairs_within_body(&self, r2: f32, mut visit: impl FnMut(u32, u32, f32)) {
+    /// With `WIDE`, sixteen candidates at a time with AVX-512 ([`visit_ranges16`]): only in
+    /// the AVX-512 version.
+    ///
+    /// [`visit_ranges16`]: Self::visit_ranges16
+    fn pairs_within_body<const WIDE: bool>(&self, r2: f32, mut visit: impl FnMut(u32, u32, f32)) {
         let [px, py, _] = self.stored_dims();
         let (px, py) = (px as isize, py as isize);
         // The 13 neighbours that come later in (z, y, x) order are the +x cell, which follows
@@ -245,6 +321,14 @@ impl CellGrid {
                     });
                     for a in s0..s1 {
                         let id = self.sorted[a];
+                        #[cfg(target_arch = "x86_64")]
+                        if WIDE {
+                            // SAFETY: `WIDE` only in `pairs_within`'s AVX-512 version.
+                            unsafe {
+                                self.visit_ranges16(id, a, next_end, &ranges, r2, &mut visit)
+                            };
+                            continue;
+                        }
                         let at = (
                             f32x4::splat(self.sorted_x[a]),
                             f32x4::splat(self.sorted_y[a]),
@@ -271,11 +355,38 @@ dispatched!(
         => CellGrid::build_body
 );
 
-dispatched!(
-    /// [`CellGrid::for_each_pair_within`].
-    fn pairs_within(grid: &CellGrid, r2: f32, visit: impl FnMut(u32, u32, f32))
-        => CellGrid::pairs_within_body
-);
+/// [`CellGrid::for_each_pair_within`]: written out rather than `dispatched!`, since its AVX-512
+/// version tests sixteen candidates at a time, not four.
+#[inline]
+fn pairs_within(grid: &CellGrid, r2: f32, visit: impl FnMut(u32, u32, f32)) {
+    #[inline(never)]
+    fn baseline(grid: &CellGrid, r2: f32, visit: impl FnMut(u32, u32, f32)) {
+        grid.pairs_within_body::<false>(r2, visit)
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(
+            enable = "avx512f,avx512vl,avx512bw,avx512dq,avx2,fma,bmi1,bmi2,lzcnt,popcnt"
+        )]
+        #[inline(never)]
+        fn avx512(grid: &CellGrid, r2: f32, visit: impl FnMut(u32, u32, f32)) {
+            grid.pairs_within_body::<true>(r2, visit)
+        }
+        #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+        #[inline(never)]
+        fn avx2(grid: &CellGrid, r2: f32, visit: impl FnMut(u32, u32, f32)) {
+            grid.pairs_within_body::<false>(r2, visit)
+        }
+        match crate::isa::isa() {
+            // SAFETY: `isa` chooses AVX-512 only where the CPU has these features.
+            crate::isa::Isa::Avx512 => return unsafe { avx512(grid, r2, visit) },
+            // SAFETY: `isa` chooses AVX2 only where the CPU has AVX2, FMA and BMI.
+            crate::isa::Isa::Avx2 => return unsafe { avx2(grid, r2, visit) },
+            crate::isa::Isa::Baseline => {}
+        }
+    }
+    baseline(grid, r2, visit)
+}
 
 /// The smallest distance between two particles that are not rest-pose grid neighbours (the 8
 /// around each particle, which include all mesh edges), with the pair; `None` when no such pair
