@@ -315,10 +315,12 @@ impl CellGrid {
                         continue;
                     }
                     let next_end = self.cell_start[c + 2] as usize;
-                    let ranges = rows.map(|off| {
+                    let range = |off: isize| {
                         let m = (c as isize + off) as usize;
                         (self.cell_start[m - 1] as usize, self.cell_start[m + 2] as usize)
-                    });
+                    };
+                    // Not `rows.map(range)`: `map` stayed out of line, compiled for the baseline.
+                    let ranges = [range(rows[0]), range(rows[1]), range(rows[2]), range(rows[3])];
                     for a in s0..s1 {
                         let id = self.sorted[a];
                         #[cfg(target_arch = "x86_64")]

@@ -764,7 +764,9 @@ fn project_four(
 }
 
 /// Projects `LANES` independent constraints given by index.
-#[inline]
+// Always inlined, so it is compiled inside each `dispatched!` version of the projection (as
+// a plain `#[inline]` function it stayed out of line there, compiled for the baseline).
+#[inline(always)]
 fn project_lanes(x: &mut [[f32; 4]], cons: &[Distance; LANES], alpha: f32) {
     let pa: [f32x4; LANES] = std::array::from_fn(|l| f32x4::from(x[cons[l].a as usize]));
     let pb: [f32x4; LANES] = std::array::from_fn(|l| f32x4::from(x[cons[l].b as usize]));
@@ -825,7 +827,8 @@ fn norm_sq(v: [f32; 3]) -> f32 {
 /// The largest [`norm_sq4`] of `vector(i)` for `i` in `0..n` (0 when `n` = 0), four at a time:
 /// lane-wise sums in the same order give the same bits, and one vector max per four particles
 /// replaces a serial chain of scalar maxima. The values are finite squared norms (≥ +0).
-#[inline]
+// Always inlined: compiled inside `maintain_pairs`' `dispatched!` versions.
+#[inline(always)]
 fn max_norm_sq(n: usize, vector: impl Fn(usize) -> f32x4) -> f32 {
     let mut acc = f32x4::ZERO;
     let full = n - n % 4;
