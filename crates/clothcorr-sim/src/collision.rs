@@ -283,6 +283,78 @@ impl CellGrid {
         }
     }
 
+    /// [`visit_ranges16`](Self::visit_ranges16) eight candidates at a time with AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    fn visit_ranges8(
+        &self,
+        id: u32,
+        a: usize,
+        next_end: usize,
+        rows: &[(usize, usize); 4],
+        r2: f32,
+        visit: &mut impl FnMut(u32, u32, f32),
+    ) {
+        use std::arch::x86_64::*;
+        let (ax, ay, az) = (
+            _mm256_set1_ps(self.sorted_x[a]),
+            _mm256_set1_ps(self.sorted_y[a]),
+            _mm256_set1_ps(self.sorted_z[a]),
+        );
+        let r2 = _mm256_set1_ps(r2);
+        let lane_index = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        let mut range = |(lo, hi): (usize, usize)| {
+            if lo >= hi {
+                return;
+            }
+            // One bounds check per range; the loads stay inside these slices.
+            let (xs, ys, zs) =
+                (&self.sorted_x[lo..hi], &self.sorted_y[lo..hi], &self.sorted_z[lo..hi]);
+            let ids = &self.sorted[lo..hi];
+            let len = hi - lo;
+            let mut b = 0;
+            while b < len {
+                let rest = (len - b).min(8);
+                // Lanes below `rest` (sign bit set) are loaded.
+                let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(rest as i32), lane_index);
+                // SAFETY: the mask's lanes are `b..b + rest`, inside the slices; masked-off
+                // lanes are not read (`vmaskmovps` suppresses their faults).
+                let (cx, cy, cz) = unsafe {
+                    (
+                        _mm256_maskload_ps(xs.as_ptr().add(b), mask),
+                        _mm256_maskload_ps(ys.as_ptr().add(b), mask),
+                        _mm256_maskload_ps(zs.as_ptr().add(b), mask),
+                    )
+                };
+                let (dx, dy, dz) =
+                    (_mm256_sub_ps(ax, cx), _mm256_sub_ps(ay, cy), _mm256_sub_ps(az, cz));
+                let d2 = _mm256_add_ps(
+                    _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)),
+                    _mm256_mul_ps(dz, dz),
+                );
+                // `_CMP_LT_OS`: the predicate of SSE's `cmpltps`, which the four lanes use.
+                let lt = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OS>(d2, r2)) as u32;
+                let mut hits = lt & ((1 << rest) - 1);
+                if hits != 0 {
+                    let mut d2s = [0f32; 8];
+                    // SAFETY: `d2s` holds eight f32s.
+                    unsafe { _mm256_storeu_ps(d2s.as_mut_ptr(), d2) };
+                    while hits != 0 {
+                        let l = hits.trailing_zeros() as usize;
+                        visit(id, ids[b + l], d2s[l]);
+                        hits &= hits - 1;
+                    }
+                }
+                b += 8;
+            }
+        };
+        range((a + 1, next_end));
+        for &r in rows {
+            range(r);
+        }
+    }
+
     /// Calls `visit(i, j, d²)` once for every unordered pair of particles closer than
     /// `sqrt(r2)` that lie in the same or adjacent cells (the cell and its 13 "forward"
     /// neighbours), in a deterministic order. Complete when `r2` ≤ (cell size)².
@@ -292,11 +364,12 @@ impl CellGrid {
 
     /// [`for_each_pair_within`](Self::for_each_pair_within)'s body.
     #[inline(always)]
-    /// With `WIDE`, sixteen candidates at a time with AVX-512 ([`visit_ranges16`]): only in
-    /// the AVX-512 version.
+    /// `LANES` candidates at a time: 4 (SSE), 8 (AVX2, [`visit_ranges8`]; only in the AVX2 and
+    /// AVX-512 versions) or 16 (AVX-512, [`visit_ranges16`]; only in the AVX-512 version).
     ///
+    /// [`visit_ranges8`]: Self::visit_ranges8
     /// [`visit_ranges16`]: Self::visit_ranges16
-    fn pairs_within_body<const WIDE: bool>(&self, r2: f32, mut visit: impl FnMut(u32, u32, f32)) {
+    fn pairs_within_body<const LANES: usize>(&self, r2: f32, mut visit: impl FnMut(u32, u32, f32)) {
         let [px, py, _] = self.stored_dims();
         let (px, py) = (px as isize, py as isize);
         // The 13 neighbours that come later in (z, y, x) order are the +x cell, which follows
@@ -324,11 +397,15 @@ impl CellGrid {
                     for a in s0..s1 {
                         let id = self.sorted[a];
                         #[cfg(target_arch = "x86_64")]
-                        if WIDE {
-                            // SAFETY: `WIDE` only in `pairs_within`'s AVX-512 version.
+                        if LANES == 16 {
+                            // SAFETY: 16 lanes only in `pairs_within`'s AVX-512 version.
                             unsafe {
                                 self.visit_ranges16(id, a, next_end, &ranges, r2, &mut visit)
                             };
+                            continue;
+                        } else if LANES == 8 {
+                            // SAFETY: 8 lanes only in its AVX2 version.
+                            unsafe { self.visit_ranges8(id, a, next_end, &ranges, r2, &mut visit) };
                             continue;
                         }
                         let at = (
@@ -358,12 +435,12 @@ dispatched!(
 );
 
 /// [`CellGrid::for_each_pair_within`]: written out rather than `dispatched!`, since its AVX-512
-/// version tests sixteen candidates at a time, not four.
+/// and AVX2 versions test sixteen and eight candidates at a time, not four.
 #[inline]
 fn pairs_within(grid: &CellGrid, r2: f32, visit: impl FnMut(u32, u32, f32)) {
     #[inline(never)]
     fn baseline(grid: &CellGrid, r2: f32, visit: impl FnMut(u32, u32, f32)) {
-        grid.pairs_within_body::<false>(r2, visit)
+        grid.pairs_within_body::<4>(r2, visit)
     }
     #[cfg(target_arch = "x86_64")]
     {
@@ -372,12 +449,12 @@ fn pairs_within(grid: &CellGrid, r2: f32, visit: impl FnMut(u32, u32, f32)) {
         )]
         #[inline(never)]
         fn avx512(grid: &CellGrid, r2: f32, visit: impl FnMut(u32, u32, f32)) {
-            grid.pairs_within_body::<true>(r2, visit)
+            grid.pairs_within_body::<16>(r2, visit)
         }
         #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
         #[inline(never)]
         fn avx2(grid: &CellGrid, r2: f32, visit: impl FnMut(u32, u32, f32)) {
-            grid.pairs_within_body::<false>(r2, visit)
+            grid.pairs_within_body::<8>(r2, visit)
         }
         match crate::isa::isa() {
             // SAFETY: `isa` chooses AVX-512 only where the CPU has these features.
