@@ -393,9 +393,27 @@ impl ClothSim {
         let mut lo = f32x4::splat(f32::INFINITY);
         let mut hi = f32x4::splat(f32::NEG_INFINITY);
         let check = p.self_collision && self.pairs_valid;
+        // In the AVX-512 version four particles per register, with the same bits (`wide16`);
+        // the loops below take the rest.
+        let wide = avx512_here();
+        let mut done = 0;
+        #[cfg(target_arch = "x86_64")]
+        if wide {
+            let (x, prev, v, b) = (&mut self.x, &mut self.prev, &mut self.v, &self.x_at_build);
+            let args = (h, gh, vmax2);
+            // SAFETY: `avx512_here` is true only where `isa` chose AVX-512, which it does only
+            // where the CPU has the features `wide16` is compiled for.
+            done = unsafe {
+                if check {
+                    crate::wide16::predict::<true>(x, prev, v, b, args, &mut lo, &mut hi)
+                } else {
+                    crate::wide16::predict::<false>(x, prev, v, &[], args, &mut lo, &mut hi)
+                }
+            };
+        }
         if check {
-            let x = self.x.iter_mut().zip(&self.x_at_build);
-            for (((xi, bi), pi), vi) in x.zip(&mut self.prev).zip(&mut self.v) {
+            let x = self.x[done..].iter_mut().zip(&self.x_at_build[done..]);
+            for (((xi, bi), pi), vi) in x.zip(&mut self.prev[done..]).zip(&mut self.v[done..]) {
                 *pi = *xi;
                 if xi[3] > 0.0 {
                     predict(xi, vi);
@@ -405,7 +423,8 @@ impl ClothSim {
                 }
             }
         } else {
-            for ((xi, pi), vi) in self.x.iter_mut().zip(&mut self.prev).zip(&mut self.v) {
+            let x = self.x[done..].iter_mut();
+            for ((xi, pi), vi) in x.zip(&mut self.prev[done..]).zip(&mut self.v[done..]) {
                 *pi = *xi;
                 if xi[3] > 0.0 {
                     predict(xi, vi);
@@ -479,7 +498,16 @@ impl ClothSim {
         // Lane 3: (w − w) · damp = 0, as `v` needs it.
         let damp = f32x4::splat((1.0 - p.damping * h) / h);
         let (z0, mu_s, mu_k) = (p.table_offset, p.table_static_friction, p.table_dynamic_friction);
-        for ((xi, pi), vi) in self.x.iter_mut().zip(&self.prev).zip(&mut self.v) {
+        let mut done = 0;
+        #[cfg(target_arch = "x86_64")]
+        if wide {
+            let damp = (1.0 - p.damping * h) / h;
+            let (x, prev, v) = (&mut self.x, &self.prev, &mut self.v);
+            // SAFETY: as for `predict` above.
+            done = unsafe { crate::wide16::contact_velocity(x, prev, v, (z0, mu_s, mu_k), damp) };
+        }
+        let x = self.x[done..].iter_mut();
+        for ((xi, pi), vi) in x.zip(&self.prev[done..]).zip(&mut self.v[done..]) {
             // On a copy, stored whole: the velocity's vector load right after the contact's
             // scalar stores to `x` could not be forwarded from them and stalled.
             let mut x = *xi;
@@ -844,6 +872,15 @@ fn max_norm_sq(n: usize, vector: impl Fn(usize) -> f32x4) -> f32 {
     max
 }
 
+/// Whether `isa` chose AVX-512 (and so `wide16`'s loops may run).
+#[inline(always)]
+fn avx512_here() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return crate::isa::isa() == crate::isa::Isa::Avx512;
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
 /// [`norm_sq`] of lanes 0–2, summed in the same order (the same bits).
 #[inline]
 fn norm_sq4(v: f32x4) -> f32 {
@@ -1139,8 +1176,14 @@ mod tests {
     #[test]
     fn every_instruction_set_gives_the_same_bits() {
         // A corner fold of a small towel with self-collision, run with each version of the
-        // dispatched functions (see `isa`), must give the baseline's bits.
-        let towel = TowelParams { rows: 16, cols: 16, ..TowelParams::default() };
+        // dispatched functions (see `isa`), must give the baseline's bits. 15 x 17 = 255
+        // particles: `wide16`'s loops leave three to the four-lane ones.
+        for (rows, cols) in [(16, 16), (15, 17)] {
+            fold_under_each_isa(TowelParams { rows, cols, ..TowelParams::default() });
+        }
+    }
+
+    fn fold_under_each_isa(towel: TowelParams) {
         let fold = crate::PickPlace::one_arm(
             Point3::new(-0.045, -0.045, 0.0),
             Point3::new(0.045, 0.045, 0.0),
