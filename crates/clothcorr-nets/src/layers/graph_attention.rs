@@ -20,6 +20,7 @@
 //! bits (`gat` tests check it against that formulation). The max only shifts the softmax and
 //! cancels exactly, so it has no gradient (as in PyG).
 
+use std::borrow::Cow;
 use std::ops::{Add, Div, Mul, Sub};
 use std::sync::Arc;
 
@@ -70,6 +71,11 @@ impl IncomingEdges {
 
     fn of(&self, target: usize) -> &[u32] {
         &self.sources[self.offsets[target]..self.offsets[target + 1]]
+    }
+
+    /// Number of edges arriving at each node.
+    pub(crate) fn counts(&self) -> impl Iterator<Item = usize> + '_ {
+        self.offsets.windows(2).map(|w| w[1] - w[0])
     }
 }
 
@@ -195,7 +201,8 @@ fn forward(
         slope: f64,
         dtype: DType,
     ) -> FlexTensor {
-        let (x_values, src, dst) = (read(x), read(a_src), read(a_dst));
+        let [xc, sc, dc] = [x, a_src, a_dst].map(FlexTensor::to_contiguous);
+        let (x_values, src, dst) = (T::values(&xc), T::values(&sc), T::values(&dc));
         let op = Operands { x: &x_values, a_src: &src, a_dst: &dst, incoming, slope };
         make(T::forward(&op), x.shape(), dtype)
     }
@@ -220,9 +227,10 @@ fn backward(
         slope: f64,
         dtype: DType,
     ) -> [FlexTensor; 3] {
-        let (x_values, src, dst) = (read(x), read(a_src), read(a_dst));
+        let [xc, sc, dc, gc] = [x, a_src, a_dst, grad].map(FlexTensor::to_contiguous);
+        let (x_values, src, dst) = (T::values(&xc), T::values(&sc), T::values(&dc));
         let op = Operands { x: &x_values, a_src: &src, a_dst: &dst, incoming, slope };
-        let [dx, d_src, d_dst] = T::backward(&op, &read(grad));
+        let [dx, d_src, d_dst] = T::backward(&op, &T::values(&gc));
         [
             make(dx, x.shape(), dtype),
             make(d_src, a_src.shape(), dtype),
@@ -234,11 +242,6 @@ fn backward(
         DType::F64 => run::<f64>(inputs, incoming, slope, DType::F64),
         dtype => run::<f32>(inputs, incoming, slope, dtype),
     }
-}
-
-/// The values of `x` in row-major order as `T` (no conversion when it already holds `T`).
-fn read<T: Real>(x: &FlexTensor) -> Vec<T> {
-    T::read(x)
 }
 
 /// A flex tensor of `shape` and `dtype` holding `values`.
@@ -264,7 +267,9 @@ trait Real:
     const LOWEST: Self;
     fn exp(self) -> Self;
     fn from_f64(x: f64) -> Self;
-    fn read(x: &FlexTensor) -> Vec<Self>;
+    /// The values of the contiguous `x` in row-major order: borrowed when it holds `Self`,
+    /// converted otherwise.
+    fn values(x: &FlexTensor) -> Cow<'_, [Self]>;
     /// [`forward_kernel`] in this type.
     fn forward(op: &Operands<'_, Self>) -> Vec<Self>;
     /// [`backward_kernel`] in this type.
@@ -284,11 +289,11 @@ macro_rules! impl_real {
             fn from_f64(x: f64) -> Self {
                 x as $t
             }
-            fn read(x: &FlexTensor) -> Vec<Self> {
+            fn values(x: &FlexTensor) -> Cow<'_, [Self]> {
                 if x.dtype() == DType::$dtype {
-                    x.to_contiguous().storage::<$t>().to_vec()
+                    Cow::Borrowed(x.storage::<$t>())
                 } else {
-                    x.to_contiguous().into_data().iter::<$t>().collect()
+                    Cow::Owned(x.clone().into_data().iter::<$t>().collect())
                 }
             }
             fn forward(op: &Operands<'_, Self>) -> Vec<Self> {

@@ -128,13 +128,8 @@ impl GraphEdges {
     /// Edges arriving at each node, self-loops not counted (on the mesh graph: 2 or 3 at a
     /// corner, fewer on the border than inside).
     pub fn in_degrees(&self) -> Vec<usize> {
-        let mut degree = vec![0; self.num_nodes];
-        for (&s, &t) in self.sources_host.iter().zip(&self.targets_host) {
-            if s != t {
-                degree[t as usize] += 1;
-            }
-        }
-        degree
+        // Every node has exactly one self-loop (the constructors add it).
+        self.incoming.counts().map(|c| c - 1).collect()
     }
 
     /// Number of directed edges, self-loops included.

@@ -117,6 +117,16 @@ mod tests {
         let degrees = graph.in_degrees();
         assert_eq!(degrees.len(), 25);
         assert!(degrees[0] < degrees[12], "a corner has fewer neighbours than the centre");
+        let ends = |t: &burn::tensor::Tensor<1, burn::tensor::Int>| -> Vec<i64> {
+            t.clone().into_data().iter::<i64>().collect()
+        };
+        let mut counted = vec![0; 25];
+        for (s, t) in ends(graph.sources()).into_iter().zip(ends(graph.targets())) {
+            if s != t {
+                counted[t as usize] += 1;
+            }
+        }
+        assert_eq!(degrees, counted, "the degrees are the edge list's, self-loops not counted");
         let cloud = |salt: f32| {
             let v: Vec<f32> = (0..75).map(|i| (i as f32 * 0.37 + salt).sin() * 0.1).collect();
             Tensor::<3>::from_data(TensorData::new(v, [1, 25, 3]), &device)
