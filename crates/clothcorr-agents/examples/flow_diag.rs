@@ -4,8 +4,10 @@
 //! flow_diag -- DATA WEIGHTS [SAMPLES]`.
 
 use burn::tensor::{Device, Tensor, TensorData};
+use clothcorr_agents::ffan::refine::{RefineParams, refine_flow};
 use clothcorr_agents::train::{FoldData, load_flownet};
 use clothcorr_nets::models::mesh_graph;
+use nalgebra::{Point3, Vector3};
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -17,18 +19,64 @@ fn main() -> anyhow::Result<()> {
     let graph = mesh_graph(&data.mesh, &device)?;
     let n = data.mesh.len();
     let (_, val) = data.split(0.1);
+    // CLOTHCORR_REFINE=1: sharpen the net's flow against the goal cloud
+    // (`ffan::refine::refine_flow`, default settings) before scoring; CLOTHCORR_REFINE_LOG=1
+    // prints each large part's residuals and errors beside those of the best rigid motion.
+    let refine = std::env::var_os("CLOTHCORR_REFINE").map(|_| RefineParams::default());
     // [stay, move] × [net, zero] sums and counts, for flat / folded observations.
     let mut rows: Vec<(String, [f64; 4], [usize; 2], f64)> = Vec::new();
     for i in val.take(count) {
         let s = &data.samples[i];
         let t =
             |v: &Vec<f32>| Tensor::<3>::from_data(TensorData::new(v.clone(), [1, n, 3]), &device);
-        let pred: Vec<f32> = model
+        let mut pred: Vec<f32> = model
             .forward(t(&s.obs), t(&s.goal), &graph)?
             .into_data()
             .convert::<f32>()
             .try_to_vec::<f32>()
             .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        if let Some(cfg) = &refine {
+            let obs: Vec<Point3<f32>> =
+                s.obs.chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect();
+            let goal: Vec<Point3<f32>> =
+                s.goal.chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect();
+            let flow: Vec<Vector3<f32>> =
+                pred.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect();
+            let r = refine_flow(&obs, &goal, &data.mesh, &flow, cfg)?;
+            if std::env::var_os("CLOTHCORR_REFINE_LOG").is_some() {
+                let truth = s.flow();
+                let err = |p: &[usize], f: &dyn Fn(usize) -> Vector3<f32>| {
+                    p.iter()
+                        .map(|&k| {
+                            (f(k) - Vector3::new(truth[3 * k], truth[3 * k + 1], truth[3 * k + 2]))
+                                .norm()
+                        })
+                        .sum::<f32>()
+                        / p.len() as f32
+                        * 1e3
+                };
+                println!("sample {i}: staying {}", r.staying);
+                for part in r.parts.iter().filter(|p| p.particles.len() > 20) {
+                    let src: Vec<Point3<f32>> = part.particles.iter().map(|&k| obs[k]).collect();
+                    let dst: Vec<Point3<f32>> = part.particles.iter().map(|&k| goal[k]).collect();
+                    let best = clothcorr_geom::fit_rigid(&src, &dst, None)?;
+                    let best_err = err(&part.particles, &|k| best * obs[k] - obs[k]);
+                    print!("  [rigid from truth: error {best_err:.1} mm]");
+                    println!(
+                        "  part {} residual {:.1} -> {:.1} taken {} | truth error net {:.1} fit {:.1} mm",
+                        part.particles.len(),
+                        part.residual_before * 1e3,
+                        part.residual * 1e3,
+                        part.taken,
+                        err(&part.particles, &|k| flow[k]),
+                        err(&part.particles, &|k| r.flow[k]),
+                    );
+                }
+            }
+            for (p, v) in r.flow.iter().enumerate() {
+                pred[3 * p..3 * p + 3].copy_from_slice(&[v.x, v.y, v.z]);
+            }
+        }
         let truth = s.flow();
         let flat_obs = s.obs.chunks_exact(3).all(|p| p[2] < 0.004);
         let mut acc = [0.0f64; 4];

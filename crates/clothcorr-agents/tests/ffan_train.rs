@@ -186,15 +186,34 @@ fn shipped_pick_nets_beat_random() {
 }
 
 /// The full shipped method, what `--policy ffan` runs (3DFlowNet flow, K = 1, RANSAC alignment,
-/// pick nets), beats `random` by a wide margin on the first 4 `fold-aligned` cases.
+/// the aligned-goal net's second pass, picks), beats `random` by a wide margin on the first 4
+/// `fold-aligned` cases.
 #[test]
 fn shipped_ffan_beats_random() {
-    use clothcorr_agents::ffan::{Ffan, FfanParams, net};
+    use clothcorr_agents::ffan::{make_ffan_in, net};
     let (a, b) = fold_aligned_vs_random(|models| {
-        let flow = net::NetFlow::load(&net::flownet_path(models))?;
-        let picks =
-            net::NetPicks::load(models)?.expect("models/picknet{1,2}.safetensors are shipped");
-        Ok(Box::new(Ffan::new("ffan", Box::new(flow), Box::new(picks), FfanParams::default())))
+        assert!(net::aligned_flownet_path(models).is_file(), "flownet_aligned is shipped");
+        Ok(Box::new(make_ffan_in("ffan", models)?))
     });
     assert!(a * 2.0 < b, "ffan {a} mm vs random {b} mm");
+}
+
+/// Missing weights are an error that names the file and the command that makes it.
+#[test]
+fn missing_weights_are_named() {
+    use clothcorr_agents::ffan::make_ffan_in;
+    let tmp = tempfile::tempdir().unwrap();
+    let err = make_ffan_in("ffan", tmp.path()).err().expect("no weights").to_string();
+    assert!(err.contains("flownet.safetensors"), "{err}");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models");
+    std::fs::copy(root.join("flownet.safetensors"), tmp.path().join("flownet.safetensors"))
+        .unwrap();
+    // The second-pass net is optional unless asked for.
+    assert!(make_ffan_in("ffan:picks=rule", tmp.path()).is_ok());
+    let err = make_ffan_in("ffan:pass2=aligned,picks=rule", tmp.path())
+        .err()
+        .expect("no aligned net")
+        .to_string();
+    assert!(err.contains("flownet_aligned") && err.contains("pass2=same"), "{err}");
+    assert!(make_ffan_in("ffan:pass2=aligned,flow=gt", tmp.path()).is_ok(), "gt needs no nets");
 }

@@ -4,8 +4,9 @@
 use std::hint::black_box;
 
 use clothcorr_geom::{
-    RansacConfig, SelfMatch, ball_query, farthest_point_sampling, fit_rigid, interpolation_weights,
-    knn_self, ransac_rigid_from_flow, ransac_rigid_planar_from_flow,
+    IcpConfig, RansacConfig, SelfMatch, ball_query, farthest_point_sampling, fit_rigid,
+    icp_rigid_parts, interpolation_weights, knn_self, ransac_rigid_from_flow,
+    ransac_rigid_planar_from_flow,
 };
 use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::{Isometry3, Point3, Vector3};
@@ -80,6 +81,24 @@ fn benches(c: &mut Criterion) {
     let target: Vec<Point3<f32>> = flat.iter().map(|p| goal_from_obs * p).collect();
     c.bench_function("fit_rigid (Kabsch) 2304 points", |b| {
         b.iter(|| fit_rigid(black_box(&flat), black_box(&target), None).unwrap())
+    });
+    // FFAN's `refine=parts` on a half fold: 1152 particles flipped over onto the other half,
+    // started 1 cm and 3° off.
+    let half: Vec<Point3<f32>> = flat.iter().copied().filter(|p| p.x < 0.149).collect();
+    let flip =
+        Isometry3::new(Vector3::new(0.29375, 0.0, 0.005), Vector3::y() * std::f32::consts::PI);
+    let landed: Vec<Point3<f32>> = half.iter().map(|p| flip * p).collect();
+    let start = Isometry3::new(Vector3::new(0.01, 0.0, 0.0), Vector3::z() * 0.05) * flip;
+    c.bench_function("icp_rigid_parts one half-fold flap, 1152 points, 100 rounds", |b| {
+        b.iter(|| {
+            icp_rigid_parts(
+                &[black_box(&half)],
+                &[start],
+                black_box(&landed),
+                &IcpConfig::default(),
+            )
+            .unwrap()
+        })
     });
 }
 

@@ -34,6 +34,7 @@ mod cloud;
 mod error;
 mod neighbours;
 mod ransac;
+mod registration;
 mod rigid;
 mod sampling;
 
@@ -47,5 +48,6 @@ pub use ransac::{
     RansacConfig, RigidAlignment, ransac_rigid, ransac_rigid_from_flow, ransac_rigid_planar,
     ransac_rigid_planar_from_flow,
 };
+pub use registration::{IcpConfig, PartFit, icp_rigid_parts};
 pub use rigid::{fit_rigid, fit_rigid_planar};
 pub use sampling::farthest_point_sampling;

@@ -57,7 +57,7 @@ pub struct SuiteSpec {
 }
 
 /// Every named suite.
-pub const SUITES: [SuiteSpec; 8] = [
+pub const SUITES: [SuiteSpec; 9] = [
     SuiteSpec {
         name: "fold-aligned",
         kind: SuiteKind::FoldAligned,
@@ -129,6 +129,15 @@ pub const SUITES: [SuiteSpec; 8] = [
         horizon: 5,
         judged_on: JudgedOn::Symmetric,
         description: "small random folds, towel displaced and rotated; goal: flat at the centre",
+    },
+    SuiteSpec {
+        name: "fold-val",
+        kind: SuiteKind::FoldAligned,
+        count: 200,
+        seed: 4_100,
+        horizon: 1,
+        judged_on: JudgedOn::ParticleDistance,
+        description: "200 more goals like fold-aligned's (another seed): a validation set to choose variants on, leaving the test suites alone",
     },
 ];
 

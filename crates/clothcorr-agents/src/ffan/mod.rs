@@ -11,6 +11,8 @@
 //! graph the networks run on is the simulator's: privileged information, see the README).
 
 pub mod net;
+pub mod refine;
+pub mod symmetry;
 
 use clothcorr_geom::{RansacConfig, ransac_rigid_from_flow};
 use clothcorr_sim::{Arm, ClothMesh, PickPlace};
@@ -18,6 +20,8 @@ use clothcorr_tasks::{Decision, Observation, Policy, TaskError};
 use nalgebra::{Isometry3, Point3, Vector3};
 
 use crate::{OracleFlow, OracleFlowParams};
+use refine::RefineParams;
+use symmetry::{Symmetries, SymmetrizedFlow};
 
 /// Something that estimates per-particle flow (goal − observation) between two clouds of the
 /// same towel.
@@ -70,6 +74,14 @@ pub struct FfanSpec {
     pub align: bool,
     /// Use 3DPickNet1/2 (`picks=net`, the default when their weights exist) or the flow rule.
     pub pick_nets: Option<bool>,
+    /// Sharpen the final flow against the goal cloud ([`refine::refine_flow`], `refine=parts`).
+    pub refine: bool,
+    /// The second pass (after alignment) with the net fine-tuned on aligned goals
+    /// (`flownet_aligned.safetensors`, `pass2=aligned`, the default when it is there) or with
+    /// the first pass' net (`pass2=same`, the thesis). `None`: the default.
+    pub aligned_net: Option<bool>,
+    /// Average the flow over the towel's symmetries ([`symmetry::SymmetrizedFlow`], `sym=mesh|grid`).
+    pub symmetries: Option<Symmetries>,
 }
 
 impl Default for FfanSpec {
@@ -79,13 +91,16 @@ impl Default for FfanSpec {
             iters: FfanParams::default().iters,
             align: true,
             pick_nets: None,
+            refine: FfanParams::default().refine.is_some(),
+            symmetries: None,
+            aligned_net: None,
         }
     }
 }
 
 impl FfanSpec {
     /// Parses `ffan[:key=value,...]` (keys `flow` = `net`|`gt`, `iters` = K ≥ 1, `align` =
-    /// `on`|`off`, `picks` = `net`|`rule`).
+    /// `on`|`off`, `picks` = `net`|`rule`, `refine` = `parts`|`off`, `sym` = `mesh`|`grid`|`off`, `pass2` = `aligned`|`same`).
     pub fn parse(name: &str) -> Result<Self, TaskError> {
         let bad = |problem: String| TaskError::Policy { policy: name.to_owned(), problem };
         let rest = match name.strip_prefix("ffan") {
@@ -112,9 +127,16 @@ impl FfanSpec {
                 ("align", "off") => spec.align = false,
                 ("picks", "net") => spec.pick_nets = Some(true),
                 ("picks", "rule") => spec.pick_nets = Some(false),
+                ("refine", "parts") => spec.refine = true,
+                ("refine", "off") => spec.refine = false,
+                ("sym", "mesh") => spec.symmetries = Some(Symmetries::Mesh),
+                ("sym", "grid") => spec.symmetries = Some(Symmetries::Grid),
+                ("sym", "off") => spec.symmetries = None,
+                ("pass2", "aligned") => spec.aligned_net = Some(true),
+                ("pass2", "same") => spec.aligned_net = Some(false),
                 _ => {
                     return Err(bad(format!(
-                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule"
+                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule, refine=parts|off, sym=mesh|grid|off, pass2=aligned|same"
                     )));
                 }
             }
@@ -139,35 +161,88 @@ impl FfanSpec {
             Some(false) => parts.push("picks=rule".to_owned()),
             None => {}
         }
+        match self.aligned_net {
+            Some(true) => parts.push("pass2=aligned".to_owned()),
+            Some(false) => parts.push("pass2=same".to_owned()),
+            None => {}
+        }
+        match self.symmetries {
+            Some(Symmetries::Mesh) => parts.push("sym=mesh".to_owned()),
+            Some(Symmetries::Grid) => parts.push("sym=grid".to_owned()),
+            None => {}
+        }
+        if self.refine != FfanParams::default().refine.is_some() {
+            parts.push(format!("refine={}", if self.refine { "parts" } else { "off" }));
+        }
         if parts.is_empty() { "ffan".to_owned() } else { format!("ffan:{}", parts.join(",")) }
     }
 }
 
-/// Builds the `ffan` policy a name describes ([`FfanSpec::parse`]).
+/// Builds the `ffan` policy a name describes ([`FfanSpec::parse`]) with the weights in
+/// [`net::models_dir`].
 pub fn make_ffan(name: &str) -> Result<Ffan, TaskError> {
+    make_ffan_in(name, &net::models_dir())
+}
+
+/// [`make_ffan`] with the weights in `dir`.
+pub fn make_ffan_in(name: &str, dir: &std::path::Path) -> Result<Ffan, TaskError> {
     let spec = FfanSpec::parse(name)?;
-    let params = FfanParams { iters: spec.iters, align: spec.align, ..FfanParams::default() };
-    let estimator: Box<dyn FlowEstimator> = match spec.flow {
-        FlowSource::Gt => Box::new(GroundTruthFlow),
-        FlowSource::Net => net_flow(name)?,
+    let params = FfanParams {
+        iters: spec.iters,
+        align: spec.align,
+        refine: spec.refine.then(RefineParams::default),
+        ..FfanParams::default()
     };
+    let mut estimator: Box<dyn FlowEstimator> = match spec.flow {
+        FlowSource::Gt => Box::new(GroundTruthFlow),
+        FlowSource::Net => net_flow(&net::flownet_path(dir))?,
+    };
+    let mut aligned_estimator = match (spec.flow, spec.align, spec.aligned_net) {
+        (FlowSource::Net, true, want) if want != Some(false) => {
+            let path = net::aligned_flownet_path(dir);
+            match (path.is_file(), want) {
+                (true, _) => Some(net_flow(&path)?),
+                (false, Some(true)) => {
+                    return Err(TaskError::Policy {
+                        policy: name.to_owned(),
+                        problem: format!(
+                            "pass2=aligned needs {}; train it with `clothcorr train flownet --name flownet_aligned` or pass pass2=same",
+                            path.display()
+                        ),
+                    });
+                }
+                (false, _) => None,
+            }
+        }
+        _ => None,
+    };
+    if let Some(which) = spec.symmetries {
+        estimator = Box::new(SymmetrizedFlow::new(estimator, which));
+        aligned_estimator = aligned_estimator
+            .map(|e| Box::new(SymmetrizedFlow::new(e, which)) as Box<dyn FlowEstimator>);
+    }
     let picks: Box<dyn PickSelector> = match spec.pick_nets {
         Some(false) => Box::<FlowPickSelector>::default(),
-        want => match net_picks(name, want == Some(true))? {
+        want => match net_picks(name, dir, want == Some(true))? {
             Some(p) => p,
             None => Box::<FlowPickSelector>::default(),
         },
     };
-    Ok(Ffan::new(spec.name(), estimator, picks, params))
+    let mut ffan = Ffan::new(spec.name(), estimator, picks, params);
+    ffan.aligned_estimator = aligned_estimator;
+    Ok(ffan)
 }
 
-fn net_flow(_name: &str) -> Result<Box<dyn FlowEstimator>, TaskError> {
-    Ok(Box::new(net::NetFlow::load(&net::flownet_path(&net::models_dir()))?))
+fn net_flow(path: &std::path::Path) -> Result<Box<dyn FlowEstimator>, TaskError> {
+    Ok(Box::new(net::NetFlow::load(path)?))
 }
 
-fn net_picks(name: &str, required: bool) -> Result<Option<Box<dyn PickSelector>>, TaskError> {
-    let dir = net::models_dir();
-    match net::NetPicks::load(&dir)? {
+fn net_picks(
+    name: &str,
+    dir: &std::path::Path,
+    required: bool,
+) -> Result<Option<Box<dyn PickSelector>>, TaskError> {
+    match net::NetPicks::load(dir)? {
         Some(p) => Ok(Some(Box::new(p))),
         None if required => Err(TaskError::Policy {
             policy: name.to_owned(),
@@ -314,6 +389,8 @@ pub struct FfanParams {
     pub ransac: RansacConfig,
     /// Stop once the mean estimated flow (after alignment) is below this, m.
     pub done_mean_flow_m: f32,
+    /// Sharpen the final flow against the (aligned) goal cloud ([`refine::refine_flow`]).
+    pub refine: Option<RefineParams>,
 }
 
 impl Default for FfanParams {
@@ -323,6 +400,7 @@ impl Default for FfanParams {
             align: true,
             ransac: RansacConfig { iterations: 200, inlier_threshold: 0.01, seed: 0 },
             done_mean_flow_m: OracleFlowParams::default().done_mean_flow_m,
+            refine: None,
         }
     }
 }
@@ -344,6 +422,8 @@ pub struct FfanPlan {
 pub struct Ffan {
     name: String,
     pub estimator: Box<dyn FlowEstimator>,
+    /// The estimator of the pass after alignment, when it is another one (`pass2=aligned`).
+    pub aligned_estimator: Option<Box<dyn FlowEstimator>>,
     pub picks: Box<dyn PickSelector>,
     pub params: FfanParams,
     seed: u64,
@@ -357,7 +437,7 @@ impl Ffan {
         picks: Box<dyn PickSelector>,
         params: FfanParams,
     ) -> Self {
-        Self { name: name.into(), estimator, picks, params, seed: 0 }
+        Self { name: name.into(), estimator, aligned_estimator: None, picks, params, seed: 0 }
     }
 
     /// The whole pipeline on one (observation, goal) pair.
@@ -372,6 +452,7 @@ impl Ffan {
         let mut flow = iterative_flow(self.estimator.as_mut(), obs, goal, mesh, k)?;
         let mut goal_from_obs = Isometry3::identity();
         let mut inliers = 0;
+        let mut aligned_goal = std::borrow::Cow::Borrowed(goal);
         if self.params.align {
             let config =
                 RansacConfig { seed: self.params.ransac.seed ^ self.seed, ..self.params.ransac };
@@ -381,7 +462,15 @@ impl Ffan {
             inliers = n;
             let obs_from_goal = goal_from_obs.inverse();
             let aligned: Vec<Point3<f32>> = goal.iter().map(|g| obs_from_goal * g).collect();
-            flow = iterative_flow(self.estimator.as_mut(), obs, &aligned, mesh, k)?;
+            let second = match self.aligned_estimator.as_mut() {
+                Some(e) => e.as_mut(),
+                None => self.estimator.as_mut(),
+            };
+            flow = iterative_flow(second, obs, &aligned, mesh, k)?;
+            aligned_goal = std::borrow::Cow::Owned(aligned);
+        }
+        if let Some(refine) = &self.params.refine {
+            flow = refine::refine_flow(obs, &aligned_goal, mesh, &flow, refine)?.flow;
         }
         let mean = flow.iter().map(|f| f.norm()).sum::<f32>() / flow.len() as f32;
         let action = if mean < self.params.done_mean_flow_m {
@@ -528,7 +617,21 @@ mod tests {
         assert_eq!((s.flow, s.iters, s.align), (FlowSource::Gt, 3, false));
         assert_eq!(s.name(), "ffan:flow=gt,iters=3,align=off");
         assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
-        for bad in ["ffanx", "ffan:iters=0", "ffan:flow=magic", "ffan:align", "ffan:iters=lots"] {
+        let s = FfanSpec::parse("ffan:sym=mesh,refine=parts,pass2=same").unwrap();
+        assert_eq!(
+            (s.symmetries, s.refine, s.aligned_net),
+            (Some(Symmetries::Mesh), true, Some(false))
+        );
+        assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
+        for bad in [
+            "ffanx",
+            "ffan:iters=0",
+            "ffan:flow=magic",
+            "ffan:align",
+            "ffan:iters=lots",
+            "ffan:sym=all",
+            "ffan:pass2=other",
+        ] {
             assert!(FfanSpec::parse(bad).is_err(), "{bad}");
         }
         assert!(make_ffan("ffan:flow=gt").is_ok());

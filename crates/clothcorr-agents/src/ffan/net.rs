@@ -26,6 +26,12 @@ pub fn flownet_path(dir: &Path) -> PathBuf {
     dir.join("flownet.safetensors")
 }
 
+/// The weights of the 3DFlowNet FFAN's second pass uses (on the goal aligned by RANSAC) in
+/// `dir`, when there: the net fine-tuned on aligned goals only (README).
+pub fn aligned_flownet_path(dir: &Path) -> PathBuf {
+    dir.join("flownet_aligned.safetensors")
+}
+
 /// 3DPickNet1's and 3DPickNet2's weights files in `dir`.
 pub fn picknet_paths(dir: &Path) -> [PathBuf; 2] {
     [dir.join("picknet1.safetensors"), dir.join("picknet2.safetensors")]

@@ -413,9 +413,27 @@ pub fn train_flownet(
     model_config: &FlowNet3dConfig,
     on_step: &mut dyn FnMut(&Progress),
 ) -> Result<TrainState, TrainError> {
+    train_flownet_as(data, out, "flownet", config, model_config, on_step)
+}
+
+/// [`train_flownet`] into files named `NAME.safetensors`, `NAME_state.json`, ... (e.g.
+/// `flownet_aligned`, the second-pass net FFAN uses after alignment when it is there).
+pub fn train_flownet_as(
+    data: &FoldData,
+    out: &Path,
+    name: &str,
+    config: &TrainConfig,
+    model_config: &FlowNet3dConfig,
+    on_step: &mut dyn FnMut(&Progress),
+) -> Result<TrainState, TrainError> {
     config.validate()?;
+    if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
+        return Err(TrainError::Config(format!(
+            "run name `{name}`: use letters, digits, `_` and `-` only (it names the files)"
+        )));
+    }
     std::fs::create_dir_all(out).map_err(write_err(out))?;
-    let [weights_path, state_path, csv_path, png_path] = run_files(out, "flownet");
+    let [weights_path, state_path, csv_path, png_path] = run_files(out, name);
     let (train, val) = data.split(config.val_fraction);
     let mut state = resume_or_start(&state_path, config, data, train.len(), val.len())?;
     let device = Device::default().autodiff();
@@ -523,7 +541,7 @@ pub fn train_flownet(
             };
             (sum, count) = (0.0, 0);
             save_model(&valid, model_config, &weights_path)?;
-            record_checkpoint("flownet", &mut state, row, &state_path, &csv_path, &png_path)?;
+            record_checkpoint(name, &mut state, row, &state_path, &csv_path, &png_path)?;
             last = Some(row);
         }
         on_step(&Progress { step: state.step, steps: config.steps, loss: value, last });

@@ -8,7 +8,7 @@ use clap::{Args, Subcommand};
 use clothcorr_agents::train::{
     BlockKind, FlowHead, FlowNet3dConfig, FoldData, GlobalContext, NodeDegree, Octaves,
     PickNet3dConfig, Progress, TrainConfig, estimate_pick_flows, flow_error_vs_k, load_flownet,
-    train_flownet, train_picknet,
+    train_flownet_as, train_picknet,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -28,6 +28,11 @@ pub struct TrainArgs {
     /// Dataset folder from `clothcorr gen --kind fold`.
     #[arg(long)]
     pub data: PathBuf,
+    /// Flow net only: name of the run's files (`NAME.safetensors`, `NAME_state.json`, ...).
+    /// `flownet_aligned` in the models folder is the net FFAN's second pass (after alignment)
+    /// uses when it is there.
+    #[arg(long, default_value = "flownet")]
+    pub name: String,
     /// Output folder (weights, state, loss CSV and PNG). Rerunning resumes.
     #[arg(long, default_value = "models")]
     pub out: PathBuf,
@@ -141,6 +146,9 @@ fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
     if which == "picknet" && args.init.is_some() {
         anyhow::bail!("--init is for train flownet; the pick nets resume from --out instead");
     }
+    if which == "picknet" && args.name != "flownet" {
+        anyhow::bail!("--name is for train flownet; the pick nets' files are picknet1/picknet2");
+    }
     if let (Some(net), "picknet") = (&args.flow_net, which) {
         let bar = ProgressBar::new(data.samples.len() as u64);
         bar.set_style(
@@ -202,7 +210,7 @@ fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
             })
             .with_positional_octaves(Octaves(args.positional_octaves))
             .with_node_degree(NodeDegree(args.node_degree));
-        train_flownet(&data, &args.out, &config, &model_config, &mut on_step)
+        train_flownet_as(&data, &args.out, &args.name, &config, &model_config, &mut on_step)
     } else {
         let model_config =
             PickNet3dConfig::picknet1().with_global_context(GlobalContext(args.global_context));
