@@ -24,7 +24,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 SUITES = ["fold-aligned", "fold-easy", "fold-medium", "fold-hard"]
 SERIES = [
     ("net", "FFAN, estimated flow + RANSAC"),
-    ("net_onenet", "FFAN, estimated flow + RANSAC, one flow net (thesis)"),
+    ("net_pass2aligned", "FFAN, estimated flow + RANSAC, aligned-goal nets after alignment"),
     ("gt", "FFAN, ground-truth flow + RANSAC"),
     ("net_noalign", "FFAN, estimated flow, no alignment"),
     ("gt_noalign", "FFAN, ground-truth flow, no alignment"),

@@ -186,16 +186,20 @@ fn shipped_pick_nets_beat_random() {
 }
 
 /// The full shipped method, what `--policy ffan` runs (3DFlowNet flow, K = 1, RANSAC alignment,
-/// the aligned-goal net's second pass, picks), beats `random` by a wide margin on the first 4
-/// `fold-aligned` cases.
+/// pick nets), and the variant with the aligned-goal nets after alignment, beat `random` by a
+/// wide margin on the first 4 `fold-aligned` cases.
 #[test]
 fn shipped_ffan_beats_random() {
     use clothcorr_agents::ffan::{make_ffan_in, net};
-    let (a, b) = fold_aligned_vs_random(|models| {
-        assert!(net::aligned_flownet_path(models).is_file(), "flownet_aligned is shipped");
-        Ok(Box::new(make_ffan_in("ffan", models)?))
-    });
-    assert!(a * 2.0 < b, "ffan {a} mm vs random {b} mm");
+    for name in ["ffan", "ffan:pass2=aligned"] {
+        let (a, b) = fold_aligned_vs_random(|models| {
+            assert!(net::aligned_flownet_path(models).is_file(), "flownet_aligned is shipped");
+            let ffan = make_ffan_in(name, models)?;
+            assert_eq!(ffan.aligned_picks.is_some(), name.contains("aligned"));
+            Ok(Box::new(ffan))
+        });
+        assert!(a * 2.0 < b, "{name} {a} mm vs random {b} mm");
+    }
 }
 
 /// Missing weights are an error that names the file and the command that makes it.

@@ -76,9 +76,11 @@ pub struct FfanSpec {
     pub pick_nets: Option<bool>,
     /// Sharpen the final flow against the goal cloud ([`refine::refine_flow`], `refine=parts`).
     pub refine: bool,
-    /// The second pass (after alignment) with the net fine-tuned on aligned goals
-    /// (`flownet_aligned.safetensors`, `pass2=aligned`, the default when it is there) or with
-    /// the first pass' net (`pass2=same`, the thesis). `None`: the default.
+    /// The second pass (after alignment) with the nets trained on aligned goals
+    /// (`flownet_aligned.safetensors` and, when there, `picknet{1,2}_aligned.safetensors`:
+    /// `pass2=aligned`) or with the first pass' nets (`pass2=same`, the thesis, and the default:
+    /// the aligned-goal nets are better on aligned goals and worse on turned ones, README).
+    /// `None`: the default.
     pub aligned_net: Option<bool>,
     /// Average the flow over the towel's symmetries ([`symmetry::SymmetrizedFlow`], `sym=mesh|grid`).
     pub symmetries: Option<Symmetries>,
@@ -198,21 +200,18 @@ pub fn make_ffan_in(name: &str, dir: &std::path::Path) -> Result<Ffan, TaskError
         FlowSource::Net => net_flow(&net::flownet_path(dir))?,
     };
     let mut aligned_estimator = match (spec.flow, spec.align, spec.aligned_net) {
-        (FlowSource::Net, true, want) if want != Some(false) => {
+        (FlowSource::Net, true, Some(true)) => {
             let path = net::aligned_flownet_path(dir);
-            match (path.is_file(), want) {
-                (true, _) => Some(net_flow(&path)?),
-                (false, Some(true)) => {
-                    return Err(TaskError::Policy {
-                        policy: name.to_owned(),
-                        problem: format!(
-                            "pass2=aligned needs {}; train it with `clothcorr train flownet --name flownet_aligned` or pass pass2=same",
-                            path.display()
-                        ),
-                    });
-                }
-                (false, _) => None,
+            if !path.is_file() {
+                return Err(TaskError::Policy {
+                    policy: name.to_owned(),
+                    problem: format!(
+                        "pass2=aligned needs {}; train it with `clothcorr train flownet --name flownet_aligned` or pass pass2=same",
+                        path.display()
+                    ),
+                });
             }
+            Some(net_flow(&path)?)
         }
         _ => None,
     };
@@ -228,8 +227,15 @@ pub fn make_ffan_in(name: &str, dir: &std::path::Path) -> Result<Ffan, TaskError
             None => Box::<FlowPickSelector>::default(),
         },
     };
+    // The aligned-goal pick nets go with the aligned-goal flow net, and with the pick nets.
+    let aligned_picks = match (&aligned_estimator, spec.pick_nets) {
+        (Some(_), Some(true) | None) => net::NetPicks::load_files(net::aligned_picknet_paths(dir))?
+            .map(|p| Box::new(p) as Box<dyn PickSelector>),
+        _ => None,
+    };
     let mut ffan = Ffan::new(spec.name(), estimator, picks, params);
     ffan.aligned_estimator = aligned_estimator;
+    ffan.aligned_picks = aligned_picks;
     Ok(ffan)
 }
 
@@ -412,6 +418,8 @@ pub struct FfanPlan {
     pub goal_from_obs: Isometry3<f32>,
     /// RANSAC's inlier count (0 without alignment).
     pub inliers: usize,
+    /// Whether the aligned-goal nets took over after alignment.
+    pub specialist: bool,
     /// The final flow from the observation to the aligned goal.
     pub flow: Vec<Vector3<f32>>,
     /// The action (`None`: nothing worth doing).
@@ -424,6 +432,9 @@ pub struct Ffan {
     pub estimator: Box<dyn FlowEstimator>,
     /// The estimator of the pass after alignment, when it is another one (`pass2=aligned`).
     pub aligned_estimator: Option<Box<dyn FlowEstimator>>,
+    /// The pick selector that goes with [`Ffan::aligned_estimator`] (pick nets trained on
+    /// aligned goals), when there is one.
+    pub aligned_picks: Option<Box<dyn PickSelector>>,
     pub picks: Box<dyn PickSelector>,
     pub params: FfanParams,
     seed: u64,
@@ -437,7 +448,15 @@ impl Ffan {
         picks: Box<dyn PickSelector>,
         params: FfanParams,
     ) -> Self {
-        Self { name: name.into(), estimator, aligned_estimator: None, picks, params, seed: 0 }
+        Self {
+            name: name.into(),
+            estimator,
+            aligned_estimator: None,
+            aligned_picks: None,
+            picks,
+            params,
+            seed: 0,
+        }
     }
 
     /// The whole pipeline on one (observation, goal) pair.
@@ -453,6 +472,7 @@ impl Ffan {
         let mut goal_from_obs = Isometry3::identity();
         let mut inliers = 0;
         let mut aligned_goal = std::borrow::Cow::Borrowed(goal);
+        let mut specialist = false;
         if self.params.align {
             let config =
                 RansacConfig { seed: self.params.ransac.seed ^ self.seed, ..self.params.ransac };
@@ -463,7 +483,10 @@ impl Ffan {
             let obs_from_goal = goal_from_obs.inverse();
             let aligned: Vec<Point3<f32>> = goal.iter().map(|g| obs_from_goal * g).collect();
             let second = match self.aligned_estimator.as_mut() {
-                Some(e) => e.as_mut(),
+                Some(e) => {
+                    specialist = true;
+                    e.as_mut()
+                }
                 None => self.estimator.as_mut(),
             };
             flow = iterative_flow(second, obs, &aligned, mesh, k)?;
@@ -476,9 +499,12 @@ impl Ffan {
         let action = if mean < self.params.done_mean_flow_m {
             None
         } else {
-            self.picks.select(obs, &flow, mesh)?
+            match self.aligned_picks.as_mut() {
+                Some(p) if specialist => p.select(obs, &flow, mesh)?,
+                _ => self.picks.select(obs, &flow, mesh)?,
+            }
         };
-        Ok(FfanPlan { goal_from_obs, inliers, flow, action })
+        Ok(FfanPlan { goal_from_obs, inliers, specialist, flow, action })
     }
 
     fn fail(&self, problem: String) -> TaskError {

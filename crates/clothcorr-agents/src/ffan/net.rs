@@ -37,6 +37,12 @@ pub fn picknet_paths(dir: &Path) -> [PathBuf; 2] {
     [dir.join("picknet1.safetensors"), dir.join("picknet2.safetensors")]
 }
 
+/// The pick nets trained on aligned goals only, which FFAN uses beside `flownet_aligned` when
+/// the goal needed no turning (README).
+pub fn aligned_picknet_paths(dir: &Path) -> [PathBuf; 2] {
+    [dir.join("picknet1_aligned.safetensors"), dir.join("picknet2_aligned.safetensors")]
+}
+
 fn policy_err(problem: String) -> TaskError {
     TaskError::Policy { policy: "ffan".into(), problem }
 }
@@ -148,7 +154,11 @@ pub struct NetPicks {
 impl NetPicks {
     /// Loads both nets from `dir`; `None` when their files are not there.
     pub fn load(dir: &Path) -> Result<Option<Self>, TaskError> {
-        let [p1, p2] = picknet_paths(dir);
+        Self::load_files(picknet_paths(dir))
+    }
+
+    /// Loads 3DPickNet1 and 3DPickNet2 from these two files; `None` when they are not there.
+    pub fn load_files([p1, p2]: [PathBuf; 2]) -> Result<Option<Self>, TaskError> {
         if !(p1.is_file() && p2.is_file()) {
             return Ok(None);
         }

@@ -90,16 +90,11 @@ pub fn refine_flow(
             return Err(TaskError::ParticleCountMismatch { what, expected: n, got: len });
         }
     }
-    let nearest_goal = knn(goal, obs, 1)?;
-    let staying: Vec<bool> = obs
-        .iter()
-        .zip(nearest_goal.rows())
-        .map(|(o, r)| (goal[r[0]] - o).norm() < params.stay_distance)
-        .collect();
+    let (staying, nearest_goal) = staying_particles(obs, goal, params.stay_distance)?;
     let mut out: Vec<Vector3<f32>> = flow.to_vec();
-    for (i, r) in nearest_goal.rows().enumerate() {
+    for (i, &g) in nearest_goal.iter().enumerate() {
         if staying[i] {
-            out[i] = goal[r[0]] - obs[i];
+            out[i] = goal[g] - obs[i];
         }
     }
     let stay_count = staying.iter().filter(|&&s| s).count();
@@ -157,6 +152,19 @@ pub fn refine_flow(
         }
     }
     Ok(Refinement { flow: out, staying: stay_count, parts: report })
+}
+
+/// Which particles of `obs` have a point of `goal` within `distance` (m), i.e. have (almost
+/// surely) stayed where they are, and the index of each one's nearest goal point.
+pub fn staying_particles(
+    obs: &[Point3<f32>],
+    goal: &[Point3<f32>],
+    distance: f32,
+) -> Result<(Vec<bool>, Vec<usize>), TaskError> {
+    check_clouds(obs, goal)?;
+    let nearest = knn(goal, obs, 1)?.into_flat();
+    let staying = obs.iter().zip(&nearest).map(|(o, &g)| (goal[g] - o).norm() < distance).collect();
+    Ok((staying, nearest))
 }
 
 /// The connected parts of the mesh's particles that did not stay (breadth-first over its edges),
