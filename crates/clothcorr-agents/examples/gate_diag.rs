@@ -18,9 +18,11 @@ fn yaw(t: &Isometry3<f32>) -> f32 {
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
-    anyhow::ensure!(args.len() >= 3, "usage: gate_diag DATA WEIGHTS");
+    anyhow::ensure!(args.len() >= 4, "usage: gate_diag DATA WEIGHTS ALIGNED_WEIGHTS");
     let data = FoldData::load(args[1].as_ref(), None)?;
     let mut net = NetFlow::load(args[2].as_ref())?;
+    let mut specialist = NetFlow::load(args[3].as_ref())?;
+    let mut disagreement: [Vec<f32>; 3] = Default::default();
     let config = FfanParams::default().ransac;
     let (_, val) = data.split(0.1);
     let mut groups: [Vec<f32>; 3] = Default::default();
@@ -44,21 +46,27 @@ fn main() -> anyhow::Result<()> {
             (true, false) => 2,
         };
         groups[group].push(share);
+        let a = net.flow(&obs, &aligned, &data.mesh)?;
+        let b = specialist.flow(&obs, &aligned, &data.mesh)?;
+        let d = a.iter().zip(&b).map(|(x, y)| (x - y).norm()).sum::<f32>() / a.len() as f32;
+        disagreement[group].push(d * 1e3);
     }
-    for (name, mut v) in
-        ["aligned goals", "turned, aligned right", "turned, aligned wrong"].into_iter().zip(groups)
-    {
-        v.sort_by(f32::total_cmp);
-        let q = |f: f32| v.get(((v.len() as f32 - 1.0) * f).round() as usize).copied();
-        println!(
-            "{name} ({}): staying share min {:?}, 10 % {:?}, median {:?}, 90 % {:?}, max {:?}",
-            v.len(),
-            q(0.0),
-            q(0.1),
-            q(0.5),
-            q(0.9),
-            q(1.0)
-        );
+    let names = ["aligned goals", "turned, aligned right", "turned, aligned wrong"];
+    let rows = [("staying share", groups), ("the two nets' flows differ by (mm)", disagreement)];
+    for (what, values) in rows {
+        for (name, mut v) in names.into_iter().zip(values) {
+            v.sort_by(f32::total_cmp);
+            let q = |f: f32| v.get(((v.len() as f32 - 1.0) * f).round() as usize).copied();
+            println!(
+                "{name} ({}): {what} min {:?}, 10 % {:?}, median {:?}, 90 % {:?}, max {:?}",
+                v.len(),
+                q(0.0),
+                q(0.1),
+                q(0.5),
+                q(0.9),
+                q(1.0)
+            );
+        }
     }
     Ok(())
 }
