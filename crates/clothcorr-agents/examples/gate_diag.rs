@@ -1,9 +1,10 @@
 //! Does the goal look aligned after FFAN's RANSAC? On the validation split (aligned and turned
-//! goals, `gen --rotate-fraction`), the share of observed particles with a point of the aligned
-//! goal within 6 mm (`ffan::refine::staying_particles`), for aligned goals and for turned ones
-//! whose alignment came out right (yaw within 15° of the ground-truth flow's alignment) or
-//! wrong. Chooses the share above which FFAN hands the aligned goal to its aligned-goal nets.
-//! `cargo run --release -p clothcorr-agents --example gate_diag -- DATA WEIGHTS`.
+//! goals, `gen --rotate-fraction`), for aligned goals and for turned ones whose alignment came out
+//! right (yaw within 15° of the ground-truth flow's alignment) or wrong: the share of observed
+//! particles with a point of the aligned goal within 6 mm (`ffan::refine::staying_particles`),
+//! and how far the flows of the first net and of the aligned-goal net lie apart on the aligned
+//! goal. Both were tried as gates for `ffan:pass2=aligned` (README). `cargo run --release -p
+//! clothcorr-agents --example gate_diag -- DATA WEIGHTS ALIGNED_WEIGHTS`.
 
 use clothcorr_agents::ffan::net::NetFlow;
 use clothcorr_agents::ffan::refine::staying_particles;
