@@ -281,6 +281,23 @@ pub fn check_clouds(obs: &[Point3<f32>], goal: &[Point3<f32>]) -> Result<(), Tas
     Ok(())
 }
 
+/// [`check_clouds`], and that the clouds are of `mesh`'s towel (one point per particle).
+pub fn check_clouds_of(
+    obs: &[Point3<f32>],
+    goal: &[Point3<f32>],
+    mesh: &ClothMesh,
+) -> Result<(), TaskError> {
+    check_clouds(obs, goal)?;
+    if obs.len() != mesh.len() {
+        return Err(TaskError::ParticleCountMismatch {
+            what: "observed cloud",
+            expected: mesh.len(),
+            got: obs.len(),
+        });
+    }
+    Ok(())
+}
+
 /// Thesis Algorithm 2: `iters` passes of `estimator`, each moving the cloud by the flow it
 /// estimated, the flows summed. `iters == 0` is treated as 1.
 pub fn iterative_flow(

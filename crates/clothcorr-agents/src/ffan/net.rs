@@ -116,14 +116,7 @@ impl FlowEstimator for NetFlow {
         goal: &[Point3<f32>],
         mesh: &ClothMesh,
     ) -> Result<Vec<Vector3<f32>>, TaskError> {
-        super::check_clouds(obs, goal)?;
-        if obs.len() != mesh.len() {
-            return Err(TaskError::ParticleCountMismatch {
-                what: "observed cloud",
-                expected: mesh.len(),
-                got: obs.len(),
-            });
-        }
+        super::check_clouds_of(obs, goal, mesh)?;
         let n = obs.len();
         let graph = self.graph.get(mesh, &self.device)?;
         let t = |v: Vec<f32>| Tensor::<3>::from_data(TensorData::new(v, [1, n, 3]), &self.device);

@@ -18,7 +18,7 @@ use clothcorr_sim::ClothMesh;
 use clothcorr_tasks::TaskError;
 use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 
-use super::check_clouds;
+use super::{check_clouds, check_clouds_of};
 
 /// Settings of [`refine_flow`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -83,12 +83,14 @@ pub fn refine_flow(
     flow: &[Vector3<f32>],
     params: &RefineParams,
 ) -> Result<Refinement, TaskError> {
-    check_clouds(obs, goal)?;
+    check_clouds_of(obs, goal, mesh)?;
     let n = obs.len();
-    for (what, len) in [("estimated flow", flow.len()), ("towel mesh", mesh.len())] {
-        if len != n {
-            return Err(TaskError::ParticleCountMismatch { what, expected: n, got: len });
-        }
+    if flow.len() != n {
+        return Err(TaskError::ParticleCountMismatch {
+            what: "estimated flow",
+            expected: n,
+            got: flow.len(),
+        });
     }
     let (staying, nearest_goal) = staying_particles(obs, goal, params.stay_distance)?;
     let mut out: Vec<Vector3<f32>> = flow.to_vec();

@@ -100,14 +100,7 @@ impl FlowEstimator for SymmetrizedFlow {
         goal: &[Point3<f32>],
         mesh: &ClothMesh,
     ) -> Result<Vec<Vector3<f32>>, TaskError> {
-        super::check_clouds(obs, goal)?;
-        if obs.len() != mesh.len() {
-            return Err(TaskError::ParticleCountMismatch {
-                what: "observed cloud",
-                expected: mesh.len(),
-                got: obs.len(),
-            });
-        }
+        super::check_clouds_of(obs, goal, mesh)?;
         let n = obs.len() as f32;
         let centre = obs.iter().fold(Vector2::zeros(), |s, p| s + p.xy().coords) / n;
         let symmetries = self.symmetries(mesh).to_vec();
