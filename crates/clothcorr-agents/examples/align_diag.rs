@@ -6,15 +6,10 @@
 //! --example align_diag -- DATA WEIGHTS`.
 
 use clothcorr_agents::ffan::net::NetFlow;
-use clothcorr_agents::ffan::{FlowEstimator, GroundTruthFlow, align_planar};
+use clothcorr_agents::ffan::{FlowEstimator, GroundTruthFlow, align_planar, yaw_deg};
 use clothcorr_agents::train::FoldData;
 use clothcorr_geom::RansacConfig;
 use nalgebra::{Isometry3, Point3, Vector3};
-
-fn yaw(t: &Isometry3<f32>) -> f32 {
-    let x = t.rotation * Vector3::x();
-    x.y.atan2(x.x).to_degrees()
-}
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -42,13 +37,13 @@ fn main() -> anyhow::Result<()> {
         let estimate = net.flow(&obs, &goal, &data.mesh)?;
         let reference = RansacConfig { iterations: 200, inlier_threshold: 0.01, seed: 0 };
         let (t_gt, _) = align_planar(&obs, &truth, &reference)?;
-        let mut line = format!("{i}: goal yaw {:6.1}°", yaw(&t_gt));
+        let mut line = format!("{i}: goal yaw {:6.1}°", yaw_deg(&t_gt));
         for (k, &(iterations, eps)) in settings.iter().enumerate() {
             let config = RansacConfig { iterations, inlier_threshold: eps, seed: 0 };
             let (t, _) = align_planar(&obs, &estimate, &config)?;
             let dist: f64 = obs.iter().map(|p| f64::from((t * p - t_gt * p).norm())).sum::<f64>()
                 / obs.len() as f64;
-            let d_yaw = (yaw(&t) - yaw(&t_gt) + 540.0).rem_euclid(360.0) - 180.0;
+            let d_yaw = (yaw_deg(&t) - yaw_deg(&t_gt) + 540.0).rem_euclid(360.0) - 180.0;
             sums[k].0 += dist * 1e3;
             sums[k].1 += f64::from(d_yaw.abs());
             sums[k].2 += usize::from(d_yaw.abs() > 15.0);

@@ -8,14 +8,9 @@
 
 use clothcorr_agents::ffan::net::NetFlow;
 use clothcorr_agents::ffan::refine::staying_particles;
-use clothcorr_agents::ffan::{FfanParams, FlowEstimator, GroundTruthFlow, align_planar};
+use clothcorr_agents::ffan::{FfanParams, FlowEstimator, GroundTruthFlow, align_planar, yaw_deg};
 use clothcorr_agents::train::FoldData;
 use nalgebra::{Isometry3, Point3, Vector3};
-
-fn yaw(t: &Isometry3<f32>) -> f32 {
-    let x = t.rotation * Vector3::x();
-    x.y.atan2(x.x).to_degrees()
-}
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -39,8 +34,8 @@ fn main() -> anyhow::Result<()> {
         let aligned: Vec<Point3<f32>> = goal.iter().map(|g| t.inverse() * g).collect();
         let (staying, _) = staying_particles(&obs, &aligned, 0.006)?;
         let share = staying.iter().filter(|&&x| x).count() as f32 / obs.len() as f32;
-        let turned = yaw(&t_gt).abs() > 1.0 || t_gt.translation.vector.norm() > 1e-3;
-        let d_yaw = (yaw(&t) - yaw(&t_gt) + 540.0).rem_euclid(360.0) - 180.0;
+        let turned = yaw_deg(&t_gt).abs() > 1.0 || t_gt.translation.vector.norm() > 1e-3;
+        let d_yaw = (yaw_deg(&t) - yaw_deg(&t_gt) + 540.0).rem_euclid(360.0) - 180.0;
         let group = match (turned, d_yaw.abs() <= 15.0) {
             (false, _) => 0,
             (true, true) => 1,

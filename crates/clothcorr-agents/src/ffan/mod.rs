@@ -529,6 +529,12 @@ impl Ffan {
     }
 }
 
+/// The turn of `t` about z, degrees in (−180, 180] (the heading of its image of the x axis).
+pub fn yaw_deg(t: &Isometry3<f32>) -> f32 {
+    let x = t.rotation * Vector3::x();
+    x.y.atan2(x.x).to_degrees()
+}
+
 /// Most tilt of the z axis, degrees, for a RANSAC transform to count as a turn on the table.
 const MAX_TILT_DEG: f32 = 20.0;
 
