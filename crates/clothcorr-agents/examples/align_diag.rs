@@ -9,7 +9,7 @@ use clothcorr_agents::ffan::net::NetFlow;
 use clothcorr_agents::ffan::{FlowEstimator, GroundTruthFlow, align_planar, yaw_deg};
 use clothcorr_agents::train::FoldData;
 use clothcorr_geom::RansacConfig;
-use nalgebra::{Isometry3, Point3, Vector3};
+use nalgebra::Point3;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();

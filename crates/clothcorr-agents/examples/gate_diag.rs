@@ -10,7 +10,7 @@ use clothcorr_agents::ffan::net::NetFlow;
 use clothcorr_agents::ffan::refine::staying_particles;
 use clothcorr_agents::ffan::{FfanParams, FlowEstimator, GroundTruthFlow, align_planar, yaw_deg};
 use clothcorr_agents::train::FoldData;
-use nalgebra::{Isometry3, Point3, Vector3};
+use nalgebra::Point3;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
