@@ -93,7 +93,7 @@ impl Default for FfanSpec {
             iters: FfanParams::default().iters,
             align: true,
             pick_nets: None,
-            refine: FfanParams::default().refine.is_some(),
+            refine: false,
             symmetries: None,
             aligned_net: None,
         }
@@ -173,8 +173,8 @@ impl FfanSpec {
             Some(Symmetries::Grid) => parts.push("sym=grid".to_owned()),
             None => {}
         }
-        if self.refine != FfanParams::default().refine.is_some() {
-            parts.push(format!("refine={}", if self.refine { "parts" } else { "off" }));
+        if self.refine {
+            parts.push("refine=parts".to_owned());
         }
         if parts.is_empty() { "ffan".to_owned() } else { format!("ffan:{}", parts.join(",")) }
     }

@@ -50,12 +50,12 @@ impl SymmetrizedFlow {
         Self { inner, which, name, cache: None }
     }
 
-    fn symmetries(&mut self, mesh: &ClothMesh) -> &[Symmetry] {
+    /// Makes the cached symmetries `mesh`'s.
+    fn cache_symmetries(&mut self, mesh: &ClothMesh) {
         let key = (mesh.rows, mesh.cols);
         if self.cache.as_ref().is_none_or(|(k, _)| *k != key) {
             self.cache = Some((key, symmetries_of(mesh, self.which)));
         }
-        self.cache.as_ref().map_or(&[], |(_, s)| s.as_slice())
     }
 }
 
@@ -103,9 +103,11 @@ impl FlowEstimator for SymmetrizedFlow {
         super::check_clouds_of(obs, goal, mesh)?;
         let n = obs.len() as f32;
         let centre = obs.iter().fold(Vector2::zeros(), |s, p| s + p.xy().coords) / n;
-        let symmetries = self.symmetries(mesh).to_vec();
+        self.cache_symmetries(mesh);
+        // Borrows the cache and the inner estimator, two fields, side by side.
+        let symmetries = self.cache.as_ref().map_or(&[][..], |(_, s)| s.as_slice());
         let mut total = vec![Vector3::zeros(); obs.len()];
-        for s in &symmetries {
+        for s in symmetries {
             let map = |cloud: &[Point3<f32>]| -> Vec<Point3<f32>> {
                 s.perm
                     .iter()
