@@ -32,6 +32,7 @@
 
 mod cloud;
 mod error;
+mod fold;
 mod neighbours;
 mod ransac;
 mod registration;
@@ -40,6 +41,7 @@ mod sampling;
 
 pub use cloud::{Aabb, bounding_box, centroid, gaussian_heatmap, mean_centred};
 pub use error::GeomError;
+pub use fold::{FoldFit, FoldLine, ransac_fold_line, ransac_fold_line_from_flow};
 pub use neighbours::{
     BallQuery, InterpolationWeights, Neighbours, SelfMatch, ball_query, interpolation_weights, knn,
     knn_self,

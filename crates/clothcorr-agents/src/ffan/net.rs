@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use burn::tensor::{Device, Tensor, TensorData};
 use clothcorr_nets::layers::GraphEdges;
-use clothcorr_nets::models::{FlowNet3d, PickNet3d, mesh_graph};
+use clothcorr_nets::models::{FlowNet3d, PickNet3d, PickOutput, mesh_graph};
 use clothcorr_nets::weights::load_model;
 use clothcorr_sim::{ClothMesh, PickPlace};
 use clothcorr_tasks::TaskError;
@@ -136,8 +136,12 @@ pub struct NetPicks {
     net2: PickNet3d,
     device: Device,
     graph: GraphCache,
-    /// One arm when PickNet2's best probability is below this.
+    /// One arm when PickNet2's best probability is below this (sigmoid nets; a softmax
+    /// PickNet2 decides by its "no pick" entry).
     pub min_second_probability: f32,
+    /// One arm when a softmax PickNet2's particles hold less than this share of its mass (the
+    /// rest is its "no pick" entry).
+    pub min_second_mass: f32,
     /// One arm when the picks are closer than this in xy, m (FabricFlowNet: 30 px ≈ 8 cm).
     pub min_separation: f32,
     /// One arm when the second's flow is shorter than this, m.
@@ -167,6 +171,7 @@ impl NetPicks {
             device: device.clone(),
             graph: GraphCache { key: None, graph: None },
             min_second_probability: 0.2,
+            min_second_mass: 0.5,
             min_separation: 0.08,
             min_flow: 0.01,
         }))
@@ -184,6 +189,65 @@ impl PickSelector for NetPicks {
         flow: &[Vector3<f32>],
         mesh: &ClothMesh,
     ) -> Result<Option<PickPlace>, TaskError> {
+        let scores = self.scores(positions, flow, mesh)?;
+        let threshold = match scores.output {
+            PickOutput::Sigmoid => self.min_second_probability,
+            PickOutput::Softmax => self.min_second_mass,
+        };
+        let second = scores.two_arms(threshold).then_some(scores.second);
+        Ok(Some(action_from_picks(
+            positions,
+            flow,
+            scores.first,
+            second,
+            self.min_separation,
+            self.min_flow,
+        )))
+    }
+}
+
+/// What 3DPickNet1/2 say about one observation and flow.
+#[derive(Debug, Clone)]
+pub struct PickScores {
+    /// PickNet1's probability per particle, and its argmax.
+    pub first_probabilities: Vec<f32>,
+    pub first: usize,
+    /// PickNet2's probability per particle (given `first`), and its argmax.
+    pub second_probabilities: Vec<f32>,
+    pub second: usize,
+    /// How PickNet2's output is read.
+    pub output: PickOutput,
+}
+
+impl PickScores {
+    /// Whether PickNet2 asks for a second arm: its best probability (a sigmoid net), or the
+    /// mass its particles hold (a softmax net: the rest is "no pick"), is at least `threshold`.
+    pub fn two_arms(&self, threshold: f32) -> bool {
+        self.arm_score() >= threshold
+    }
+
+    /// PickNet2's best probability (sigmoid) or its particles' mass (softmax).
+    pub fn arm_score(&self) -> f32 {
+        match self.output {
+            PickOutput::Sigmoid => self.second_probabilities[self.second],
+            PickOutput::Softmax => self.second_mass(),
+        }
+    }
+
+    /// Σ of PickNet2's probabilities over the particles.
+    pub fn second_mass(&self) -> f32 {
+        self.second_probabilities.iter().sum()
+    }
+}
+
+impl NetPicks {
+    /// Runs PickNet1, then PickNet2 on the Gaussian of PickNet1's argmax.
+    pub fn scores(
+        &mut self,
+        positions: &[Point3<f32>],
+        flow: &[Vector3<f32>],
+        mesh: &ClothMesh,
+    ) -> Result<PickScores, TaskError> {
         let n = positions.len();
         if n != mesh.len() || flow.len() != n {
             return Err(TaskError::ParticleCountMismatch {
@@ -209,15 +273,13 @@ impl PickSelector for NetPicks {
         let g = first_pick_channel(positions, first);
         let p2 = run(&self.net2, pick_features(&obs, &fl, Some(&g)), 7)?;
         let second = argmax(&p2);
-        let second = (p2[second] >= self.min_second_probability).then_some(second);
-        Ok(Some(action_from_picks(
-            positions,
-            flow,
+        Ok(PickScores {
+            first_probabilities: p1,
             first,
+            second_probabilities: p2,
             second,
-            self.min_separation,
-            self.min_flow,
-        )))
+            output: self.net2.output(),
+        })
     }
 }
 
@@ -226,4 +288,27 @@ fn argmax(v: &[f32]) -> usize {
         .enumerate()
         .fold((0, f32::NEG_INFINITY), |b, (k, &x)| if x > b.1 { (k, x) } else { b })
         .0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_softmax_picknet2_asks_for_two_arms_by_its_mass_and_a_sigmoid_one_by_its_best() {
+        let scores = |output, p2: Vec<f32>| PickScores {
+            first_probabilities: vec![0.9, 0.0, 0.0],
+            first: 0,
+            second: argmax(&p2),
+            second_probabilities: p2,
+            output,
+        };
+        // Spread over particles: no one is likely, yet the mass says "a second arm".
+        let spread = scores(PickOutput::Softmax, vec![0.0, 0.3, 0.3]);
+        assert!((spread.arm_score() - 0.6).abs() < 1e-6);
+        assert!(spread.two_arms(0.5) && !spread.two_arms(0.7));
+        let sigmoid = scores(PickOutput::Sigmoid, vec![0.0, 0.3, 0.3]);
+        assert!((sigmoid.arm_score() - 0.3).abs() < 1e-6);
+        assert!(sigmoid.two_arms(0.2) && !sigmoid.two_arms(0.5));
+    }
 }

@@ -18,7 +18,7 @@ mod plot;
 
 pub use clothcorr_nets::layers::BlockKind;
 pub use clothcorr_nets::models::{
-    FlowHead, FlowNet3dConfig, GlobalContext, NodeDegree, Octaves, PickNet3dConfig,
+    FlowHead, FlowNet3dConfig, GlobalContext, NodeDegree, Octaves, PickNet3dConfig, PickOutput,
 };
 pub use data::{FoldData, FoldSample};
 pub use plot::write_loss_png;
@@ -31,7 +31,9 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Tensor, TensorData};
 use clothcorr_nets::NetsError;
 use clothcorr_nets::layers::GraphEdges;
-use clothcorr_nets::models::{FlowNet3d, PickNet3d, mesh_graph, weighted_flow_loss};
+use clothcorr_nets::models::{
+    FlowNet3d, PickNet3d, mesh_graph, weighted_flow_loss, with_no_pick_logit,
+};
 use clothcorr_nets::weights::{load_model, save_model};
 use clothcorr_tasks::metrics::grid_symmetries;
 use rand::{Rng, SeedableRng};
@@ -628,6 +630,41 @@ fn weighted_bce(logits: Tensor<2>, labels: Tensor<2>, weights: Tensor<2>) -> Ten
     (l * weights.clone()).sum() / weights.sum()
 }
 
+/// The pick nets' loss on logits `[b, n]` against soft labels `labels` (`b·n`, row-major): the
+/// thesis' BCE weighted `1 + bump·label` ([`PickOutput::Sigmoid`]), or the cross-entropy of
+/// `softmax([l, 0])` against the labels normalised per row, where a row without labels (no
+/// second arm) puts all its mass on the "no pick" entry ([`PickOutput::Softmax`]).
+fn pick_loss(
+    output: PickOutput,
+    logits: Tensor<2>,
+    labels: Vec<f32>,
+    bump: f32,
+    device: &Device,
+) -> Tensor<1> {
+    let [b, n] = logits.dims();
+    match output {
+        PickOutput::Sigmoid => {
+            let w: Vec<f32> = labels.iter().map(|y| 1.0 + bump * y).collect();
+            weighted_bce(logits, tensor2(labels, [b, n], device), tensor2(w, [b, n], device))
+        }
+        PickOutput::Softmax => {
+            let mut target = Vec::with_capacity(b * (n + 1));
+            for row in labels.chunks_exact(n) {
+                let mass: f32 = row.iter().sum();
+                if mass > 0.0 {
+                    target.extend(row.iter().map(|y| y / mass));
+                    target.push(0.0);
+                } else {
+                    target.extend(std::iter::repeat_n(0.0, n));
+                    target.push(1.0);
+                }
+            }
+            let log_p = with_no_pick_logit(logits);
+            (tensor2(target, [b, n + 1], device) * log_p).sum().neg() / b as f32
+        }
+    }
+}
+
 fn argmax(v: &[f32]) -> usize {
     v.iter()
         .enumerate()
@@ -679,7 +716,7 @@ pub fn train_picknet(
     let bump = config.pick_weight - 1.0;
     while state.step < config.steps {
         let batch = step_samples(config.seed, state.step, b, &train);
-        let (mut x1, mut y1, mut w1) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut x1, mut y1) = (Vec::new(), Vec::new());
         // Each sample's particles and input flow, for both nets.
         let inputs: Vec<(Vec<nalgebra::Point3<f32>>, Vec<f32>)> = batch
             .iter()
@@ -687,16 +724,13 @@ pub fn train_picknet(
             .collect();
         for (&k, (pts, flow)) in batch.iter().zip(&inputs) {
             let s = &data.samples[k];
-            let y = soft_labels(pts, &s.picks);
-            w1.extend(y.iter().map(|y| 1.0 + bump * y));
-            y1.extend(y);
+            y1.extend(soft_labels(pts, &s.picks));
             x1.extend(pick_features(&s.obs, flow, None));
         }
         let logits1 = net1.forward(tensor3(x1, [b, n, 6], &device), &graph)?;
         let scores1 = host2(logits1.clone().detach());
-        let loss1 =
-            weighted_bce(logits1, tensor2(y1, [b, n], &device), tensor2(w1, [b, n], &device));
-        let (mut x2, mut y2, mut w2) = (Vec::new(), Vec::new(), Vec::new());
+        let loss1 = pick_loss(c1.output, logits1, y1, bump, &device);
+        let (mut x2, mut y2) = (Vec::new(), Vec::new());
         for (i, (&k, (pts, flow))) in batch.iter().zip(&inputs).enumerate() {
             let s = &data.samples[k];
             let first = argmax(&scores1[i * n..(i + 1) * n]);
@@ -707,15 +741,12 @@ pub fn train_picknet(
             } else {
                 Vec::new()
             };
-            let y = soft_labels(pts, &second);
-            w2.extend(y.iter().map(|y| 1.0 + bump * y));
-            y2.extend(y);
+            y2.extend(soft_labels(pts, &second));
             let g = first_pick_channel(pts, first);
             x2.extend(pick_features(&s.obs, flow, Some(&g)));
         }
         let logits2 = net2.forward(tensor3(x2, [b, n, 7], &device), &graph)?;
-        let loss2 =
-            weighted_bce(logits2, tensor2(y2, [b, n], &device), tensor2(w2, [b, n], &device));
+        let loss2 = pick_loss(c2.output, logits2, y2, bump, &device);
         let value =
             f64::from(loss1.clone().into_scalar::<f32>() + loss2.clone().into_scalar::<f32>());
         if !value.is_finite() {
@@ -754,7 +785,7 @@ pub fn train_picknet(
     Ok(state)
 }
 
-/// PickNet1's validation BCE and the mean distance, mm, of its first pick to the nearest true
+/// PickNet1's validation loss (its training loss: BCE or cross-entropy) and the mean distance, mm, of its first pick to the nearest true
 /// pick, on ground-truth flow.
 pub fn pick_error(
     net1: &PickNet3d,
@@ -775,11 +806,9 @@ pub fn pick_error(
             graph,
         )?;
         let y = soft_labels(&pts, &s.picks);
-        let w: Vec<f32> = y.iter().map(|y| 1.0 + (pick_weight - 1.0) * y).collect();
         let first = argmax(&host2(logits.clone()));
         bce += f64::from(
-            weighted_bce(logits, tensor2(y, [1, n], &device), tensor2(w, [1, n], &device))
-                .into_scalar::<f32>(),
+            pick_loss(net1.output(), logits, y, pick_weight - 1.0, &device).into_scalar::<f32>(),
         );
         mm += s
             .picks
@@ -860,5 +889,39 @@ mod tests {
         // A prediction equal to the labels' flow keeps the labels.
         let (kept, _) = flow_target(&sample, &sample.flow(), sym, 10.0);
         assert_eq!(kept, sample.flow());
+    }
+
+    #[test]
+    fn the_softmax_pick_loss_is_the_cross_entropy_with_a_no_pick_entry() {
+        let device = Device::default();
+        let logits = [2.0f32, 0.0, -1.0, 0.5, 0.5, 0.5];
+        // Row 0 labels particle 0 (and half of particle 1); row 1 has no pick.
+        let labels = vec![1.0, 1.0, 0.0, 0.0, 0.0, 0.0];
+        let loss = pick_loss(
+            PickOutput::Softmax,
+            tensor2(logits.to_vec(), [2, 3], &device),
+            labels,
+            9.0,
+            &device,
+        )
+        .into_scalar::<f32>();
+        let lse = |row: &[f32]| (row.iter().map(|l| l.exp()).sum::<f32>() + 1.0).ln();
+        let (r0, r1) = (&logits[..3], &logits[3..]);
+        let ce0 = -0.5 * (r0[0] - lse(r0)) - 0.5 * (r0[1] - lse(r0));
+        let ce1 = -(0.0 - lse(r1));
+        assert!((loss - (ce0 + ce1) / 2.0).abs() < 1e-5, "{loss} vs {}", (ce0 + ce1) / 2.0);
+        // Raising the labelled logit lowers the loss; raising another raises it.
+        let at = |l: [f32; 3]| {
+            pick_loss(
+                PickOutput::Softmax,
+                tensor2(l.to_vec(), [1, 3], &device),
+                vec![1.0, 0.0, 0.0],
+                9.0,
+                &device,
+            )
+            .into_scalar::<f32>()
+        };
+        assert!(at([3.0, 0.0, 0.0]) < at([1.0, 0.0, 0.0]));
+        assert!(at([1.0, 2.0, 0.0]) > at([1.0, 0.0, 0.0]));
     }
 }

@@ -17,7 +17,7 @@ pub use flownet::{FlowHead, FlowNet3d, FlowNet3dConfig, NodeDegree, Octaves, wei
 pub use hac::{
     ActorMap, CriticMap, HacMapConfig, PointNet2Config, PointNet2Index, PointNet2Segmentation,
 };
-pub use picknet::{GlobalContext, PickNet3d, PickNet3dConfig};
+pub use picknet::{GlobalContext, PickNet3d, PickNet3dConfig, PickOutput, with_no_pick_logit};
 
 #[cfg(test)]
 mod tests {
@@ -184,6 +184,33 @@ mod tests {
         let spread =
             flow.chunks_exact(3).map(|f| (f[0] * f[0] + f[1] * f[1]).sqrt()).sum::<f32>() / 64.0;
         assert!(spread > 2.0 * mean, "without the positional term: {spread} m vs {mean} m");
+    }
+
+    #[test]
+    fn picknet_softmax_output_is_one_distribution_with_a_no_pick_entry() {
+        let old = r#"{"in_channels":6,"gat_layers":3,"heads":4,"head_channels":16,"mlp_hidden":64,"input_scale":10.0}"#;
+        let old: PickNet3dConfig = serde_json::from_str(old).unwrap();
+        assert_eq!(old.output, PickOutput::Sigmoid);
+        let device = Device::default();
+        let mesh = clothcorr_sim::ClothMesh::grid(6, 6, 0.01).unwrap();
+        let graph = mesh_graph(&mesh, &device).unwrap();
+        let features: Vec<f32> = (0..36 * 6).map(|i| (i as f32 * 0.61).cos() * 0.05).collect();
+        let x = Tensor::<3>::from_data(TensorData::new(features, [1, 36, 6]), &device);
+        let net = PickNet3dConfig::picknet1()
+            .with_output(PickOutput::Softmax)
+            .init_seeded(&device, 3)
+            .unwrap();
+        let logits: Vec<f32> =
+            net.forward(x.clone(), &graph).unwrap().into_data().try_to_vec().unwrap();
+        let p: Vec<f32> = net.probabilities(x, &graph).unwrap().into_data().try_to_vec().unwrap();
+        let z = 1.0 + logits.iter().map(|l| l.exp()).sum::<f32>();
+        for (pi, li) in p.iter().zip(&logits) {
+            assert!((pi - li.exp() / z).abs() < 1e-6, "{pi} vs {}", li.exp() / z);
+        }
+        let mass: f32 = p.iter().sum();
+        assert!((mass + 1.0 / z - 1.0).abs() < 1e-5 && mass < 1.0, "{mass}");
+        let sigmoid_net = PickNet3dConfig::picknet1().init_seeded(&device, 3).unwrap();
+        assert_eq!(sigmoid_net.output(), PickOutput::Sigmoid);
     }
 
     #[test]

@@ -2,7 +2,7 @@
 
 use burn::config::Config;
 use burn::module::Module;
-use burn::tensor::activation::{relu, sigmoid};
+use burn::tensor::activation::{log_softmax, relu, sigmoid};
 use burn::tensor::{Device, Tensor};
 
 use super::common::{centre, check_cloud, check_graph, init_seeded};
@@ -40,7 +40,30 @@ pub struct PickNet3dConfig {
     /// existed reads as off.
     #[config(default = "GlobalContext(false)")]
     pub global_context: GlobalContext,
+    /// What the logits mean: independent per-node probabilities (the thesis' weighted BCE) or
+    /// one distribution over the nodes and "no pick". A config saved before this field existed
+    /// reads as [`PickOutput::Sigmoid`].
+    #[config(default = "PickOutput::Sigmoid")]
+    pub output: PickOutput,
 }
+
+/// How a [`PickNet3d`]'s logits `l_i` turn into probabilities.
+///
+/// Serialised as `"sigmoid"` / `"softmax"`; a missing field reads as `Sigmoid`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PickOutput {
+    /// `σ(l_i)` per node, trained with weighted BCE (thesis).
+    Sigmoid,
+    /// `softmax([l_1, …, l_N, 0])`: one distribution over the nodes and a last "no pick"
+    /// entry whose logit is fixed at 0, trained with cross-entropy. Why: a pick is an argmax
+    /// over the towel, and per-node BCE never compares one node with another, so its argmax
+    /// lands on any of the many nodes it scores alike (PickNet2's best node scored 0.01–0.03);
+    /// the "no pick" entry lets PickNet2 say "one arm" in the same distribution.
+    Softmax,
+}
+
+crate::config_fields::absent_variant_reads_as!(PickOutput { Sigmoid, Softmax } = Sigmoid);
 
 /// On / off for [`PickNet3dConfig::global_context`]; a missing config field reads as off.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -96,6 +119,7 @@ impl PickNet3dConfig {
             in_channels: self.in_channels,
             input_scale: self.input_scale,
             global_context: self.global_context.0,
+            softmax: self.output == PickOutput::Softmax,
         })
     }
 }
@@ -116,6 +140,8 @@ pub struct PickNet3d {
     in_channels: usize,
     input_scale: f32,
     global_context: bool,
+    /// [`PickOutput::Softmax`] (a `Module` field must be a module or a primitive).
+    softmax: bool,
 }
 
 impl PickNet3d {
@@ -141,10 +167,32 @@ impl PickNet3d {
         Ok(self.head.forward(h)?.reshape([b, n]))
     }
 
-    /// Per-node pick probabilities `[B, N]` (sigmoid of the logits).
-    pub fn probabilities(&self, features: Tensor<3>, edges: &GraphEdges) -> Result<Tensor<2>> {
-        Ok(sigmoid(self.forward(features, edges)?))
+    /// How this net's logits are read ([`PickOutput`]).
+    pub fn output(&self) -> PickOutput {
+        if self.softmax { PickOutput::Softmax } else { PickOutput::Sigmoid }
     }
+
+    /// Per-node pick probabilities `[B, N]`: the sigmoid of each logit, or for
+    /// [`PickOutput::Softmax`] each node's share of the distribution (the "no pick" entry is
+    /// 1 minus their sum).
+    pub fn probabilities(&self, features: Tensor<3>, edges: &GraphEdges) -> Result<Tensor<2>> {
+        let logits = self.forward(features, edges)?;
+        Ok(match self.output() {
+            PickOutput::Sigmoid => sigmoid(logits),
+            PickOutput::Softmax => {
+                let n = logits.dims()[1];
+                with_no_pick_logit(logits).narrow(1, 0, n).exp()
+            }
+        })
+    }
+}
+
+/// `log softmax([l_1, …, l_N, 0])` per row `[B, N + 1]`: [`PickOutput::Softmax`]'s
+/// log-probabilities, the last column "no pick" (train on these with cross-entropy).
+pub fn with_no_pick_logit(logits: Tensor<2>) -> Tensor<2> {
+    let [b, _] = logits.dims();
+    let zero = Tensor::<2>::zeros([b, 1], &logits.device());
+    log_softmax(Tensor::cat(vec![logits, zero], 1), 1)
 }
 
 impl SavedModel for PickNet3d {

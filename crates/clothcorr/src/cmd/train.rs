@@ -7,8 +7,8 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use clothcorr_agents::train::{
     BlockKind, FlowHead, FlowNet3dConfig, FoldData, GlobalContext, NodeDegree, Octaves,
-    PickNet3dConfig, Progress, TrainConfig, estimate_pick_flows, flow_error_vs_k, load_flownet,
-    train_flownet_as, train_picknet,
+    PickNet3dConfig, PickOutput, Progress, TrainConfig, estimate_pick_flows, flow_error_vs_k,
+    load_flownet, train_flownet_as, train_picknet,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -82,6 +82,11 @@ pub struct TrainArgs {
     /// (picknet only; off: the thesis' per-node head).
     #[arg(long)]
     pub global_context: bool,
+    /// 3DPickNet1/2's loss (picknet only): `bce` (per-node weighted BCE, the thesis) or
+    /// `softmax` (cross-entropy of one distribution over the nodes and "no pick", which also
+    /// decides PickNet2's one arm or two).
+    #[arg(long, value_enum, default_value_t = PickLossArg::Bce)]
+    pub pick_loss: PickLossArg,
     /// 3DFlowNet's target (flownet only): for a flat (symmetric) observation, the relabelling of
     /// the goal under the towel's 8 grid symmetries closest to the prediction, since the inputs
     /// cannot tell a turned goal from a fold of another corner (off: the generator's labels, the
@@ -104,6 +109,12 @@ pub struct TrainArgs {
 pub enum Transformer {
     Cross,
     Full,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+pub enum PickLossArg {
+    Bce,
+    Softmax,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -212,8 +223,12 @@ fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
             .with_node_degree(NodeDegree(args.node_degree));
         train_flownet_as(&data, &args.out, &args.name, &config, &model_config, &mut on_step)
     } else {
-        let model_config =
-            PickNet3dConfig::picknet1().with_global_context(GlobalContext(args.global_context));
+        let model_config = PickNet3dConfig::picknet1()
+            .with_global_context(GlobalContext(args.global_context))
+            .with_output(match args.pick_loss {
+                PickLossArg::Bce => PickOutput::Sigmoid,
+                PickLossArg::Softmax => PickOutput::Softmax,
+            });
         train_picknet(&data, &args.out, &config, &model_config, &mut on_step)
     }
     .with_context(|| format!("training {which} into {}", args.out.display()))?;
