@@ -5,7 +5,8 @@
 //! threshold gets right (a second pick closer than `min_separation` to the first counts as a
 //! score of 0: FFAN then uses one arm). `cargo run --release -p clothcorr-agents --example arms_diag -- DATA
 //! PICKNET1 PICKNET2 [SAMPLES]`
-//! (`FLAT=1`: flat observations only).
+//! (`FLAT=1`: flat observations only; `FLOW=WEIGHTS`: a 3DFlowNet's flow on the raw goal
+//! instead of the ground truth).
 
 use clothcorr_agents::ffan::net::NetPicks;
 use clothcorr_agents::train::FoldData;
@@ -22,6 +23,11 @@ fn main() -> anyhow::Result<()> {
     let (_, val) = data.split(0.1);
     let (mut first_mm, mut scores): (Vec<f32>, [Vec<f32>; 2]) = (Vec::new(), Default::default());
     let mut output = PickOutput::Sigmoid;
+    // FLOW=WEIGHTS: a 3DFlowNet's estimate (on the raw goal) instead of the ground truth.
+    let mut net = match std::env::var_os("FLOW") {
+        Some(w) => Some(clothcorr_agents::ffan::net::NetFlow::load(w.as_ref())?),
+        None => None,
+    };
     // FLAT=1: only samples whose observation is the flat towel (as every folding suite starts).
     let flat_only = std::env::var_os("FLAT").is_some();
     for i in val.take(limit) {
@@ -33,8 +39,15 @@ fn main() -> anyhow::Result<()> {
         }
         let pts: Vec<Point3<f32>> =
             s.obs.chunks_exact(3).map(|p| Point3::new(p[0], p[1], p[2])).collect();
-        let flow: Vec<Vector3<f32>> =
-            s.flow().chunks_exact(3).map(|f| Vector3::new(f[0], f[1], f[2])).collect();
+        let flow: Vec<Vector3<f32>> = match net.as_mut() {
+            Some(net) => {
+                use clothcorr_agents::ffan::FlowEstimator;
+                let goal: Vec<Point3<f32>> =
+                    s.goal.chunks_exact(3).map(|p| Point3::new(p[0], p[1], p[2])).collect();
+                net.flow(&pts, &goal, &data.mesh)?
+            }
+            None => s.flow().chunks_exact(3).map(|f| Vector3::new(f[0], f[1], f[2])).collect(),
+        };
         let sc = nets.scores(&pts, &flow, &data.mesh)?;
         output = sc.output;
         let d = s.picks.iter().map(|&p| (pts[p] - pts[sc.first]).norm()).fold(f32::MAX, f32::min);

@@ -1,7 +1,8 @@
 //! Where does a flow-placed fold lose against the goal? With the goal's own pick particles
 //! (privileged), places each at pick + flow at the pick, or at the pick's mirror image across
 //! the fold line RANSAC fits to the whole flow (`clothcorr_geom::ransac_fold_line`), for the
-//! ground-truth flow and for a 3DFlowNet's. `cargo run --release -p clothcorr-agents --example
+//! ground-truth flow, for a 3DFlowNet's, and for the flow `ffan:pass2=aligned` ends with (after
+//! its first pass and RANSAC; `PIPELINE=POLICY` for another `ffan` variant). `cargo run --release -p clothcorr-agents --example
 //! pick_diag -- SUITE [WEIGHTS]` (default `fold-val`, `models/flownet_aligned.safetensors`).
 
 use std::sync::Arc;
@@ -16,6 +17,24 @@ use clothcorr_tasks::{
     load_or_generate,
 };
 use nalgebra::{Point3, Vector3};
+
+/// The flow `ffan:pass2=aligned` ends with (first pass, RANSAC, the aligned-goal net's pass),
+/// from the observation to the aligned goal.
+struct PipelineFlow(clothcorr_agents::ffan::Ffan);
+
+impl FlowEstimator for PipelineFlow {
+    fn name(&self) -> &str {
+        "pipeline"
+    }
+    fn flow(
+        &mut self,
+        obs: &[Point3<f32>],
+        goal: &[Point3<f32>],
+        mesh: &clothcorr_sim::ClothMesh,
+    ) -> Result<Vec<Vector3<f32>>, TaskError> {
+        Ok(self.0.plan(obs, goal, mesh)?.flow)
+    }
+}
 
 struct TruePicks {
     name: String,
@@ -70,15 +89,19 @@ fn main() -> anyhow::Result<()> {
     let weights =
         args.get(2).cloned().unwrap_or_else(|| "models/flownet_aligned.safetensors".into());
     let (suite, _) = load_or_generate(&default_suite_root(), &name)?;
-    for (flow, fold_line) in [("gt", false), ("gt", true), ("net", false), ("net", true)] {
+    // PIPELINE=POLICY: the ffan variant whose final flow and alignment are measured.
+    let pipeline = std::env::var("PIPELINE").unwrap_or_else(|_| "ffan:pass2=aligned".into());
+    let modes =
+        [("gt", false), ("gt", true), ("net", false), ("net", true), (pipeline.as_str(), false)];
+    for (flow, fold_line) in modes {
         let fallbacks = Arc::new(Mutex::new(0));
         let e = evaluate(
             &suite,
             &|| {
-                let estimator: Box<dyn FlowEstimator> = if flow == "gt" {
-                    Box::new(GroundTruthFlow)
-                } else {
-                    Box::new(NetFlow::load(weights.as_ref())?)
+                let estimator: Box<dyn FlowEstimator> = match flow {
+                    "gt" => Box::new(GroundTruthFlow),
+                    "net" => Box::new(NetFlow::load(weights.as_ref())?),
+                    policy => Box::new(PipelineFlow(clothcorr_agents::ffan::make_ffan(policy)?)),
                 };
                 Ok(Box::new(TruePicks {
                     name: format!(
@@ -101,6 +124,49 @@ fn main() -> anyhow::Result<()> {
             s.std,
             s.median,
             fallbacks.lock().unwrap()
+        );
+    }
+    // How far RANSAC's `goal_from_obs` moves the observed particles on these goals (an aligned
+    // goal's right answer is the identity).
+    let mut ffan = clothcorr_agents::ffan::make_ffan(&pipeline)?;
+    let mut moved_mm: Vec<f32> = Vec::new();
+    for case in &suite.cases {
+        let (start, goal) = (&case.start, &case.goal);
+        let t = ffan.plan(&start.positions, &goal.positions, &suite.mesh)?.goal_from_obs;
+        let d = start.positions.iter().map(|p| (t * p - p).norm()).sum::<f32>()
+            / start.positions.len() as f32;
+        moved_mm.push(d * 1e3);
+    }
+    moved_mm.sort_by(f32::total_cmp);
+    let q = |f: f32| moved_mm[((moved_mm.len() - 1) as f32 * f).round() as usize];
+    println!(
+        "{name}: RANSAC's goal_from_obs moves the observed particles by a mean {:.2} mm (median {:.2}, 90 % {:.2}, max {:.2})",
+        moved_mm.iter().sum::<f32>() / moved_mm.len() as f32,
+        q(0.5),
+        q(0.9),
+        q(1.0)
+    );
+    // The aligned-goal net's own RANSAC on the raw goal: its inlier share and turn.
+    let mut net = NetFlow::load(weights.as_ref())?;
+    let (mut shares, mut yaws) = (Vec::new(), Vec::new());
+    for case in &suite.cases {
+        let (start, goal) = (&case.start.positions, &case.goal.positions);
+        let flow = net.flow(start, goal, &suite.mesh)?;
+        let config = clothcorr_agents::ffan::FfanParams::default().ransac;
+        let (t, n) = clothcorr_agents::ffan::align_planar(start, &flow, &config)?;
+        shares.push(n as f32 / start.len() as f32);
+        yaws.push(clothcorr_agents::ffan::yaw_deg(&t).abs());
+    }
+    for (what, mut v) in [("inlier share", shares), ("|yaw| (deg)", yaws)] {
+        v.sort_by(f32::total_cmp);
+        let q = |f: f32| v[((v.len() - 1) as f32 * f).round() as usize];
+        println!(
+            "{name}: the aligned-goal net's RANSAC on the raw goal, {what}: min {:.2}, 10 % {:.2}, median {:.2}, 90 % {:.2}, max {:.2}",
+            q(0.0),
+            q(0.1),
+            q(0.5),
+            q(0.9),
+            q(1.0)
         );
     }
     Ok(())

@@ -84,6 +84,11 @@ pub struct FfanSpec {
     pub aligned_net: Option<bool>,
     /// Average the flow over the towel's symmetries ([`symmetry::SymmetrizedFlow`], `sym=mesh|grid`).
     pub symmetries: Option<Symmetries>,
+    /// PickNet2's threshold for a second arm (`second=P`): its best probability (a sigmoid net)
+    /// or its particles' mass (a softmax net); `None`: [`net::NetPicks`]' defaults.
+    pub second_arm: Option<f32>,
+    /// [`FfanParams::snap_m`] in mm (`snap=MM`).
+    pub snap_mm: f32,
 }
 
 impl Default for FfanSpec {
@@ -96,13 +101,16 @@ impl Default for FfanSpec {
             refine: false,
             symmetries: None,
             aligned_net: None,
+            second_arm: None,
+            snap_mm: 0.0,
         }
     }
 }
 
 impl FfanSpec {
     /// Parses `ffan[:key=value,...]` (keys `flow` = `net`|`gt`, `iters` = K ≥ 1, `align` =
-    /// `on`|`off`, `picks` = `net`|`rule`, `refine` = `parts`|`off`, `sym` = `mesh`|`grid`|`off`, `pass2` = `aligned`|`same`).
+    /// `on`|`off`, `picks` = `net`|`rule`, `refine` = `parts`|`off`, `sym` = `mesh`|`grid`|`off`, `pass2` = `aligned`|`same`, `second` = PickNet2's
+    /// threshold for a second arm, 0–1, `snap` = mm below which the goal is not moved).
     pub fn parse(name: &str) -> Result<Self, TaskError> {
         let bad = |problem: String| TaskError::Policy { policy: name.to_owned(), problem };
         let rest = match name.strip_prefix("ffan") {
@@ -136,9 +144,22 @@ impl FfanSpec {
                 ("sym", "off") => spec.symmetries = None,
                 ("pass2", "aligned") => spec.aligned_net = Some(true),
                 ("pass2", "same") => spec.aligned_net = Some(false),
+                ("snap", mm) => {
+                    spec.snap_mm =
+                        mm.parse().ok().filter(|m: &f32| (0.0..=100.0).contains(m)).ok_or_else(
+                            || bad(format!("snap={mm}: pass a distance from 0 to 100 mm")),
+                        )?;
+                }
+                ("second", p) => {
+                    spec.second_arm = Some(
+                        p.parse().ok().filter(|p: &f32| (0.0..=1.01).contains(p)).ok_or_else(
+                            || bad(format!("second={p}: pass a threshold from 0 to 1 (above 1: never two arms)")),
+                        )?,
+                    );
+                }
                 _ => {
                     return Err(bad(format!(
-                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule, refine=parts|off, sym=mesh|grid|off, pass2=aligned|same"
+                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule, refine=parts|off, sym=mesh|grid|off, pass2=aligned|same, second=P, snap=MM"
                     )));
                 }
             }
@@ -176,6 +197,12 @@ impl FfanSpec {
         if self.refine {
             parts.push("refine=parts".to_owned());
         }
+        if self.snap_mm > 0.0 {
+            parts.push(format!("snap={}", self.snap_mm));
+        }
+        if let Some(p) = self.second_arm {
+            parts.push(format!("second={p}"));
+        }
         if parts.is_empty() { "ffan".to_owned() } else { format!("ffan:{}", parts.join(",")) }
     }
 }
@@ -193,6 +220,7 @@ pub fn make_ffan_in(name: &str, dir: &std::path::Path) -> Result<Ffan, TaskError
         iters: spec.iters,
         align: spec.align,
         refine: spec.refine.then(RefineParams::default),
+        snap_m: spec.snap_mm * 1e-3,
         ..FfanParams::default()
     };
     let mut estimator: Box<dyn FlowEstimator> = match spec.flow {
@@ -220,17 +248,25 @@ pub fn make_ffan_in(name: &str, dir: &std::path::Path) -> Result<Ffan, TaskError
         aligned_estimator = aligned_estimator
             .map(|e| Box::new(SymmetrizedFlow::new(e, which)) as Box<dyn FlowEstimator>);
     }
+    let threshold = |mut p: net::NetPicks| {
+        if let Some(t) = spec.second_arm {
+            p.min_second_probability = t;
+            p.min_second_mass = t;
+        }
+        Box::new(p) as Box<dyn PickSelector>
+    };
     let picks: Box<dyn PickSelector> = match spec.pick_nets {
         Some(false) => Box::<FlowPickSelector>::default(),
         want => match net_picks(name, dir, want == Some(true))? {
-            Some(p) => p,
+            Some(p) => threshold(p),
             None => Box::<FlowPickSelector>::default(),
         },
     };
     // The aligned-goal pick nets go with the aligned-goal flow net, and with the pick nets.
     let aligned_picks = match (&aligned_estimator, spec.pick_nets) {
-        (Some(_), Some(true) | None) => net::NetPicks::load_files(net::aligned_picknet_paths(dir))?
-            .map(|p| Box::new(p) as Box<dyn PickSelector>),
+        (Some(_), Some(true) | None) => {
+            net::NetPicks::load_files(net::aligned_picknet_paths(dir))?.map(threshold)
+        }
         _ => None,
     };
     let mut ffan = Ffan::new(spec.name(), estimator, picks, params);
@@ -247,9 +283,9 @@ fn net_picks(
     name: &str,
     dir: &std::path::Path,
     required: bool,
-) -> Result<Option<Box<dyn PickSelector>>, TaskError> {
+) -> Result<Option<net::NetPicks>, TaskError> {
     match net::NetPicks::load(dir)? {
-        Some(p) => Ok(Some(Box::new(p))),
+        Some(p) => Ok(Some(p)),
         None if required => Err(TaskError::Policy {
             policy: name.to_owned(),
             problem: format!(
@@ -414,6 +450,12 @@ pub struct FfanParams {
     pub done_mean_flow_m: f32,
     /// Sharpen the final flow against the (aligned) goal cloud ([`refine::refine_flow`]).
     pub refine: Option<RefineParams>,
+    /// Keep the goal where it is when RANSAC's `goal_from_obs` moves the observed particles by
+    /// a mean of at most this, m. Why: on aligned goals RANSAC on the first pass' flow lands a
+    /// mean 10 mm (median 7 mm) off the identity, and the action then chases the misplaced
+    /// goal; a goal turned so little needs no alignment for the flow net either. 0: always
+    /// align (the thesis).
+    pub snap_m: f32,
 }
 
 impl Default for FfanParams {
@@ -424,6 +466,7 @@ impl Default for FfanParams {
             ransac: RansacConfig { iterations: 200, inlier_threshold: 0.01, seed: 0 },
             done_mean_flow_m: OracleFlowParams::default().done_mean_flow_m,
             refine: None,
+            snap_m: 0.0,
         }
     }
 }
@@ -495,7 +538,10 @@ impl Ffan {
                 RansacConfig { seed: self.params.ransac.seed ^ self.seed, ..self.params.ransac };
             let (t, n) =
                 align_planar(obs, &flow, &config).map_err(|e| self.fail(format!("RANSAC: {e}")))?;
-            goal_from_obs = t;
+            let moves = obs.iter().map(|p| (t * p - p).norm()).sum::<f32>() / obs.len() as f32;
+            if moves > self.params.snap_m {
+                goal_from_obs = t;
+            }
             inliers = n;
             let obs_from_goal = goal_from_obs.inverse();
             let aligned: Vec<Point3<f32>> = goal.iter().map(|g| obs_from_goal * g).collect();
@@ -672,6 +718,9 @@ mod tests {
             (Some(Symmetries::Mesh), true, Some(false))
         );
         assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
+        let s = FfanSpec::parse("ffan:pass2=aligned,second=0.8,snap=15").unwrap();
+        assert_eq!((s.second_arm, s.snap_mm), (Some(0.8), 15.0));
+        assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
         for bad in [
             "ffanx",
             "ffan:iters=0",
@@ -680,6 +729,9 @@ mod tests {
             "ffan:iters=lots",
             "ffan:sym=all",
             "ffan:pass2=other",
+            "ffan:second=-1",
+            "ffan:snap=-3",
+            "ffan:second=NaN",
         ] {
             assert!(FfanSpec::parse(bad).is_err(), "{bad}");
         }
@@ -732,6 +784,32 @@ mod tests {
         ffan.params.align = false;
         let plan = ffan.plan(&obs, &goal, &m).unwrap();
         assert!(plan.flow.iter().filter(|f| f.norm() < 0.003).count() < obs.len() / 10);
+    }
+
+    #[test]
+    fn a_small_alignment_snaps_to_the_identity_and_a_large_one_does_not() {
+        let m = mesh();
+        let obs = flat(&m);
+        let folded = corner_fold(&m, &obs);
+        // A goal moved by 6 mm: RANSAC on the true flow finds the shift; `snap_m` above it keeps
+        // the goal where it is, below it lets the alignment stand.
+        let shift = Isometry3::translation(0.006, 0.0, 0.0);
+        let goal: Vec<Point3<f32>> = folded.iter().map(|p| shift * p).collect();
+        let mut ffan = Ffan::new(
+            "ffan",
+            Box::new(GroundTruthFlow),
+            Box::<FlowPickSelector>::default(),
+            FfanParams { snap_m: 0.01, ..FfanParams::default() },
+        );
+        let plan = ffan.plan(&obs, &goal, &m).unwrap();
+        assert_eq!(plan.goal_from_obs, Isometry3::identity());
+        // The flow then runs to the goal as it lies, shift included.
+        let still = plan.flow.iter().filter(|f| f.norm() < 0.003).count();
+        assert_eq!(still, 0, "every particle must follow the 6 mm shift");
+        ffan.params.snap_m = 0.003;
+        let plan = ffan.plan(&obs, &goal, &m).unwrap();
+        assert!((plan.goal_from_obs.translation.vector.x - 0.006).abs() < 1e-3);
+        assert!(FfanSpec::parse("ffan:snap=120").is_err());
     }
 
     #[test]
