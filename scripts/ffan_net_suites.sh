@@ -2,6 +2,7 @@
 # FFAN with the shipped 3DFlowNet (models/flownet.safetensors) on the folding suites: the full
 # method (estimated flow, K = 1 as chosen on validation, RANSAC, pick nets), without alignment,
 # with the aligned-goal nets after alignment (pass2=aligned: flownet_aligned, picknet*_aligned),
+# the same with goals RANSAC would move by at most 50 mm kept where they are (snap=50, session 7),
 # and with the thesis' K = 3 iterations; one JSON per run under out/ffan/ (the README's Table 4.1 / 4.2 and Fig. 4.7 rows, with
 # scripts/ffan_gt_suites.sh for the ground-truth-flow rows). Run from the repository root;
 # `B=path/to/clothcorr` picks another binary.
@@ -12,10 +13,12 @@ for s in fold-aligned fold-easy fold-medium fold-hard; do
   $B eval --policy ffan --suite $s --no-picture --json out/ffan/eval_${s}_net.json
   $B eval --policy ffan --no-align --suite $s --no-picture --json out/ffan/eval_${s}_net_noalign.json
   $B eval --policy ffan:pass2=aligned --suite $s --no-picture --json out/ffan/eval_${s}_net_pass2aligned.json
+  $B eval --policy ffan:pass2=aligned,snap=50 --suite $s --no-picture --json out/ffan/eval_${s}_net_pass2aligned_snap50.json
 done
 # The validation suite the session-6 variants were chosen on.
 $B eval --policy ffan --suite fold-val --no-picture --json out/ffan/eval_fold-val_net.json
 $B eval --policy ffan:pass2=aligned --suite fold-val --no-picture --json out/ffan/eval_fold-val_net_pass2aligned.json
+$B eval --policy ffan:pass2=aligned,snap=50 --suite fold-val --no-picture --json out/ffan/eval_fold-val_net_pass2aligned_snap50.json
 for s in fold-aligned fold-hard; do
   $B eval --policy ffan --iters 3 --suite $s --no-picture --json out/ffan/eval_${s}_net_k3.json
   $B eval --policy ffan:picks=rule --suite $s --no-picture --json out/ffan/eval_${s}_net_rule.json

@@ -25,6 +25,7 @@ SUITES = ["fold-aligned", "fold-easy", "fold-medium", "fold-hard"]
 SERIES = [
     ("net", "FFAN, estimated flow + RANSAC"),
     ("net_pass2aligned", "FFAN, estimated flow + RANSAC, aligned-goal nets after alignment"),
+    ("net_pass2aligned_snap50", "the same, small alignments (≤ 50 mm) skipped"),
     ("gt", "FFAN, ground-truth flow + RANSAC"),
     ("net_noalign", "FFAN, estimated flow, no alignment"),
     ("gt_noalign", "FFAN, ground-truth flow, no alignment"),

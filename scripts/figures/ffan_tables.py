@@ -27,13 +27,14 @@ print("| policy | ours | thesis |")
 print("| --- | --- | --- |")
 print(f"| `ffan` (estimated flow, K = 1, RANSAC, pick nets) | {ms('fold-aligned', 'net')} | FFAN 5.54 ± 1.71 |")
 print(f"| `ffan:pass2=aligned` (the aligned-goal nets after alignment) | {ms('fold-aligned', 'net_pass2aligned')} | |")
+print(f"| `ffan:pass2=aligned,snap=50` (the same, goals RANSAC would move by at most 50 mm kept in place) | {ms('fold-aligned', 'net_pass2aligned_snap50')} | |")
 print(f"| `ffan:picks=rule` (estimated flow, flow rule picks) | {ms('fold-aligned', 'net_rule')} | |")
 print(f"| `ffan --flow gt` (ground-truth flow, pick nets) | {ms('fold-aligned', 'gt')} | |")
 print(f"| `ffan:picks=rule --flow gt` (ground-truth flow, flow rule) | {ms('fold-aligned', 'gt_rule')} | |")
 print(f"| `oracle-flow` | {ms('fold-aligned', 'oracle')} | FFN 4.26 ± 2.62 |")
 print(f"| `random` | {ms('fold-aligned', 'random')} | |")
 print("\nFig. 4.7 analogue, aligned particle distance mm:\n")
-cols = [("net", "estimated flow + RANSAC"), ("net_pass2aligned", "estimated flow + RANSAC, pass2=aligned"), ("gt", "GT flow + RANSAC"), ("net_noalign", "estimated flow, no alignment"),
+cols = [("net", "estimated flow + RANSAC"), ("net_pass2aligned", "estimated flow + RANSAC, pass2=aligned"), ("net_pass2aligned_snap50", "the same, snap=50"), ("gt", "GT flow + RANSAC"), ("net_noalign", "estimated flow, no alignment"),
         ("gt_noalign", "GT flow, no alignment"), ("gt_rule", "GT flow + RANSAC, rule picks"), ("oracle", "oracle-flow"), ("random", "random")]
 print("| suite | " + " | ".join(c[1] for c in cols) + " |")
 print("| --- |" + " --- |" * len(cols))
@@ -44,9 +45,9 @@ print("| suite (metric) | K = 3 | K = 1 |")
 print("| --- | --- | --- |")
 print(f"| fold-aligned (particle distance) | {ms('fold-aligned', 'net_k3')} | {ms('fold-aligned', 'net')} |")
 print(f"| fold-hard (aligned distance) | {ms('fold-hard', 'net_k3', 'particle_distance_aligned_mm')} | {ms('fold-hard', 'net', 'particle_distance_aligned_mm')} |")
-print(f"\nfold-val (validation, 200 cases): `ffan` {ms('fold-val', 'net')}, `ffan:pass2=aligned` {ms('fold-val', 'net_pass2aligned')}")
+print(f"\nfold-val (validation, 200 cases): `ffan` {ms('fold-val', 'net')}, `ffan:pass2=aligned` {ms('fold-val', 'net_pass2aligned')}, `ffan:pass2=aligned,snap=50` {ms('fold-val', 'net_pass2aligned_snap50')}")
 print("\nInference, policy_ms per action (mean), fold-aligned:")
-for key in ["net", "net_pass2aligned", "net_k3", "net_noalign", "gt", "gt_rule"]:
+for key in ["net", "net_pass2aligned", "net_pass2aligned_snap50", "net_k3", "net_noalign", "gt", "gt_rule"]:
     v = m("fold-aligned", key, "policy_ms")
     if v is not None:
         print(f"- {key}: {v['mean']:.1f} ms")
