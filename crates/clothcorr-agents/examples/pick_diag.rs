@@ -137,14 +137,10 @@ fn main() -> anyhow::Result<()> {
             / start.positions.len() as f32;
         moved_mm.push(d * 1e3);
     }
-    moved_mm.sort_by(f32::total_cmp);
-    let q = |f: f32| moved_mm[((moved_mm.len() - 1) as f32 * f).round() as usize];
     println!(
-        "{name}: RANSAC's goal_from_obs moves the observed particles by a mean {:.2} mm (median {:.2}, 90 % {:.2}, max {:.2})",
+        "{name}: RANSAC's goal_from_obs moves the observed particles by a mean {:.2} mm ({})",
         moved_mm.iter().sum::<f32>() / moved_mm.len() as f32,
-        q(0.5),
-        q(0.9),
-        q(1.0)
+        quantiles(moved_mm)
     );
     // The aligned-goal net's own RANSAC on the raw goal: its inlier share and turn.
     let mut net = NetFlow::load(weights.as_ref())?;
@@ -157,17 +153,23 @@ fn main() -> anyhow::Result<()> {
         shares.push(n as f32 / start.len() as f32);
         yaws.push(clothcorr_agents::ffan::yaw_deg(&t).abs());
     }
-    for (what, mut v) in [("inlier share", shares), ("|yaw| (deg)", yaws)] {
-        v.sort_by(f32::total_cmp);
-        let q = |f: f32| v[((v.len() - 1) as f32 * f).round() as usize];
-        println!(
-            "{name}: the aligned-goal net's RANSAC on the raw goal, {what}: min {:.2}, 10 % {:.2}, median {:.2}, 90 % {:.2}, max {:.2}",
-            q(0.0),
-            q(0.1),
-            q(0.5),
-            q(0.9),
-            q(1.0)
-        );
+    for (what, v) in [("inlier share", shares), ("|yaw| (deg)", yaws)] {
+        println!("{name}: the aligned-goal net's RANSAC on the raw goal, {what}: {}", quantiles(v));
     }
     Ok(())
+}
+
+/// "min …, 10 % …, median …, 90 % …, max …" of `v`.
+fn quantiles(mut v: Vec<f32>) -> String {
+    v.sort_by(f32::total_cmp);
+    let q = |f: f32| v.get(((v.len().max(1) - 1) as f32 * f).round() as usize).copied();
+    let show = |x: Option<f32>| x.map_or("-".to_owned(), |x| format!("{x:.2}"));
+    format!(
+        "min {}, 10 % {}, median {}, 90 % {}, max {}",
+        show(q(0.0)),
+        show(q(0.1)),
+        show(q(0.5)),
+        show(q(0.9)),
+        show(q(1.0))
+    )
 }

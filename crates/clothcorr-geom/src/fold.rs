@@ -7,7 +7,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::error::{GeomError, check_len, check_points};
-use crate::ransac::RansacConfig;
+use crate::ransac::{RansacConfig, flowed};
 
 /// Least-squares refits on the consensus set.
 const REFIT_ROUNDS: usize = 3;
@@ -90,21 +90,8 @@ pub fn ransac_fold_line(
     check_points(source, "source")?;
     check_points(target, "target")?;
     check_len("target", target.len(), "source", source.len())?;
-    if config.iterations == 0 {
-        return Err(GeomError::InvalidParameter {
-            name: "iterations",
-            value: 0.0,
-            requirement: "at least 1",
-        });
-    }
+    config.validate()?;
     let eps = config.inlier_threshold;
-    if !(eps.is_finite() && eps > 0.0) {
-        return Err(GeomError::InvalidParameter {
-            name: "inlier_threshold",
-            value: f64::from(eps),
-            requirement: "finite and positive",
-        });
-    }
     if !(min_move.is_finite() && min_move >= 0.0) {
         return Err(GeomError::InvalidParameter {
             name: "min_move",
@@ -195,12 +182,7 @@ pub fn ransac_fold_line_from_flow(
     min_move: f32,
     config: &RansacConfig,
 ) -> Result<FoldFit, GeomError> {
-    check_len("flow", flow.len(), "points", points.len())?;
-    if let Some(index) = flow.iter().position(|f| !f.iter().all(|c| c.is_finite())) {
-        return Err(GeomError::NonFinite { what: "flow", index });
-    }
-    let target: Vec<Point3<f32>> = points.iter().zip(flow).map(|(p, f)| p + f).collect();
-    ransac_fold_line(points, &target, min_move, config)
+    ransac_fold_line(points, &flowed(points, flow)?, min_move, config)
 }
 
 #[cfg(test)]

@@ -22,6 +22,28 @@ pub struct RansacConfig {
     pub seed: u64,
 }
 
+impl RansacConfig {
+    /// Errors unless `iterations ≥ 1` and the threshold is finite and positive.
+    pub fn validate(&self) -> Result<(), GeomError> {
+        if self.iterations == 0 {
+            return Err(GeomError::InvalidParameter {
+                name: "iterations",
+                value: 0.0,
+                requirement: "must be at least 1",
+            });
+        }
+        let eps = self.inlier_threshold;
+        if !(eps.is_finite() && eps > 0.0) {
+            return Err(GeomError::InvalidParameter {
+                name: "inlier_threshold",
+                value: f64::from(eps),
+                requirement: "must be finite and positive (metres)",
+            });
+        }
+        Ok(())
+    }
+}
+
 impl Default for RansacConfig {
     /// 100 samples, ε = 1 cm (a 30 cm towel's fold moves points by many centimetres), seed 0.
     fn default() -> Self {
@@ -97,7 +119,11 @@ pub fn ransac_rigid_planar_from_flow(
     ransac_rigid_planar(points, &flowed(points, flow)?, config)
 }
 
-fn flowed(points: &[Point3<f32>], flow: &[Vector3<f32>]) -> Result<Vec<Point3<f32>>, GeomError> {
+/// `points[i] + flow[i]`, after checking `flow`'s length and entries.
+pub(crate) fn flowed(
+    points: &[Point3<f32>],
+    flow: &[Vector3<f32>],
+) -> Result<Vec<Point3<f32>>, GeomError> {
     check_len("flow", flow.len(), "points", points.len())?;
     if let Some(index) = flow.iter().position(|f| !f.iter().all(|c| c.is_finite())) {
         return Err(GeomError::NonFinite { what: "flow", index });
@@ -181,22 +207,8 @@ fn ransac(
             available: source.len(),
         });
     }
-    if config.iterations == 0 {
-        return Err(GeomError::InvalidParameter {
-            name: "iterations",
-            value: 0.0,
-            requirement: "must be at least 1",
-        });
-    }
-    let eps = config.inlier_threshold;
-    if !(eps.is_finite() && eps > 0.0) {
-        return Err(GeomError::InvalidParameter {
-            name: "inlier_threshold",
-            value: f64::from(eps),
-            requirement: "must be finite and positive (metres)",
-        });
-    }
-    let eps2 = eps * eps;
+    config.validate()?;
+    let eps2 = config.inlier_threshold * config.inlier_threshold;
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let mut best: Option<(usize, Isometry3<f32>)> = None;
     let (mut s, mut t) = (Vec::with_capacity(k), Vec::with_capacity(k));
