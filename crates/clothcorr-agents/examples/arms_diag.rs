@@ -39,16 +39,16 @@ fn main() -> anyhow::Result<()> {
         }
         let pts: Vec<Point3<f32>> =
             s.obs.chunks_exact(3).map(|p| Point3::new(p[0], p[1], p[2])).collect();
+        let goal: Vec<Point3<f32>> =
+            s.goal.chunks_exact(3).map(|p| Point3::new(p[0], p[1], p[2])).collect();
         let flow: Vec<Vector3<f32>> = match net.as_mut() {
             Some(net) => {
                 use clothcorr_agents::ffan::FlowEstimator;
-                let goal: Vec<Point3<f32>> =
-                    s.goal.chunks_exact(3).map(|p| Point3::new(p[0], p[1], p[2])).collect();
                 net.flow(&pts, &goal, &data.mesh)?
             }
             None => s.flow().chunks_exact(3).map(|f| Vector3::new(f[0], f[1], f[2])).collect(),
         };
-        let sc = nets.scores(&pts, &flow, &data.mesh)?;
+        let sc = nets.scores(&pts, &flow, &goal, &data.mesh)?;
         output = sc.output;
         let d = s.picks.iter().map(|&p| (pts[p] - pts[sc.first]).norm()).fold(f32::MAX, f32::min);
         first_mm.push(d * 1e3);

@@ -3,12 +3,14 @@
 
 use std::path::Path;
 
+use clothcorr_agents::ffan::net::NetPicks;
 use clothcorr_agents::train::{
-    FlowNet3dConfig, FoldData, PickNet3dConfig, TrainConfig, estimate_pick_flows, run_files,
-    train_flownet, train_picknet,
+    FlowNet3dConfig, FoldData, PickNet3dConfig, PickOutput, TrainConfig, estimate_pick_flows,
+    run_files, train_flownet, train_picknet,
 };
 use clothcorr_sim::TowelParams;
 use clothcorr_tasks::dataset::{DatasetKind, DatasetSpec, ShardSelection, generate_dataset};
+use nalgebra::{Point3, Vector3};
 
 fn tiny_data(dir: &Path) -> FoldData {
     let mut spec = DatasetSpec::new(DatasetKind::Fold, 12, 3);
@@ -137,6 +139,27 @@ fn flownet_and_picknet_train_checkpoint_and_resume_on_tiny_data() {
         train_picknet(&data, &on_estimate, &config, &PickNet3dConfig::picknet1(), &mut |_| ())
             .unwrap();
     assert_eq!(state.step, 6);
+    // Softmax nets with the goal-layer channels: 8 and 9 inputs, and NetPicks feeds them.
+    let config = TrainConfig { goal_layers: true, ..config };
+    let layered = tmp.path().join("layered");
+    let softmax = PickNet3dConfig::picknet1().with_output(PickOutput::Softmax);
+    let state = train_picknet(&data, &layered, &config, &softmax, &mut |_| ()).unwrap();
+    assert!(state.curve.iter().all(|row| row.train.is_finite() && row.val.is_finite()));
+    let mut picks = NetPicks::load_files([
+        run_files(&layered, "picknet1")[0].clone(),
+        run_files(&layered, "picknet2")[0].clone(),
+    ])
+    .unwrap()
+    .unwrap();
+    let s = &data.samples[0];
+    let pts = |v: &[f32]| -> Vec<Point3<f32>> {
+        v.chunks_exact(3).map(|p| Point3::new(p[0], p[1], p[2])).collect()
+    };
+    let flow: Vec<Vector3<f32>> =
+        s.flow().chunks_exact(3).map(|f| Vector3::new(f[0], f[1], f[2])).collect();
+    let scores = picks.scores(&pts(&s.obs), &flow, &pts(&s.goal), &data.mesh).unwrap();
+    assert_eq!(scores.output, PickOutput::Softmax);
+    assert!(scores.second_mass() <= 1.0 + 1e-5 && scores.first < data.mesh.len());
     let missing = tmp.path().join("missing.safetensors");
     assert!(estimate_pick_flows(&mut data, &missing, &mut |_| ()).is_err());
 }

@@ -369,11 +369,13 @@ pub fn iterative_flow(
 pub trait PickSelector: Send {
     /// A short name (`flow-rule`, `picknet`).
     fn name(&self) -> &str;
-    /// The action, or `None` when there is nothing worth doing.
+    /// The action, or `None` when there is nothing worth doing; `goal` is the (aligned) goal
+    /// cloud the flow runs to.
     fn select(
         &mut self,
         positions: &[Point3<f32>],
         flow: &[Vector3<f32>],
+        goal: &[Point3<f32>],
         mesh: &ClothMesh,
     ) -> Result<Option<PickPlace>, TaskError>;
 }
@@ -395,6 +397,7 @@ impl PickSelector for FlowPickSelector {
         &mut self,
         positions: &[Point3<f32>],
         flow: &[Vector3<f32>],
+        _goal: &[Point3<f32>],
         mesh: &ClothMesh,
     ) -> Result<Option<PickPlace>, TaskError> {
         Ok(self.rule.pick_place_from_flow(positions, flow, towel_side(mesh)))
@@ -563,8 +566,8 @@ impl Ffan {
             None
         } else {
             match self.aligned_picks.as_mut() {
-                Some(p) if specialist => p.select(obs, &flow, mesh)?,
-                _ => self.picks.select(obs, &flow, mesh)?,
+                Some(p) if specialist => p.select(obs, &flow, &aligned_goal, mesh)?,
+                _ => self.picks.select(obs, &flow, &aligned_goal, mesh)?,
             }
         };
         Ok(FfanPlan { goal_from_obs, inliers, specialist, flow, action })

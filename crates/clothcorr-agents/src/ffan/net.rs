@@ -12,7 +12,7 @@ use clothcorr_tasks::TaskError;
 use nalgebra::{Point3, Vector3};
 
 use super::{FlowEstimator, PickSelector, action_from_picks};
-use crate::train::{first_pick_channel, pick_features};
+use crate::train::{first_pick_channel, goal_layer_channels, pick_features};
 
 /// The folder weights are looked up in: `$CLOTHCORR_MODELS`, else `models/`.
 pub fn models_dir() -> PathBuf {
@@ -187,9 +187,10 @@ impl PickSelector for NetPicks {
         &mut self,
         positions: &[Point3<f32>],
         flow: &[Vector3<f32>],
+        goal: &[Point3<f32>],
         mesh: &ClothMesh,
     ) -> Result<Option<PickPlace>, TaskError> {
-        let scores = self.scores(positions, flow, mesh)?;
+        let scores = self.scores(positions, flow, goal, mesh)?;
         let threshold = match scores.output {
             PickOutput::Sigmoid => self.min_second_probability,
             PickOutput::Softmax => self.min_second_mass,
@@ -246,6 +247,7 @@ impl NetPicks {
         &mut self,
         positions: &[Point3<f32>],
         flow: &[Vector3<f32>],
+        goal: &[Point3<f32>],
         mesh: &ClothMesh,
     ) -> Result<PickScores, TaskError> {
         let n = positions.len();
@@ -268,10 +270,14 @@ impl NetPicks {
                 .try_into_vec::<f32>()
                 .map_err(|e| policy_err(format!("{e:?}")))
         };
-        let p1 = run(&self.net1, pick_features(&obs, &fl, None), 6)?;
+        // Nets trained with `--goal-layers` take two more channels from the goal cloud.
+        let layers = (self.net1.in_channels() == 8)
+            .then(|| goal_layer_channels(positions, goal, mesh.spacing));
+        let (c1, c2) = (self.net1.in_channels(), self.net2.in_channels());
+        let p1 = run(&self.net1, pick_features(&obs, &fl, layers.as_deref(), None), c1)?;
         let first = argmax(&p1);
         let g = first_pick_channel(positions, first);
-        let p2 = run(&self.net2, pick_features(&obs, &fl, Some(&g)), 7)?;
+        let p2 = run(&self.net2, pick_features(&obs, &fl, layers.as_deref(), Some(&g)), c2)?;
         let second = argmax(&p2);
         Ok(PickScores {
             first_probabilities: p1,

@@ -99,6 +99,10 @@ pub struct TrainConfig {
     /// `None`: the ground truth (the thesis).
     #[serde(default)]
     pub flow_net: Option<PathBuf>,
+    /// Pick nets only: two more input channels from the goal cloud ([`goal_layer_channels`]).
+    /// Off (the thesis, and runs saved before the field): `[xyz, flow]`.
+    #[serde(default)]
+    pub goal_layers: bool,
     /// Flow net only: start from these weights instead of a seeded initialisation (fine-tuning,
     /// e.g. a decaying learning rate after a constant one); the architecture is the file's,
     /// which must equal the run's. `None` (and runs saved before the field): from scratch.
@@ -121,6 +125,7 @@ impl Default for TrainConfig {
             limit: None,
             symmetric_flow: false,
             flow_net: None,
+            goal_layers: false,
             init: None,
         }
     }
@@ -610,13 +615,45 @@ pub fn first_pick_channel(pts: &[nalgebra::Point3<f32>], first: usize) -> Vec<f3
         .unwrap_or_else(|_| vec![0.0; pts.len()])
 }
 
-/// Node features `[xyz, flow]` (and the Gaussian channel), flattened `N × C`.
-pub fn pick_features(obs: &[f32], flow: &[f32], gaussian: Option<&[f32]>) -> Vec<f32> {
+/// Two channels per observed particle read off the goal cloud alone, with no flow: how many goal
+/// points lie within 1.5 mesh spacings of it (divided by 7; one flat layer on the grid gives 9) and
+/// the highest of them, cm (0 where none). Why: they map the goal's layers onto the observation
+/// (a fold's flap doubles the layer count, its fold line is where it changes), exactly where the
+/// estimated flow is least accurate, at the flap (`--goal-layers`, session 7).
+pub fn goal_layer_channels(
+    obs: &[nalgebra::Point3<f32>],
+    goal: &[nalgebra::Point3<f32>],
+    spacing: f32,
+) -> Vec<[f32; 2]> {
+    let Ok(q) = clothcorr_geom::ball_query(goal, obs, 1.5 * spacing, 32) else {
+        return vec![[0.0, 0.0]; obs.len()];
+    };
+    (0..obs.len())
+        .map(|i| {
+            let count = q.counts[i];
+            let top =
+                q.neighbours.row(i)[..count].iter().map(|&j| goal[j].z).fold(0.0f32, f32::max);
+            [count as f32 / 7.0, top * 100.0]
+        })
+        .collect()
+}
+
+/// Node features `[xyz, flow]` (then the goal-layer channels and the Gaussian channel, when
+/// given), flattened `N × C`.
+pub fn pick_features(
+    obs: &[f32],
+    flow: &[f32],
+    layers: Option<&[[f32; 2]]>,
+    gaussian: Option<&[f32]>,
+) -> Vec<f32> {
     let n = obs.len() / 3;
-    let mut f = Vec::with_capacity(n * 7);
+    let mut f = Vec::with_capacity(n * 9);
     for p in 0..n {
         f.extend_from_slice(&obs[3 * p..3 * p + 3]);
         f.extend_from_slice(&flow[3 * p..3 * p + 3]);
+        if let Some(l) = layers {
+            f.extend_from_slice(&l[p]);
+        }
         if let Some(g) = gaussian {
             f.push(g[p]);
         }
@@ -689,8 +726,11 @@ pub fn train_picknet(
     let [w1_path, ..] = run_files(out, "picknet1");
     let [w2_path, ..] = run_files(out, "picknet2");
     // PickNet1 takes `model_config` as given; PickNet2 the same with the Gaussian channel.
-    let (c1, c2) =
-        (model_config.clone().with_in_channels(6), model_config.clone().with_in_channels(7));
+    let extra = if config.goal_layers { 2 } else { 0 };
+    let (c1, c2) = (
+        model_config.clone().with_in_channels(6 + extra),
+        model_config.clone().with_in_channels(7 + extra),
+    );
     let (train, val) = data.split(config.val_fraction);
     let mut state = resume_or_start(&state_path, config, data, train.len(), val.len())?;
     let device = Device::default().autodiff();
@@ -718,20 +758,27 @@ pub fn train_picknet(
         let batch = step_samples(config.seed, state.step, b, &train);
         let (mut x1, mut y1) = (Vec::new(), Vec::new());
         // Each sample's particles and input flow, for both nets.
-        let inputs: Vec<(Vec<nalgebra::Point3<f32>>, Vec<f32>)> = batch
+        let inputs: Vec<(Vec<nalgebra::Point3<f32>>, Vec<f32>, Option<Vec<[f32; 2]>>)> = batch
             .iter()
-            .map(|&k| (points(&data.samples[k].obs), data.samples[k].pick_input_flow()))
+            .map(|&k| {
+                let s = &data.samples[k];
+                let pts = points(&s.obs);
+                let layers = config
+                    .goal_layers
+                    .then(|| goal_layer_channels(&pts, &points(&s.goal), data.mesh.spacing));
+                (pts, s.pick_input_flow(), layers)
+            })
             .collect();
-        for (&k, (pts, flow)) in batch.iter().zip(&inputs) {
+        for (&k, (pts, flow, layers)) in batch.iter().zip(&inputs) {
             let s = &data.samples[k];
             y1.extend(soft_labels(pts, &s.picks));
-            x1.extend(pick_features(&s.obs, flow, None));
+            x1.extend(pick_features(&s.obs, flow, layers.as_deref(), None));
         }
-        let logits1 = net1.forward(tensor3(x1, [b, n, 6], &device), &graph)?;
+        let logits1 = net1.forward(tensor3(x1, [b, n, c1.in_channels], &device), &graph)?;
         let scores1 = host2(logits1.clone().detach());
         let loss1 = pick_loss(c1.output, logits1, y1, bump, &device);
         let (mut x2, mut y2) = (Vec::new(), Vec::new());
-        for (i, (&k, (pts, flow))) in batch.iter().zip(&inputs).enumerate() {
+        for (i, (&k, (pts, flow, layers))) in batch.iter().zip(&inputs).enumerate() {
             let s = &data.samples[k];
             let first = argmax(&scores1[i * n..(i + 1) * n]);
             // The second pick is whichever true pick is farther from the predicted first.
@@ -743,9 +790,9 @@ pub fn train_picknet(
             };
             y2.extend(soft_labels(pts, &second));
             let g = first_pick_channel(pts, first);
-            x2.extend(pick_features(&s.obs, flow, Some(&g)));
+            x2.extend(pick_features(&s.obs, flow, layers.as_deref(), Some(&g)));
         }
-        let logits2 = net2.forward(tensor3(x2, [b, n, 7], &device), &graph)?;
+        let logits2 = net2.forward(tensor3(x2, [b, n, c2.in_channels], &device), &graph)?;
         let loss2 = pick_loss(c2.output, logits2, y2, bump, &device);
         let value =
             f64::from(loss1.clone().into_scalar::<f32>() + loss2.clone().into_scalar::<f32>());
@@ -801,10 +848,10 @@ pub fn pick_error(
     for &i in idx {
         let s = &data.samples[i];
         let pts = points(&s.obs);
-        let logits = net1.forward(
-            tensor3(pick_features(&s.obs, &s.pick_input_flow(), None), [1, n, 6], &device),
-            graph,
-        )?;
+        let layers = (net1.in_channels() == 8)
+            .then(|| goal_layer_channels(&pts, &points(&s.goal), data.mesh.spacing));
+        let features = pick_features(&s.obs, &s.pick_input_flow(), layers.as_deref(), None);
+        let logits = net1.forward(tensor3(features, [1, n, net1.in_channels()], &device), graph)?;
         let y = soft_labels(&pts, &s.picks);
         let first = argmax(&host2(logits.clone()));
         bce += f64::from(
@@ -923,5 +970,28 @@ mod tests {
         };
         assert!(at([3.0, 0.0, 0.0]) < at([1.0, 0.0, 0.0]));
         assert!(at([1.0, 2.0, 0.0]) > at([1.0, 0.0, 0.0]));
+    }
+
+    #[test]
+    fn goal_layers_count_a_folded_half_twice_and_the_uncovered_half_not_at_all() {
+        let mesh = ClothMesh::grid(8, 8, 0.01).unwrap();
+        let flat = ClothState::flat(&mesh, 0.0025).positions;
+        let mid = flat.iter().map(|p| p.x).sum::<f32>() / flat.len() as f32;
+        // The half with x < mid laid over the other half, 4 mm up.
+        let goal: Vec<nalgebra::Point3<f32>> =
+            flat.iter()
+                .map(|p| {
+                    if p.x < mid { nalgebra::Point3::new(2.0 * mid - p.x, p.y, 0.0065) } else { *p }
+                })
+                .collect();
+        let layers = goal_layer_channels(&flat, &goal, mesh.spacing);
+        let flat_layers = goal_layer_channels(&flat, &flat, mesh.spacing);
+        // An interior particle of the covered half, and of the uncovered one (row 4, cols 5, 2).
+        let (covered, bare) = (4 * 8 + 5, 4 * 8 + 2);
+        assert!((layers[covered][0] - 2.0 * flat_layers[covered][0]).abs() < 1e-6);
+        assert!((layers[covered][1] - 0.65).abs() < 1e-4, "{:?}", layers[covered]);
+        assert_eq!(layers[bare], [0.0, 0.0]);
+        // One flat layer: the particle, its 4 neighbours and its 4 diagonal ones.
+        assert!((flat_layers[covered][0] - 9.0 / 7.0).abs() < 1e-6, "{:?}", flat_layers[covered]);
     }
 }

@@ -167,6 +167,11 @@ impl PickNet3d {
         Ok(self.head.forward(h)?.reshape([b, n]))
     }
 
+    /// Input channels per node.
+    pub fn in_channels(&self) -> usize {
+        self.in_channels
+    }
+
     /// How this net's logits are read ([`PickOutput`]).
     pub fn output(&self) -> PickOutput {
         if self.softmax { PickOutput::Softmax } else { PickOutput::Sigmoid }

@@ -87,6 +87,10 @@ pub struct TrainArgs {
     /// decides PickNet2's one arm or two).
     #[arg(long, value_enum, default_value_t = PickLossArg::Bce)]
     pub pick_loss: PickLossArg,
+    /// 3DPickNet1/2 also see two channels from the goal cloud per particle: the goal points
+    /// within 1.5 mesh spacings and the highest of them (picknet only; off: `[xyz, flow]`).
+    #[arg(long)]
+    pub goal_layers: bool,
     /// 3DFlowNet's target (flownet only): for a flat (symmetric) observation, the relabelling of
     /// the goal under the towel's 8 grid symmetries closest to the prediction, since the inputs
     /// cannot tell a turned goal from a fold of another corner (off: the generator's labels, the
@@ -184,6 +188,7 @@ fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
         limit: args.limit,
         symmetric_flow: args.symmetric_flow,
         flow_net: args.flow_net.clone(),
+        goal_layers: args.goal_layers,
         init: args.init.clone(),
     };
     let (train_range, val_range) = data.split(config.val_fraction);
