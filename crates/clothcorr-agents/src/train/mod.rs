@@ -709,6 +709,9 @@ fn argmax(v: &[f32]) -> usize {
         .0
 }
 
+/// One sample's particles, input flow and (with `--goal-layers`) goal-layer channels.
+type PickInput = (Vec<nalgebra::Point3<f32>>, Vec<f32>, Option<Vec<[f32; 2]>>);
+
 /// Trains 3DPickNet1 and 3DPickNet2 together on ground-truth flow: PickNet1 on [xyz, flow] to
 /// the picked particles (soft labels), PickNet2 on [xyz, flow, Gaussian of PickNet1's current
 /// first pick] to the other arm's pick (none for one-arm samples). Files `picknet1.*`,
@@ -757,8 +760,8 @@ pub fn train_picknet(
     while state.step < config.steps {
         let batch = step_samples(config.seed, state.step, b, &train);
         let (mut x1, mut y1) = (Vec::new(), Vec::new());
-        // Each sample's particles and input flow, for both nets.
-        let inputs: Vec<(Vec<nalgebra::Point3<f32>>, Vec<f32>, Option<Vec<[f32; 2]>>)> = batch
+        // Each sample's particles, input flow and goal-layer channels, for both nets.
+        let inputs: Vec<PickInput> = batch
             .iter()
             .map(|&k| {
                 let s = &data.samples[k];
