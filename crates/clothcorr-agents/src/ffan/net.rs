@@ -12,7 +12,7 @@ use clothcorr_tasks::TaskError;
 use nalgebra::{Point3, Vector3};
 
 use super::{FlowEstimator, PickSelector, action_from_picks};
-use crate::train::{first_pick_channel, goal_layer_channels, pick_features};
+use crate::train::{first_pick_channel, goal_layer_channels, pick_features, takes_goal_layers};
 
 /// The folder weights are looked up in: `$CLOTHCORR_MODELS`, else `models/`.
 pub fn models_dir() -> PathBuf {
@@ -271,7 +271,7 @@ impl NetPicks {
                 .map_err(|e| policy_err(format!("{e:?}")))
         };
         // Nets trained with `--goal-layers` take two more channels from the goal cloud.
-        let layers = (self.net1.in_channels() == 8)
+        let layers = takes_goal_layers(&self.net1)
             .then(|| goal_layer_channels(positions, goal, mesh.spacing));
         let (c1, c2) = (self.net1.in_channels(), self.net2.in_channels());
         let p1 = run(&self.net1, pick_features(&obs, &fl, layers.as_deref(), None), c1)?;

@@ -638,6 +638,12 @@ pub fn goal_layer_channels(
         .collect()
 }
 
+/// Whether PickNet1 `net` was trained with the goal-layer channels (`[xyz, flow, layers]`: 8
+/// inputs, against 6 without).
+pub fn takes_goal_layers(net: &PickNet3d) -> bool {
+    net.in_channels() == 8
+}
+
 /// Node features `[xyz, flow]` (then the goal-layer channels and the Gaussian channel, when
 /// given), flattened `N × C`.
 pub fn pick_features(
@@ -851,7 +857,7 @@ pub fn pick_error(
     for &i in idx {
         let s = &data.samples[i];
         let pts = points(&s.obs);
-        let layers = (net1.in_channels() == 8)
+        let layers = takes_goal_layers(net1)
             .then(|| goal_layer_channels(&pts, &points(&s.goal), data.mesh.spacing));
         let features = pick_features(&s.obs, &s.pick_input_flow(), layers.as_deref(), None);
         let logits = net1.forward(tensor3(features, [1, n, net1.in_channels()], &device), graph)?;
