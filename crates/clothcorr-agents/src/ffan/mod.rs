@@ -250,8 +250,7 @@ pub fn make_ffan_in(name: &str, dir: &std::path::Path) -> Result<Ffan, TaskError
     }
     let threshold = |mut p: net::NetPicks| {
         if let Some(t) = spec.second_arm {
-            p.min_second_probability = t;
-            p.min_second_mass = t;
+            p.min_second = t;
         }
         Box::new(p) as Box<dyn PickSelector>
     };

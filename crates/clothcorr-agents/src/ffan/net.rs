@@ -130,18 +130,17 @@ impl FlowEstimator for NetFlow {
 }
 
 /// 3DPickNet1 → first pick; 3DPickNet2 on the Gaussian of the first → second pick; one arm when
-/// PickNet2's best probability is low, the picks are close or the second's flow is short.
+/// PickNet2's arm score is low, the picks are close or the second's flow is short.
 pub struct NetPicks {
     net1: PickNet3d,
     net2: PickNet3d,
     device: Device,
     graph: GraphCache,
-    /// One arm when PickNet2's best probability is below this (sigmoid nets; a softmax
-    /// PickNet2 decides by its "no pick" entry).
-    pub min_second_probability: f32,
-    /// One arm when a softmax PickNet2's particles hold less than this share of its mass (the
-    /// rest is its "no pick" entry).
-    pub min_second_mass: f32,
+    /// One arm when PickNet2's arm score ([`PickScores::arm_score`]) is below this: set on
+    /// loading by how PickNet2's output is read, 0.2 for a sigmoid net (FabricFlowNet's best
+    /// probability) and 0.5 for a softmax one (half its mass on particles, the rest on "no
+    /// pick").
+    pub min_second: f32,
     /// One arm when the picks are closer than this in xy, m (FabricFlowNet: 30 px ≈ 8 cm).
     pub min_separation: f32,
     /// One arm when the second's flow is shorter than this, m.
@@ -165,13 +164,17 @@ impl NetPicks {
                 .map(|m| m.0)
                 .map_err(|e| policy_err(format!("{e}; retrain with `clothcorr train picknet`")))
         };
+        let net2 = load(&p2)?;
+        let min_second = match net2.output() {
+            PickOutput::Sigmoid => 0.2,
+            PickOutput::Softmax => 0.5,
+        };
         Ok(Some(Self {
             net1: load(&p1)?,
-            net2: load(&p2)?,
+            net2,
             device: device.clone(),
             graph: GraphCache { key: None, graph: None },
-            min_second_probability: 0.2,
-            min_second_mass: 0.5,
+            min_second,
             min_separation: 0.08,
             min_flow: 0.01,
         }))
@@ -191,11 +194,7 @@ impl PickSelector for NetPicks {
         mesh: &ClothMesh,
     ) -> Result<Option<PickPlace>, TaskError> {
         let scores = self.scores(positions, flow, goal, mesh)?;
-        let threshold = match scores.output {
-            PickOutput::Sigmoid => self.min_second_probability,
-            PickOutput::Softmax => self.min_second_mass,
-        };
-        let second = scores.two_arms(threshold).then_some(scores.second);
+        let second = scores.two_arms(self.min_second).then_some(scores.second);
         Ok(Some(action_from_picks(
             positions,
             flow,

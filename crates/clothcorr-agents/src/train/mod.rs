@@ -841,8 +841,9 @@ pub fn train_picknet(
     Ok(state)
 }
 
-/// PickNet1's validation loss (its training loss: BCE or cross-entropy) and the mean distance, mm, of its first pick to the nearest true
-/// pick, on ground-truth flow.
+/// PickNet1's validation loss (its training loss: BCE or cross-entropy) and the mean distance,
+/// mm, of its first pick to the nearest true pick, on its input flow (the ground truth, or the
+/// estimate of `--flow-net`).
 pub fn pick_error(
     net1: &PickNet3d,
     _net2: &PickNet3d,
@@ -853,7 +854,7 @@ pub fn pick_error(
 ) -> Result<(f64, f64), TrainError> {
     let device = Device::default();
     let n = data.mesh.len();
-    let (mut bce, mut mm) = (0.0f64, 0.0f64);
+    let (mut loss, mut mm) = (0.0f64, 0.0f64);
     for &i in idx {
         let s = &data.samples[i];
         let pts = points(&s.obs);
@@ -863,7 +864,7 @@ pub fn pick_error(
         let logits = net1.forward(tensor3(features, [1, n, net1.in_channels()], &device), graph)?;
         let y = soft_labels(&pts, &s.picks);
         let first = argmax(&host2(logits.clone()));
-        bce += f64::from(
+        loss += f64::from(
             pick_loss(net1.output(), logits, y, pick_weight - 1.0, &device).into_scalar::<f32>(),
         );
         mm += s
@@ -874,7 +875,7 @@ pub fn pick_error(
             * 1e3;
     }
     let m = idx.len().max(1) as f64;
-    Ok((bce / m, mm / m))
+    Ok((loss / m, mm / m))
 }
 
 /// [`flow_error`] of `model` on samples `idx` for each K in `ks`: `(K, mse, epe_mm)`.
