@@ -12,7 +12,7 @@ mod oracle;
 mod random;
 pub mod train;
 
-pub use oracle::{OracleFlow, OracleFlowParams, OracleReplay};
+pub use oracle::{OracleFlow, OracleFlowParams, OracleReplay, longest_flow_apart};
 pub use random::RandomPolicy;
 
 use clothcorr_tasks::{Policy, TaskError};

@@ -61,13 +61,7 @@ impl OracleFlow {
             let goal = pick + flow[k];
             Arm { pick, place: Point3::new(goal.x, goal.y, 0.0) }
         };
-        let far = p.min_pick_separation * towel_side;
-        let second = argmax(
-            len.iter()
-                .copied()
-                .enumerate()
-                .filter(|&(k, _)| (positions[k].xy() - positions[first].xy()).norm() > far),
-        );
+        let second = longest_flow_apart(positions, &len, first, p.min_pick_separation * towel_side);
         Some(match second {
             Some(s) if len[s] >= p.min_flow_m && len[s] >= p.second_arm_min_ratio * len[first] => {
                 PickPlace::two_arms(arm(first), arm(s))
@@ -75,6 +69,23 @@ impl OracleFlow {
             _ => PickPlace { arms: vec![arm(first)] },
         })
     }
+}
+
+/// The particle with the longest flow (`len`: flow lengths) among those farther than `far` (m,
+/// xy) from `first`: the oracle's second pick, and FFAN's with `second-pick=flow`.
+pub fn longest_flow_apart(
+    positions: &[Point3<f32>],
+    len: &[f32],
+    first: usize,
+    far: f32,
+) -> Option<usize> {
+    let from = positions.get(first)?.xy();
+    argmax(
+        len.iter()
+            .copied()
+            .enumerate()
+            .filter(|&(k, _)| positions.get(k).is_some_and(|q| (q.xy() - from).norm() > far)),
+    )
 }
 
 fn argmax(values: impl Iterator<Item = (usize, f32)>) -> Option<usize> {

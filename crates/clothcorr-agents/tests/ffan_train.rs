@@ -3,6 +3,7 @@
 
 use std::path::Path;
 
+use clothcorr_agents::ffan::PickSelector;
 use clothcorr_agents::ffan::net::NetPicks;
 use clothcorr_agents::train::{
     FlowNet3dConfig, FoldData, PickNet3dConfig, PickOutput, TrainConfig, estimate_pick_flows,
@@ -160,6 +161,27 @@ fn flownet_and_picknet_train_checkpoint_and_resume_on_tiny_data() {
     let scores = picks.scores(&pts(&s.obs), &flow, &pts(&s.goal), &data.mesh).unwrap();
     assert_eq!(scores.output, PickOutput::Softmax);
     assert!(scores.second_mass() <= 1.0 + 1e-5 && scores.first < data.mesh.len());
+    // The lookahead's candidates: the nets' own choice first, then 3 first picks × (one arm
+    // + up to 3 second arms), all distinct.
+    let (obs, goal) = (pts(&s.obs), pts(&s.goal));
+    let own = picks.select(&obs, &flow, &goal, &data.mesh).unwrap().unwrap();
+    let candidates = picks.candidates(&obs, &flow, &goal, &data.mesh, 3, 3).unwrap();
+    assert_eq!(candidates[0], own);
+    assert!((4..=13).contains(&candidates.len()), "{}", candidates.len());
+    for (k, a) in candidates.iter().enumerate() {
+        assert!(!candidates[..k].contains(a), "candidate {k} repeats");
+    }
+    // `second-pick=flow`: a second arm picks the longest flow a third of the towel away.
+    // (The tiny towel is smaller than the 8 cm two picks need apart: no minimum here.)
+    (picks.min_second, picks.min_separation, picks.min_flow) = (0.0, 0.0, 0.0);
+    picks.second_by_flow = true;
+    let two = picks.select(&obs, &flow, &goal, &data.mesh).unwrap().unwrap();
+    let len: Vec<f32> = flow.iter().map(|f| f.norm()).collect();
+    let far = clothcorr_agents::OracleFlowParams::default().min_pick_separation
+        * clothcorr_agents::ffan::towel_side(&data.mesh);
+    let want = clothcorr_agents::longest_flow_apart(&obs, &len, scores.first, far).unwrap();
+    assert_eq!(two.arms.len(), 2);
+    assert_eq!(two.arms[1].pick, obs[want]);
     let missing = tmp.path().join("missing.safetensors");
     assert!(estimate_pick_flows(&mut data, &missing, &mut |_| ()).is_err());
 }

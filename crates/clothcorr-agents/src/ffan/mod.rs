@@ -10,6 +10,7 @@
 //! The particles' positions are the clouds, as in the thesis (SoftGym particles, and the mesh
 //! graph the networks run on is the simulator's: privileged information, see the README).
 
+pub mod lookahead;
 pub mod net;
 pub mod refine;
 pub mod symmetry;
@@ -89,6 +90,10 @@ pub struct FfanSpec {
     pub second_arm: Option<f32>,
     /// [`FfanParams::snap_m`] in mm (`snap=MM`).
     pub snap_mm: f32,
+    /// [`FfanParams::lookahead`] (`look=N`: N first picks × (one arm + N second arms)).
+    pub look: Option<usize>,
+    /// [`net::NetPicks::second_by_flow`] (`second-pick=flow`; `net`: PickNet2's argmax).
+    pub second_by_flow: bool,
 }
 
 impl Default for FfanSpec {
@@ -103,6 +108,8 @@ impl Default for FfanSpec {
             aligned_net: None,
             second_arm: None,
             snap_mm: 0.0,
+            look: None,
+            second_by_flow: false,
         }
     }
 }
@@ -110,7 +117,9 @@ impl Default for FfanSpec {
 impl FfanSpec {
     /// Parses `ffan[:key=value,...]` (keys `flow` = `net`|`gt`, `iters` = K ≥ 1, `align` =
     /// `on`|`off`, `picks` = `net`|`rule`, `refine` = `parts`|`off`, `sym` = `mesh`|`grid`|`off`, `pass2` = `aligned`|`same`, `second` = PickNet2's
-    /// threshold for a second arm, 0–1, `snap` = mm below which the goal is not moved).
+    /// threshold for a second arm, 0–1, `snap` = mm below which the goal is not moved, `look` = N
+    /// candidates per pick net for the simulator lookahead, 1–8, or `off`, `second-pick` =
+    /// `net`|`flow`: where a second arm picks).
     pub fn parse(name: &str) -> Result<Self, TaskError> {
         let bad = |problem: String| TaskError::Policy { policy: name.to_owned(), problem };
         let rest = match name.strip_prefix("ffan") {
@@ -150,6 +159,15 @@ impl FfanSpec {
                             || bad(format!("snap={mm}: pass a distance from 0 to 100 mm")),
                         )?;
                 }
+                ("second-pick", "flow") => spec.second_by_flow = true,
+                ("second-pick", "net") => spec.second_by_flow = false,
+                ("look", "off") => spec.look = None,
+                ("look", n) => {
+                    spec.look =
+                        Some(n.parse().ok().filter(|k: &usize| (1..=8).contains(k)).ok_or_else(
+                            || bad(format!("look={n}: pass a whole number from 1 to 8, or off")),
+                        )?);
+                }
                 ("second", p) => {
                     spec.second_arm = Some(
                         p.parse().ok().filter(|p: &f32| (0.0..=1.01).contains(p)).ok_or_else(
@@ -159,7 +177,7 @@ impl FfanSpec {
                 }
                 _ => {
                     return Err(bad(format!(
-                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule, refine=parts|off, sym=mesh|grid|off, pass2=aligned|same, second=P, snap=MM"
+                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule, refine=parts|off, sym=mesh|grid|off, pass2=aligned|same, second=P, snap=MM, look=N|off, second-pick=net|flow"
                     )));
                 }
             }
@@ -203,6 +221,12 @@ impl FfanSpec {
         if let Some(p) = self.second_arm {
             parts.push(format!("second={p}"));
         }
+        if let Some(n) = self.look {
+            parts.push(format!("look={n}"));
+        }
+        if self.second_by_flow {
+            parts.push("second-pick=flow".to_owned());
+        }
         if parts.is_empty() { "ffan".to_owned() } else { format!("ffan:{}", parts.join(",")) }
     }
 }
@@ -221,6 +245,7 @@ pub fn make_ffan_in(name: &str, dir: &std::path::Path) -> Result<Ffan, TaskError
         align: spec.align,
         refine: spec.refine.then(RefineParams::default),
         snap_m: spec.snap_mm * 1e-3,
+        lookahead: spec.look.map(lookahead::LookaheadParams::square),
         ..FfanParams::default()
     };
     let mut estimator: Box<dyn FlowEstimator> = match spec.flow {
@@ -252,6 +277,7 @@ pub fn make_ffan_in(name: &str, dir: &std::path::Path) -> Result<Ffan, TaskError
         if let Some(t) = spec.second_arm {
             p.min_second = t;
         }
+        p.second_by_flow = spec.second_by_flow;
         Box::new(p) as Box<dyn PickSelector>
     };
     let picks: Box<dyn PickSelector> = match spec.pick_nets {
@@ -377,6 +403,21 @@ pub trait PickSelector: Send {
         goal: &[Point3<f32>],
         mesh: &ClothMesh,
     ) -> Result<Option<PickPlace>, TaskError>;
+
+    /// Actions worth trying ([`lookahead`]), [`PickSelector::select`]'s first: up to `firsts`
+    /// first picks, each with one arm and with up to `seconds` second arms. The default offers
+    /// `select`'s action alone.
+    fn candidates(
+        &mut self,
+        positions: &[Point3<f32>],
+        flow: &[Vector3<f32>],
+        goal: &[Point3<f32>],
+        mesh: &ClothMesh,
+        _firsts: usize,
+        _seconds: usize,
+    ) -> Result<Vec<PickPlace>, TaskError> {
+        Ok(self.select(positions, flow, goal, mesh)?.into_iter().collect())
+    }
 }
 
 /// The rule [`OracleFlow`] uses, on whatever flow it is given: first pick = the longest flow,
@@ -458,6 +499,9 @@ pub struct FfanParams {
     /// goal; a goal turned so little needs no alignment for the flow net either. 0: always
     /// align (the thesis).
     pub snap_m: f32,
+    /// Choose among the pick selector's candidates by simulating each ([`lookahead`];
+    /// privileged: the true dynamics). `None`: the selector's own choice (the thesis).
+    pub lookahead: Option<lookahead::LookaheadParams>,
 }
 
 impl Default for FfanParams {
@@ -469,6 +513,7 @@ impl Default for FfanParams {
             done_mean_flow_m: OracleFlowParams::default().done_mean_flow_m,
             refine: None,
             snap_m: 0.0,
+            lookahead: None,
         }
     }
 }
@@ -484,6 +529,8 @@ pub struct FfanPlan {
     pub specialist: bool,
     /// The final flow from the observation to the aligned goal.
     pub flow: Vec<Vector3<f32>>,
+    /// The goal as the pick selector saw it: moved onto the observation by `goal_from_obs`⁻¹.
+    pub aligned_goal: Vec<Point3<f32>>,
     /// The action (`None`: nothing worth doing).
     pub action: Option<PickPlace>,
 }
@@ -569,7 +616,8 @@ impl Ffan {
                 _ => self.picks.select(obs, &flow, &aligned_goal, mesh)?,
             }
         };
-        Ok(FfanPlan { goal_from_obs, inliers, specialist, flow, action })
+        let aligned_goal = aligned_goal.into_owned();
+        Ok(FfanPlan { goal_from_obs, inliers, specialist, flow, aligned_goal, action })
     }
 
     fn fail(&self, problem: String) -> TaskError {
@@ -634,10 +682,48 @@ impl Policy for Ffan {
 
     fn act(&mut self, obs: &Observation<'_>) -> Result<Decision, TaskError> {
         let plan = self.plan(&obs.state.positions, &obs.goal.positions, obs.mesh)?;
-        Ok(match plan.action {
-            Some(a) => Decision::Act(clamp(a, obs)),
-            None => Decision::Done,
+        Ok(match (&plan.action, self.params.lookahead) {
+            (Some(_), Some(look)) => Decision::Act(self.look_ahead(obs, &plan, look)?),
+            (Some(a), None) => Decision::Act(clamp(a.clone(), obs)),
+            (None, _) => Decision::Done,
         })
+    }
+}
+
+impl Ffan {
+    /// The candidate whose simulated result lies nearest observation + estimated flow.
+    fn look_ahead(
+        &mut self,
+        obs: &Observation<'_>,
+        plan: &FfanPlan,
+        look: lookahead::LookaheadParams,
+    ) -> Result<PickPlace, TaskError> {
+        let positions = &obs.state.positions;
+        let selector = match self.aligned_picks.as_mut() {
+            Some(p) if plan.specialist => p,
+            _ => &mut self.picks,
+        };
+        let candidates: Vec<PickPlace> = selector
+            .candidates(
+                positions,
+                &plan.flow,
+                &plan.aligned_goal,
+                obs.mesh,
+                look.firsts,
+                look.seconds,
+            )?
+            .into_iter()
+            .map(|a| clamp(a, obs))
+            .collect();
+        let target: Vec<Point3<f32>> =
+            positions.iter().zip(&plan.flow).map(|(p, f)| p + f).collect();
+        let choice =
+            lookahead::best_by_simulation(obs.towel, obs.params, obs.state, &candidates, &target)?;
+        tracing::debug!(candidates = candidates.len(), best = choice.best, "ffan lookahead");
+        candidates
+            .into_iter()
+            .nth(choice.best)
+            .ok_or_else(|| self.fail("lookahead lost its choice".into()))
     }
 }
 
@@ -723,6 +809,11 @@ mod tests {
         let s = FfanSpec::parse("ffan:pass2=aligned,second=0.8,snap=15").unwrap();
         assert_eq!((s.second_arm, s.snap_mm), (Some(0.8), 15.0));
         assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
+        let s = FfanSpec::parse("ffan:look=3,second-pick=flow").unwrap();
+        assert_eq!((s.look, s.second_by_flow), (Some(3), true));
+        assert_eq!(s.name(), "ffan:look=3,second-pick=flow");
+        assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
+        assert_eq!(FfanSpec::parse("ffan:look=3,look=off").unwrap().look, None);
         for bad in [
             "ffanx",
             "ffan:iters=0",
@@ -734,6 +825,9 @@ mod tests {
             "ffan:second=-1",
             "ffan:snap=-3",
             "ffan:second=NaN",
+            "ffan:look=0",
+            "ffan:look=9",
+            "ffan:second-pick=corner",
         ] {
             assert!(FfanSpec::parse(bad).is_err(), "{bad}");
         }

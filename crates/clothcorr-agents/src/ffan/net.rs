@@ -11,8 +11,9 @@ use clothcorr_sim::{ClothMesh, PickPlace};
 use clothcorr_tasks::TaskError;
 use nalgebra::{Point3, Vector3};
 
-use super::{FlowEstimator, PickSelector, action_from_picks};
+use super::{FlowEstimator, PickSelector, action_from_picks, towel_side};
 use crate::train::{first_pick_channel, goal_layer_channels, pick_features, takes_goal_layers};
+use crate::{OracleFlowParams, longest_flow_apart};
 
 /// The folder weights are looked up in: `$CLOTHCORR_MODELS`, else `models/`.
 pub fn models_dir() -> PathBuf {
@@ -145,6 +146,11 @@ pub struct NetPicks {
     pub min_separation: f32,
     /// One arm when the second's flow is shorter than this, m.
     pub min_flow: f32,
+    /// Where a second arm picks: PickNet2's argmax (the thesis), or, with `second-pick=flow`,
+    /// the longest flow at least a third of the towel from the first pick (the generator's
+    /// second arms lie that far, on the flap, and the flap's far corner moves most);
+    /// PickNet2 still decides whether there is a second arm.
+    pub second_by_flow: bool,
 }
 
 impl NetPicks {
@@ -177,6 +183,7 @@ impl NetPicks {
             min_second,
             min_separation: 0.08,
             min_flow: 0.01,
+            second_by_flow: false,
         }))
     }
 }
@@ -194,7 +201,15 @@ impl PickSelector for NetPicks {
         mesh: &ClothMesh,
     ) -> Result<Option<PickPlace>, TaskError> {
         let scores = self.scores(positions, flow, goal, mesh)?;
-        let second = scores.two_arms(self.min_second).then_some(scores.second);
+        let second = match (scores.two_arms(self.min_second), self.second_by_flow) {
+            (false, _) => None,
+            (true, false) => Some(scores.second),
+            (true, true) => {
+                let len: Vec<f32> = flow.iter().map(|f| f.norm()).collect();
+                let far = OracleFlowParams::default().min_pick_separation * towel_side(mesh);
+                longest_flow_apart(positions, &len, scores.first, far)
+            }
+        };
         Ok(Some(action_from_picks(
             positions,
             flow,
@@ -203,6 +218,43 @@ impl PickSelector for NetPicks {
             self.min_separation,
             self.min_flow,
         )))
+    }
+
+    /// The nets' own choice first; then, for each of PickNet1's `firsts` best particles (at
+    /// least 1.5 mesh spacings apart), one arm and a second arm at each of PickNet2's
+    /// `seconds` best particles given that first (as far apart, and far enough from the
+    /// first for two arms); duplicates dropped.
+    fn candidates(
+        &mut self,
+        positions: &[Point3<f32>],
+        flow: &[Vector3<f32>],
+        goal: &[Point3<f32>],
+        mesh: &ClothMesh,
+        firsts: usize,
+        seconds: usize,
+    ) -> Result<Vec<PickPlace>, TaskError> {
+        let mut out: Vec<PickPlace> =
+            self.select(positions, flow, goal, mesh)?.into_iter().collect();
+        let x = self.inputs(positions, flow, goal, mesh)?;
+        let p1 = self.run(&x, positions, None)?;
+        let far = self.min_separation;
+        let apart = 1.5 * mesh.spacing;
+        for f in top_k_apart(&p1, firsts, positions, apart, |_| true) {
+            let p2 = self.run(&x, positions, Some(f))?;
+            let pf = positions[f].xy();
+            let near_enough = |k: usize| (positions[k].xy() - pf).norm() >= far;
+            let mut seconds_of_f = vec![None];
+            seconds_of_f.extend(
+                top_k_apart(&p2, seconds, positions, apart, near_enough).into_iter().map(Some),
+            );
+            for s in seconds_of_f {
+                let a = action_from_picks(positions, flow, f, s, far, self.min_flow);
+                if !out.contains(&a) {
+                    out.push(a);
+                }
+            }
+        }
+        Ok(out)
     }
 }
 
@@ -240,15 +292,23 @@ impl PickScores {
     }
 }
 
+/// One observation's inputs to the pick nets, prepared once for several PickNet2 runs.
+struct PickInputs {
+    n: usize,
+    obs: Vec<f32>,
+    flow: Vec<f32>,
+    layers: Option<Vec<[f32; 2]>>,
+    graph: GraphEdges,
+}
+
 impl NetPicks {
-    /// Runs PickNet1, then PickNet2 on the Gaussian of PickNet1's argmax.
-    pub fn scores(
+    fn inputs(
         &mut self,
         positions: &[Point3<f32>],
         flow: &[Vector3<f32>],
         goal: &[Point3<f32>],
         mesh: &ClothMesh,
-    ) -> Result<PickScores, TaskError> {
+    ) -> Result<PickInputs, TaskError> {
         let n = positions.len();
         if n != mesh.len() || flow.len() != n {
             return Err(TaskError::ParticleCountMismatch {
@@ -257,26 +317,50 @@ impl NetPicks {
                 got: n,
             });
         }
-        let obs = flat(positions);
-        let fl: Vec<f32> = flow.iter().flat_map(|f| [f.x, f.y, f.z]).collect();
-        let graph = self.graph.get(mesh, &self.device)?.clone();
-        let run = |net: &PickNet3d, feats: Vec<f32>, c: usize| -> Result<Vec<f32>, TaskError> {
-            let t = Tensor::<3>::from_data(TensorData::new(feats, [1, n, c]), &self.device);
-            let p =
-                net.probabilities(t, &graph).map_err(|e| policy_err(format!("3DPickNet: {e}")))?;
-            p.into_data()
-                .convert::<f32>()
-                .try_into_vec::<f32>()
-                .map_err(|e| policy_err(format!("{e:?}")))
-        };
         // Nets trained with `--goal-layers` take two more channels from the goal cloud.
         let layers = takes_goal_layers(&self.net1)
             .then(|| goal_layer_channels(positions, goal, mesh.spacing));
-        let (c1, c2) = (self.net1.in_channels(), self.net2.in_channels());
-        let p1 = run(&self.net1, pick_features(&obs, &fl, layers.as_deref(), None), c1)?;
+        Ok(PickInputs {
+            n,
+            obs: flat(positions),
+            flow: flow.iter().flat_map(|f| [f.x, f.y, f.z]).collect(),
+            layers,
+            graph: self.graph.get(mesh, &self.device)?.clone(),
+        })
+    }
+
+    /// One net's probability per particle; `first`: PickNet2 given that first pick.
+    fn run(
+        &self,
+        x: &PickInputs,
+        positions: &[Point3<f32>],
+        first: Option<usize>,
+    ) -> Result<Vec<f32>, TaskError> {
+        let g = first.map(|k| first_pick_channel(positions, k));
+        let net = if first.is_some() { &self.net2 } else { &self.net1 };
+        let feats = pick_features(&x.obs, &x.flow, x.layers.as_deref(), g.as_deref());
+        let c = net.in_channels();
+        let t = Tensor::<3>::from_data(TensorData::new(feats, [1, x.n, c]), &self.device);
+        let p =
+            net.probabilities(t, &x.graph).map_err(|e| policy_err(format!("3DPickNet: {e}")))?;
+        p.into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .map_err(|e| policy_err(format!("{e:?}")))
+    }
+
+    /// Runs PickNet1, then PickNet2 on the Gaussian of PickNet1's argmax.
+    pub fn scores(
+        &mut self,
+        positions: &[Point3<f32>],
+        flow: &[Vector3<f32>],
+        goal: &[Point3<f32>],
+        mesh: &ClothMesh,
+    ) -> Result<PickScores, TaskError> {
+        let x = self.inputs(positions, flow, goal, mesh)?;
+        let p1 = self.run(&x, positions, None)?;
         let first = argmax(&p1);
-        let g = first_pick_channel(positions, first);
-        let p2 = run(&self.net2, pick_features(&obs, &fl, layers.as_deref(), Some(&g)), c2)?;
+        let p2 = self.run(&x, positions, Some(first))?;
         let second = argmax(&p2);
         Ok(PickScores {
             first_probabilities: p1,
@@ -286,6 +370,30 @@ impl NetPicks {
             output: self.net2.output(),
         })
     }
+}
+
+/// The `k` most probable particles that `keep` allows, best first (ties: the lower index),
+/// each at least `apart` (m, xy) from the better ones: the nets' mass sits on a blob of
+/// neighbours, and candidates one particle apart would all be simulated to much the same end.
+fn top_k_apart(
+    p: &[f32],
+    k: usize,
+    positions: &[Point3<f32>],
+    apart: f32,
+    keep: impl Fn(usize) -> bool,
+) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..p.len()).filter(|&i| keep(i)).collect();
+    order.sort_by(|&a, &b| p[b].total_cmp(&p[a]).then(a.cmp(&b)));
+    let mut out: Vec<usize> = Vec::with_capacity(k);
+    for i in order {
+        if out.len() == k {
+            break;
+        }
+        if out.iter().all(|&j| (positions[i].xy() - positions[j].xy()).norm() >= apart) {
+            out.push(i);
+        }
+    }
+    out
 }
 
 fn argmax(v: &[f32]) -> usize {
