@@ -13,3 +13,5 @@ for s in fold-aligned fold-easy fold-medium fold-hard; do
   $B eval --policy oracle-flow --suite $s --no-picture --json out/ffan/eval_${s}_oracle.json
   $B eval --policy random --suite $s --no-picture --json out/ffan/eval_${s}_random.json
 done
+# Session 8: the privileged simulator lookahead over the pick nets' candidates, on the true flow.
+$B eval --policy ffan:flow=gt,look=3 --suite fold-aligned --no-picture --json out/ffan/eval_fold-aligned_gt_look3.json

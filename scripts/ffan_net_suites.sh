@@ -19,6 +19,12 @@ done
 $B eval --policy ffan --suite fold-val --no-picture --json out/ffan/eval_fold-val_net.json
 $B eval --policy ffan:pass2=aligned --suite fold-val --no-picture --json out/ffan/eval_fold-val_net_pass2aligned.json
 $B eval --policy ffan:pass2=aligned,snap=50 --suite fold-val --no-picture --json out/ffan/eval_fold-val_net_pass2aligned_snap50.json
+# Session 8: a second arm at the longest flow (second-pick=flow), and the privileged simulator
+# lookahead over the pick nets' candidates (look=3), on the aligned suite and fold-val.
+for s in fold-aligned fold-val; do
+  $B eval --policy ffan:pass2=aligned,snap=50,second-pick=flow --suite $s --no-picture --json out/ffan/eval_${s}_net_pass2aligned_snap50_flowsecond.json
+  $B eval --policy ffan:pass2=aligned,snap=50,look=3 --suite $s --no-picture --json out/ffan/eval_${s}_net_pass2aligned_snap50_look3.json
+done
 for s in fold-aligned fold-hard; do
   $B eval --policy ffan --iters 3 --suite $s --no-picture --json out/ffan/eval_${s}_net_k3.json
   $B eval --policy ffan:picks=rule --suite $s --no-picture --json out/ffan/eval_${s}_net_rule.json

@@ -82,6 +82,10 @@ pub struct TrainArgs {
     /// (picknet only; off: the thesis' per-node head).
     #[arg(long)]
     pub global_context: bool,
+    /// 3DPickNet1/2's GATConv layers, so graph hops each node sees (picknet only; thesis: 3,
+    /// about 2 cm of a 48 × 48 towel).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u16).range(1..=12))]
+    pub gat_layers: u16,
     /// 3DPickNet1/2's loss (picknet only): `bce` (per-node weighted BCE, the thesis) or
     /// `softmax` (cross-entropy of one distribution over the nodes and "no pick", which also
     /// decides PickNet2's one arm or two).
@@ -230,6 +234,7 @@ fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
     } else {
         let model_config = PickNet3dConfig::picknet1()
             .with_global_context(GlobalContext(args.global_context))
+            .with_gat_layers(args.gat_layers as usize)
             .with_output(match args.pick_loss {
                 PickLossArg::Bce => PickOutput::Sigmoid,
                 PickLossArg::Softmax => PickOutput::Softmax,
