@@ -611,13 +611,19 @@ impl Ffan {
         let action = if mean < self.params.done_mean_flow_m {
             None
         } else {
-            match self.aligned_picks.as_mut() {
-                Some(p) if specialist => p.select(obs, &flow, &aligned_goal, mesh)?,
-                _ => self.picks.select(obs, &flow, &aligned_goal, mesh)?,
-            }
+            self.selector(specialist).select(obs, &flow, &aligned_goal, mesh)?
         };
         let aligned_goal = aligned_goal.into_owned();
         Ok(FfanPlan { goal_from_obs, inliers, specialist, flow, aligned_goal, action })
+    }
+
+    /// The pick selector for the flow `plan` ends with: the aligned-goal pick nets when the
+    /// aligned-goal flow net gave it (`specialist`), else the first pass' selector.
+    fn selector(&mut self, specialist: bool) -> &mut dyn PickSelector {
+        match self.aligned_picks.as_deref_mut() {
+            Some(p) if specialist => p,
+            _ => self.picks.as_mut(),
+        }
     }
 
     fn fail(&self, problem: String) -> TaskError {
@@ -699,11 +705,8 @@ impl Ffan {
         look: lookahead::LookaheadParams,
     ) -> Result<PickPlace, TaskError> {
         let positions = &obs.state.positions;
-        let selector = match self.aligned_picks.as_mut() {
-            Some(p) if plan.specialist => p,
-            _ => &mut self.picks,
-        };
-        let candidates: Vec<PickPlace> = selector
+        let candidates: Vec<PickPlace> = self
+            .selector(plan.specialist)
             .candidates(
                 positions,
                 &plan.flow,

@@ -201,23 +201,7 @@ impl PickSelector for NetPicks {
         mesh: &ClothMesh,
     ) -> Result<Option<PickPlace>, TaskError> {
         let scores = self.scores(positions, flow, goal, mesh)?;
-        let second = match (scores.two_arms(self.min_second), self.second_by_flow) {
-            (false, _) => None,
-            (true, false) => Some(scores.second),
-            (true, true) => {
-                let len: Vec<f32> = flow.iter().map(|f| f.norm()).collect();
-                let far = OracleFlowParams::default().min_pick_separation * towel_side(mesh);
-                longest_flow_apart(positions, &len, scores.first, far)
-            }
-        };
-        Ok(Some(action_from_picks(
-            positions,
-            flow,
-            scores.first,
-            second,
-            self.min_separation,
-            self.min_flow,
-        )))
+        Ok(Some(self.action_of(&scores, positions, flow, mesh)))
     }
 
     /// The nets' own choice first; then, for each of PickNet1's `firsts` best particles (at
@@ -233,19 +217,25 @@ impl PickSelector for NetPicks {
         firsts: usize,
         seconds: usize,
     ) -> Result<Vec<PickPlace>, TaskError> {
-        let mut out: Vec<PickPlace> =
-            self.select(positions, flow, goal, mesh)?.into_iter().collect();
         let x = self.inputs(positions, flow, goal, mesh)?;
-        let p1 = self.run(&x, positions, None)?;
+        let own = self.scores_of(&x, positions)?;
+        let mut out = vec![self.action_of(&own, positions, flow, mesh)];
         let far = self.min_separation;
         let apart = 1.5 * mesh.spacing;
-        for f in top_k_apart(&p1, firsts, positions, apart, |_| true) {
-            let p2 = self.run(&x, positions, Some(f))?;
+        for f in top_k_apart(&own.first_probabilities, firsts, positions, apart, |_| true) {
+            // PickNet2 given the nets' own first pick has already run.
+            let rerun;
+            let p2 = if f == own.first {
+                &own.second_probabilities
+            } else {
+                rerun = self.run(&x, positions, Some(f))?;
+                &rerun
+            };
             let pf = positions[f].xy();
             let near_enough = |k: usize| (positions[k].xy() - pf).norm() >= far;
             let mut seconds_of_f = vec![None];
             seconds_of_f.extend(
-                top_k_apart(&p2, seconds, positions, apart, near_enough).into_iter().map(Some),
+                top_k_apart(p2, seconds, positions, apart, near_enough).into_iter().map(Some),
             );
             for s in seconds_of_f {
                 let a = action_from_picks(positions, flow, f, s, far, self.min_flow);
@@ -358,9 +348,17 @@ impl NetPicks {
         mesh: &ClothMesh,
     ) -> Result<PickScores, TaskError> {
         let x = self.inputs(positions, flow, goal, mesh)?;
-        let p1 = self.run(&x, positions, None)?;
+        self.scores_of(&x, positions)
+    }
+
+    fn scores_of(
+        &self,
+        x: &PickInputs,
+        positions: &[Point3<f32>],
+    ) -> Result<PickScores, TaskError> {
+        let p1 = self.run(x, positions, None)?;
         let first = argmax(&p1);
-        let p2 = self.run(&x, positions, Some(first))?;
+        let p2 = self.run(x, positions, Some(first))?;
         let second = argmax(&p2);
         Ok(PickScores {
             first_probabilities: p1,
@@ -369,6 +367,27 @@ impl NetPicks {
             second,
             output: self.net2.output(),
         })
+    }
+
+    /// The action the nets' scores ask for: one arm or two (PickNet2's arm score), the second
+    /// at PickNet2's argmax or, with [`NetPicks::second_by_flow`], at the longest flow.
+    fn action_of(
+        &self,
+        scores: &PickScores,
+        positions: &[Point3<f32>],
+        flow: &[Vector3<f32>],
+        mesh: &ClothMesh,
+    ) -> PickPlace {
+        let second = match (scores.two_arms(self.min_second), self.second_by_flow) {
+            (false, _) => None,
+            (true, false) => Some(scores.second),
+            (true, true) => {
+                let len: Vec<f32> = flow.iter().map(|f| f.norm()).collect();
+                let far = OracleFlowParams::default().min_pick_separation * towel_side(mesh);
+                longest_flow_apart(positions, &len, scores.first, far)
+            }
+        };
+        action_from_picks(positions, flow, scores.first, second, self.min_separation, self.min_flow)
     }
 }
 
