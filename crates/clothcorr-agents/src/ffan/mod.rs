@@ -94,6 +94,8 @@ pub struct FfanSpec {
     pub look: Option<usize>,
     /// [`net::NetPicks::second_by_flow`] (`second-pick=flow`; `net`: PickNet2's argmax).
     pub second_by_flow: bool,
+    /// [`net::NetPicks::symmetries`] (`pick-sym=mesh|grid|off`).
+    pub pick_symmetries: Option<Symmetries>,
 }
 
 impl Default for FfanSpec {
@@ -110,6 +112,7 @@ impl Default for FfanSpec {
             snap_mm: 0.0,
             look: None,
             second_by_flow: false,
+            pick_symmetries: None,
         }
     }
 }
@@ -119,7 +122,8 @@ impl FfanSpec {
     /// `on`|`off`, `picks` = `net`|`rule`, `refine` = `parts`|`off`, `sym` = `mesh`|`grid`|`off`, `pass2` = `aligned`|`same`, `second` = PickNet2's
     /// threshold for a second arm, 0–1, `snap` = mm below which the goal is not moved, `look` = N
     /// candidates per pick net for the simulator lookahead, 1–8, or `off`, `second-pick` =
-    /// `net`|`flow`: where a second arm picks).
+    /// `net`|`flow`: where a second arm picks, `pick-sym` = `mesh`|`grid`|`off`: the pick nets'
+    /// scores averaged over the towel's symmetries).
     pub fn parse(name: &str) -> Result<Self, TaskError> {
         let bad = |problem: String| TaskError::Policy { policy: name.to_owned(), problem };
         let rest = match name.strip_prefix("ffan") {
@@ -161,6 +165,9 @@ impl FfanSpec {
                 }
                 ("second-pick", "flow") => spec.second_by_flow = true,
                 ("second-pick", "net") => spec.second_by_flow = false,
+                ("pick-sym", "mesh") => spec.pick_symmetries = Some(Symmetries::Mesh),
+                ("pick-sym", "grid") => spec.pick_symmetries = Some(Symmetries::Grid),
+                ("pick-sym", "off") => spec.pick_symmetries = None,
                 ("look", "off") => spec.look = None,
                 ("look", n) => {
                     spec.look =
@@ -177,7 +184,7 @@ impl FfanSpec {
                 }
                 _ => {
                     return Err(bad(format!(
-                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule, refine=parts|off, sym=mesh|grid|off, pass2=aligned|same, second=P, snap=MM, look=N|off, second-pick=net|flow"
+                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule, refine=parts|off, sym=mesh|grid|off, pass2=aligned|same, second=P, snap=MM, look=N|off, second-pick=net|flow, pick-sym=mesh|grid|off"
                     )));
                 }
             }
@@ -226,6 +233,11 @@ impl FfanSpec {
         }
         if self.second_by_flow {
             parts.push("second-pick=flow".to_owned());
+        }
+        match self.pick_symmetries {
+            Some(Symmetries::Mesh) => parts.push("pick-sym=mesh".to_owned()),
+            Some(Symmetries::Grid) => parts.push("pick-sym=grid".to_owned()),
+            None => {}
         }
         if parts.is_empty() { "ffan".to_owned() } else { format!("ffan:{}", parts.join(",")) }
     }
@@ -278,6 +290,7 @@ pub fn make_ffan_in(name: &str, dir: &std::path::Path) -> Result<Ffan, TaskError
             p.min_second = t;
         }
         p.second_by_flow = spec.second_by_flow;
+        p.symmetries = spec.pick_symmetries;
         Box::new(p) as Box<dyn PickSelector>
     };
     let picks: Box<dyn PickSelector> = match spec.pick_nets {
@@ -817,6 +830,10 @@ mod tests {
         assert_eq!(s.name(), "ffan:look=3,second-pick=flow");
         assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
         assert_eq!(FfanSpec::parse("ffan:look=3,look=off").unwrap().look, None);
+        let s = FfanSpec::parse("ffan:sym=mesh,pick-sym=grid").unwrap();
+        assert_eq!(s.pick_symmetries, Some(Symmetries::Grid));
+        assert_eq!(s.name(), "ffan:sym=mesh,pick-sym=grid");
+        assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
         for bad in [
             "ffanx",
             "ffan:iters=0",
@@ -831,6 +848,7 @@ mod tests {
             "ffan:look=0",
             "ffan:look=9",
             "ffan:second-pick=corner",
+            "ffan:pick-sym=all",
         ] {
             assert!(FfanSpec::parse(bad).is_err(), "{bad}");
         }

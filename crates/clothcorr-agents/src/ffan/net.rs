@@ -11,6 +11,7 @@ use clothcorr_sim::{ClothMesh, PickPlace};
 use clothcorr_tasks::TaskError;
 use nalgebra::{Point3, Vector3};
 
+use super::symmetry::{Symmetries, Symmetry, symmetries_of};
 use super::{FlowEstimator, PickSelector, action_from_picks, towel_side};
 use crate::train::{first_pick_channel, goal_layer_channels, pick_features, takes_goal_layers};
 use crate::{OracleFlowParams, longest_flow_apart};
@@ -151,6 +152,11 @@ pub struct NetPicks {
     /// second arms lie that far, on the flap, and the flap's far corner moves most);
     /// PickNet2 still decides whether there is a second arm.
     pub second_by_flow: bool,
+    /// Average each net's scores over these symmetries of the towel (`pick-sym=mesh|grid`):
+    /// test-time augmentation, as [`super::SymmetrizedFlow`] does for the flow; `None`: one
+    /// forward per net.
+    pub symmetries: Option<Symmetries>,
+    symmetry_cache: Option<((usize, usize), Vec<Symmetry>)>,
 }
 
 impl NetPicks {
@@ -170,21 +176,27 @@ impl NetPicks {
                 .map(|m| m.0)
                 .map_err(|e| policy_err(format!("{e}; retrain with `clothcorr train picknet`")))
         };
-        let net2 = load(&p2)?;
+        Ok(Some(Self::from_nets(load(&p1)?, load(&p2)?)))
+    }
+
+    /// 3DPickNet1 and 3DPickNet2 as they are, with the loading defaults.
+    pub fn from_nets(net1: PickNet3d, net2: PickNet3d) -> Self {
         let min_second = match net2.output() {
             PickOutput::Sigmoid => 0.2,
             PickOutput::Softmax => 0.5,
         };
-        Ok(Some(Self {
-            net1: load(&p1)?,
+        Self {
+            net1,
             net2,
-            device: device.clone(),
+            device: Device::default(),
             graph: GraphCache { key: None, graph: None },
             min_second,
             min_separation: 0.08,
             min_flow: 0.01,
             second_by_flow: false,
-        }))
+            symmetries: None,
+            symmetry_cache: None,
+        }
     }
 }
 
@@ -289,6 +301,17 @@ struct PickInputs {
     flow: Vec<f32>,
     layers: Option<Vec<[f32; 2]>>,
     graph: GraphEdges,
+    /// The copies the scores are averaged over ([`NetPicks::symmetries`]); empty: the inputs
+    /// as they are.
+    copies: Vec<TurnedInputs>,
+}
+
+/// The pick nets' inputs for one symmetric copy of the towel.
+struct TurnedInputs {
+    symmetry: Symmetry,
+    obs: Vec<f32>,
+    flow: Vec<f32>,
+    layers: Option<Vec<[f32; 2]>>,
 }
 
 impl NetPicks {
@@ -310,12 +333,35 @@ impl NetPicks {
         // Nets trained with `--goal-layers` take two more channels from the goal cloud.
         let layers = takes_goal_layers(&self.net1)
             .then(|| goal_layer_channels(positions, goal, mesh.spacing));
+        let flat_field = |f: &[Vector3<f32>]| f.iter().flat_map(|f| [f.x, f.y, f.z]).collect();
+        let copies = match self.symmetries {
+            None => Vec::new(),
+            Some(which) => {
+                let key = (mesh.rows, mesh.cols);
+                if self.symmetry_cache.as_ref().is_none_or(|(k, _)| *k != key) {
+                    self.symmetry_cache = Some((key, symmetries_of(mesh, which)));
+                }
+                let syms = self.symmetry_cache.as_ref().map_or(&[][..], |(_, s)| s.as_slice());
+                let centre =
+                    positions.iter().fold(nalgebra::Vector2::zeros(), |s, p| s + p.xy().coords)
+                        / n as f32;
+                syms.iter()
+                    .map(|s| TurnedInputs {
+                        symmetry: s.clone(),
+                        obs: flat(&s.map_cloud(positions, centre)),
+                        flow: flat_field(&s.map_field(flow)),
+                        layers: layers.as_deref().map(|l| s.map_values(l)),
+                    })
+                    .collect()
+            }
+        };
         Ok(PickInputs {
             n,
             obs: flat(positions),
-            flow: flow.iter().flat_map(|f| [f.x, f.y, f.z]).collect(),
+            flow: flat_field(flow),
             layers,
             graph: self.graph.get(mesh, &self.device)?.clone(),
+            copies,
         })
     }
 
@@ -328,15 +374,31 @@ impl NetPicks {
     ) -> Result<Vec<f32>, TaskError> {
         let g = first.map(|k| first_pick_channel(positions, k));
         let net = if first.is_some() { &self.net2 } else { &self.net1 };
-        let feats = pick_features(&x.obs, &x.flow, x.layers.as_deref(), g.as_deref());
-        let c = net.in_channels();
-        let t = Tensor::<3>::from_data(TensorData::new(feats, [1, x.n, c]), &self.device);
-        let p =
-            net.probabilities(t, &x.graph).map_err(|e| policy_err(format!("3DPickNet: {e}")))?;
-        p.into_data()
-            .convert::<f32>()
-            .try_into_vec::<f32>()
-            .map_err(|e| policy_err(format!("{e:?}")))
+        let forward = |feats: Vec<f32>| -> Result<Vec<f32>, TaskError> {
+            let c = net.in_channels();
+            let t = Tensor::<3>::from_data(TensorData::new(feats, [1, x.n, c]), &self.device);
+            let p = net
+                .probabilities(t, &x.graph)
+                .map_err(|e| policy_err(format!("3DPickNet: {e}")))?;
+            p.into_data()
+                .convert::<f32>()
+                .try_into_vec::<f32>()
+                .map_err(|e| policy_err(format!("{e:?}")))
+        };
+        if x.copies.is_empty() {
+            return forward(pick_features(&x.obs, &x.flow, x.layers.as_deref(), g.as_deref()));
+        }
+        // Copy particle k is particle perm[k]: its score goes back there.
+        let mut total = vec![0.0f32; x.n];
+        for c in &x.copies {
+            let gs = g.as_deref().map(|g| c.symmetry.map_values(g));
+            let p = forward(pick_features(&c.obs, &c.flow, c.layers.as_deref(), gs.as_deref()))?;
+            for (v, &k) in p.iter().zip(&c.symmetry.perm) {
+                total[k as usize] += v;
+            }
+        }
+        let count = x.copies.len() as f32;
+        Ok(total.into_iter().map(|v| v / count).collect())
     }
 
     /// Runs PickNet1, then PickNet2 on the Gaussian of PickNet1's argmax.
@@ -425,6 +487,65 @@ fn argmax(v: &[f32]) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use clothcorr_nets::models::PickNet3dConfig;
+
+    #[test]
+    fn pick_scores_averaged_over_the_grid_symmetries_turn_with_the_towel() {
+        let mesh = ClothMesh::grid(6, 6, 0.02).unwrap();
+        let device = Device::default();
+        let net = |channels, seed| {
+            PickNet3dConfig::picknet1()
+                .with_in_channels(channels)
+                .with_output(PickOutput::Softmax)
+                .init_seeded(&device, seed)
+                .unwrap()
+        };
+        let flat: Vec<Point3<f32>> = (0..36)
+            .map(|k| Point3::new((k % 6) as f32 * 0.02 + 0.1, (k / 6) as f32 * 0.02 - 0.3, 0.0))
+            .collect();
+        // Nothing about this flow is symmetric.
+        let flow: Vec<Vector3<f32>> = (0..36)
+            .map(|k| {
+                Vector3::new(0.01 * (k % 5) as f32, 0.003 * (k % 7) as f32, 0.002 * (k % 3) as f32)
+            })
+            .collect();
+        let goal: Vec<Point3<f32>> = flat.iter().zip(&flow).map(|(p, f)| p + f).collect();
+        let centre = flat.iter().fold(nalgebra::Vector2::zeros(), |s, p| s + p.xy().coords) / 36.0;
+        let turned = |picks: &mut NetPicks, t: &Symmetry| {
+            picks
+                .scores(
+                    &t.map_cloud(&flat, centre),
+                    &t.map_field(&flow),
+                    &t.map_cloud(&goal, centre),
+                    &mesh,
+                )
+                .unwrap()
+        };
+        let gap = |picks: &mut NetPicks| {
+            let own = picks.scores(&flat, &flow, &goal, &mesh).unwrap();
+            let (mut worst, mut firsts_agree) = (0.0f32, true);
+            for t in symmetries_of(&mesh, Symmetries::Grid) {
+                let s = turned(picks, &t);
+                for (k, &p) in t.perm.iter().enumerate() {
+                    worst = worst.max(
+                        (s.first_probabilities[k] - own.first_probabilities[p as usize]).abs(),
+                    );
+                    firsts_agree &= s.first != k || own.first == p as usize;
+                }
+            }
+            (worst, firsts_agree)
+        };
+        // One forward is not equivariant (so the check below can fail) ...
+        let mut single = NetPicks::from_nets(net(6, 1), net(7, 2));
+        let g = gap(&mut single).0;
+        assert!(g > 1e-4, "{g}");
+        // ... the average over the 8 copies is: each particle keeps its score however the
+        // towel is turned or mirrored.
+        let mut averaged = NetPicks::from_nets(net(6, 1), net(7, 2));
+        averaged.symmetries = Some(Symmetries::Grid);
+        let (worst, firsts_agree) = gap(&mut averaged);
+        assert!(worst < 1e-6 && firsts_agree, "{worst}");
+    }
 
     #[test]
     fn a_softmax_picknet2_asks_for_two_arms_by_its_mass_and_a_sigmoid_one_by_its_best() {

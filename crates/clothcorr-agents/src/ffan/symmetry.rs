@@ -30,9 +30,45 @@ pub enum Symmetries {
 /// One symmetry: `perm[k]` is the particle that takes particle k's place, `linear` the map of
 /// the table plane that carries the rest grid along (about the towel's centre).
 #[derive(Debug, Clone)]
-struct Symmetry {
-    perm: Vec<u32>,
-    linear: Matrix2<f32>,
+pub(crate) struct Symmetry {
+    pub(crate) perm: Vec<u32>,
+    pub(crate) linear: Matrix2<f32>,
+}
+
+impl Symmetry {
+    /// The copy of `cloud` this symmetry makes: particle k of the copy is particle `perm[k]`,
+    /// its xy carried about `centre` by `linear`.
+    pub(crate) fn map_cloud(
+        &self,
+        cloud: &[Point3<f32>],
+        centre: Vector2<f32>,
+    ) -> Vec<Point3<f32>> {
+        self.perm
+            .iter()
+            .map(|&p| {
+                let q = cloud[p as usize];
+                let xy = self.linear * (q.xy().coords - centre) + centre;
+                Point3::new(xy.x, xy.y, q.z)
+            })
+            .collect()
+    }
+
+    /// The copy of a per-particle vector field (a flow): relabelled and turned, not moved.
+    pub(crate) fn map_field(&self, field: &[Vector3<f32>]) -> Vec<Vector3<f32>> {
+        self.perm
+            .iter()
+            .map(|&p| {
+                let f = field[p as usize];
+                let xy = self.linear * f.xy();
+                Vector3::new(xy.x, xy.y, f.z)
+            })
+            .collect()
+    }
+
+    /// The copy of per-particle values that do not turn (scores, counts).
+    pub(crate) fn map_values<T: Copy>(&self, values: &[T]) -> Vec<T> {
+        self.perm.iter().map(|&p| values[p as usize]).collect()
+    }
 }
 
 /// A [`FlowEstimator`] that averages another over the towel's symmetries (module docs).
@@ -59,7 +95,7 @@ impl SymmetrizedFlow {
     }
 }
 
-fn symmetries_of(mesh: &ClothMesh, which: Symmetries) -> Vec<Symmetry> {
+pub(crate) fn symmetries_of(mesh: &ClothMesh, which: Symmetries) -> Vec<Symmetry> {
     let edges: HashSet<[u32; 2]> = mesh.edges.iter().copied().collect();
     let rest = |k: usize| {
         let (i, j) = ((k / mesh.cols) as f64, (k % mesh.cols) as f64);
@@ -108,17 +144,8 @@ impl FlowEstimator for SymmetrizedFlow {
         let symmetries = self.cache.as_ref().map_or(&[][..], |(_, s)| s.as_slice());
         let mut total = vec![Vector3::zeros(); obs.len()];
         for s in symmetries {
-            let map = |cloud: &[Point3<f32>]| -> Vec<Point3<f32>> {
-                s.perm
-                    .iter()
-                    .map(|&p| {
-                        let q = cloud[p as usize];
-                        let xy = s.linear * (q.xy().coords - centre) + centre;
-                        Point3::new(xy.x, xy.y, q.z)
-                    })
-                    .collect()
-            };
-            let flow = self.inner.flow(&map(obs), &map(goal), mesh)?;
+            let flow =
+                self.inner.flow(&s.map_cloud(obs, centre), &s.map_cloud(goal, centre), mesh)?;
             // L is orthogonal: its inverse is its transpose.
             let back = s.linear.transpose();
             for (f, &p) in flow.iter().zip(&s.perm) {

@@ -86,6 +86,13 @@ pub struct TrainArgs {
     /// about 2 cm of a 48 × 48 towel).
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u16).range(1..=12))]
     pub gat_layers: u16,
+    /// 3DPickNet1/2's attention heads per GATConv layer, of 16 channels each, so the graph
+    /// features' width is 16 × this (picknet only; default 4, width 64).
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u16).range(1..=16))]
+    pub pick_heads: u16,
+    /// 3DPickNet1/2's head MLP hidden width (picknet only).
+    #[arg(long, default_value_t = 64, value_parser = clap::value_parser!(u16).range(1..=1024))]
+    pub pick_hidden: u16,
     /// 3DPickNet1/2's loss (picknet only): `bce` (per-node weighted BCE, the thesis) or
     /// `softmax` (cross-entropy of one distribution over the nodes and "no pick", which also
     /// decides PickNet2's one arm or two).
@@ -235,6 +242,8 @@ fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
         let model_config = PickNet3dConfig::picknet1()
             .with_global_context(GlobalContext(args.global_context))
             .with_gat_layers(args.gat_layers as usize)
+            .with_heads(args.pick_heads as usize)
+            .with_mlp_hidden(args.pick_hidden as usize)
             .with_output(match args.pick_loss {
                 PickLossArg::Bce => PickOutput::Sigmoid,
                 PickLossArg::Softmax => PickOutput::Softmax,
