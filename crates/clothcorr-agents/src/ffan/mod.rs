@@ -96,6 +96,9 @@ pub struct FfanSpec {
     pub second_by_flow: bool,
     /// [`net::NetPicks::symmetries`] (`pick-sym=mesh|grid|off`).
     pub pick_symmetries: Option<Symmetries>,
+    /// Pick-net pairs averaged (`members=N`): the first pair and, for k = 2..N, the files
+    /// named with `_mK` ([`net::member_paths`]).
+    pub pick_members: usize,
 }
 
 impl Default for FfanSpec {
@@ -113,6 +116,7 @@ impl Default for FfanSpec {
             look: None,
             second_by_flow: false,
             pick_symmetries: None,
+            pick_members: 1,
         }
     }
 }
@@ -168,6 +172,12 @@ impl FfanSpec {
                 ("pick-sym", "mesh") => spec.pick_symmetries = Some(Symmetries::Mesh),
                 ("pick-sym", "grid") => spec.pick_symmetries = Some(Symmetries::Grid),
                 ("pick-sym", "off") => spec.pick_symmetries = None,
+                ("members", n) => {
+                    spec.pick_members =
+                        n.parse().ok().filter(|k: &usize| (1..=8).contains(k)).ok_or_else(
+                            || bad(format!("members={n}: pass a whole number from 1 to 8")),
+                        )?;
+                }
                 ("look", "off") => spec.look = None,
                 ("look", n) => {
                     spec.look =
@@ -184,7 +194,7 @@ impl FfanSpec {
                 }
                 _ => {
                     return Err(bad(format!(
-                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule, refine=parts|off, sym=mesh|grid|off, pass2=aligned|same, second=P, snap=MM, look=N|off, second-pick=net|flow, pick-sym=mesh|grid|off"
+                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule, refine=parts|off, sym=mesh|grid|off, pass2=aligned|same, second=P, snap=MM, look=N|off, second-pick=net|flow, pick-sym=mesh|grid|off, members=N"
                     )));
                 }
             }
@@ -239,6 +249,9 @@ impl FfanSpec {
             Some(Symmetries::Grid) => parts.push("pick-sym=grid".to_owned()),
             None => {}
         }
+        if self.pick_members > 1 {
+            parts.push(format!("members={}", self.pick_members));
+        }
         if parts.is_empty() { "ffan".to_owned() } else { format!("ffan:{}", parts.join(",")) }
     }
 }
@@ -285,25 +298,38 @@ pub fn make_ffan_in(name: &str, dir: &std::path::Path) -> Result<Ffan, TaskError
         aligned_estimator = aligned_estimator
             .map(|e| Box::new(SymmetrizedFlow::new(e, which)) as Box<dyn FlowEstimator>);
     }
-    let threshold = |mut p: net::NetPicks| {
+    // `members=N` extends the pick nets that make the final choice: the aligned-goal ones
+    // with `pass2=aligned`, else the first pass' ones.
+    let members_of_aligned = aligned_estimator.is_some();
+    let configure = |mut p: net::NetPicks,
+                     base: [std::path::PathBuf; 2],
+                     members: bool|
+     -> Result<Box<dyn PickSelector>, TaskError> {
         if let Some(t) = spec.second_arm {
             p.min_second = t;
         }
         p.second_by_flow = spec.second_by_flow;
         p.symmetries = spec.pick_symmetries;
-        Box::new(p) as Box<dyn PickSelector>
+        for k in (2..=spec.pick_members).filter(|_| members) {
+            p.add_member_files(net::member_paths(&base, k))?;
+        }
+        Ok(Box::new(p))
     };
     let picks: Box<dyn PickSelector> = match spec.pick_nets {
         Some(false) => Box::<FlowPickSelector>::default(),
         want => match net_picks(name, dir, want == Some(true))? {
-            Some(p) => threshold(p),
+            Some(p) => configure(p, net::picknet_paths(dir), !members_of_aligned)?,
             None => Box::<FlowPickSelector>::default(),
         },
     };
     // The aligned-goal pick nets go with the aligned-goal flow net, and with the pick nets.
     let aligned_picks = match (&aligned_estimator, spec.pick_nets) {
         (Some(_), Some(true) | None) => {
-            net::NetPicks::load_files(net::aligned_picknet_paths(dir))?.map(threshold)
+            let base = net::aligned_picknet_paths(dir);
+            match net::NetPicks::load_files(base.clone())? {
+                Some(p) => Some(configure(p, base, true)?),
+                None => None,
+            }
         }
         _ => None,
     };

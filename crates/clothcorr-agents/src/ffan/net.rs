@@ -45,6 +45,15 @@ pub fn aligned_picknet_paths(dir: &Path) -> [PathBuf; 2] {
     [dir.join("picknet1_aligned.safetensors"), dir.join("picknet2_aligned.safetensors")]
 }
 
+/// The files of ensemble member `k` (2, 3, ...) beside a pair of pick-net files:
+/// `picknet1_aligned.safetensors` → `picknet1_aligned_m2.safetensors`.
+pub fn member_paths(base: &[PathBuf; 2], k: usize) -> [PathBuf; 2] {
+    base.clone().map(|p| {
+        let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        p.with_file_name(format!("{stem}_m{k}.safetensors"))
+    })
+}
+
 fn policy_err(problem: String) -> TaskError {
     TaskError::Policy { policy: "ffan".into(), problem }
 }
@@ -156,6 +165,9 @@ pub struct NetPicks {
     /// test-time augmentation, as [`super::SymmetrizedFlow`] does for the flow; `None`: one
     /// forward per net.
     pub symmetries: Option<Symmetries>,
+    /// More (PickNet1, PickNet2) pairs whose scores are averaged with the first pair's
+    /// (`members=N`, an ensemble; [`NetPicks::add_member`]).
+    members: Vec<(PickNet3d, PickNet3d)>,
     symmetry_cache: Option<((usize, usize), Vec<Symmetry>)>,
 }
 
@@ -195,8 +207,38 @@ impl NetPicks {
             min_flow: 0.01,
             second_by_flow: false,
             symmetries: None,
+            members: Vec::new(),
             symmetry_cache: None,
         }
+    }
+
+    /// Adds the nets in these two files as an ensemble member ([`NetPicks::members`]); they
+    /// must take the same inputs and read their outputs the same way as the first pair.
+    pub fn add_member_files(&mut self, [p1, p2]: [PathBuf; 2]) -> Result<(), TaskError> {
+        let device = Device::default();
+        let load = |p: &Path| {
+            if !p.is_file() {
+                return Err(policy_err(format!(
+                    "no ensemble member at {}; train one with `clothcorr train picknet` (another --seed) and name it so, or lower members=N",
+                    p.display()
+                )));
+            }
+            load_model::<PickNet3d>(p, &device)
+                .map(|m| m.0)
+                .map_err(|e| policy_err(format!("{e}; retrain with `clothcorr train picknet`")))
+        };
+        let (net1, net2) = (load(&p1)?, load(&p2)?);
+        let same = |a: &PickNet3d, b: &PickNet3d| {
+            a.in_channels() == b.in_channels() && a.output() == b.output()
+        };
+        if !(same(&net1, &self.net1) && same(&net2, &self.net2)) {
+            return Err(policy_err(format!(
+                "the ensemble member {} takes other inputs or outputs than the first pick nets; train it with the same --goal-layers and --pick-loss",
+                p1.display()
+            )));
+        }
+        self.members.push((net1, net2));
+        Ok(())
     }
 }
 
@@ -373,17 +415,32 @@ impl NetPicks {
         first: Option<usize>,
     ) -> Result<Vec<f32>, TaskError> {
         let g = first.map(|k| first_pick_channel(positions, k));
-        let net = if first.is_some() { &self.net2 } else { &self.net1 };
+        let nets: Vec<&PickNet3d> = std::iter::once((&self.net1, &self.net2))
+            .chain(self.members.iter().map(|(a, b)| (a, b)))
+            .map(|(a, b)| if first.is_some() { b } else { a })
+            .collect();
+        // Every member's probabilities on the same features, averaged.
         let forward = |feats: Vec<f32>| -> Result<Vec<f32>, TaskError> {
-            let c = net.in_channels();
-            let t = Tensor::<3>::from_data(TensorData::new(feats, [1, x.n, c]), &self.device);
-            let p = net
-                .probabilities(t, &x.graph)
-                .map_err(|e| policy_err(format!("3DPickNet: {e}")))?;
-            p.into_data()
-                .convert::<f32>()
-                .try_into_vec::<f32>()
-                .map_err(|e| policy_err(format!("{e:?}")))
+            let mut total = vec![0.0f32; x.n];
+            for net in &nets {
+                let c = net.in_channels();
+                let t = Tensor::<3>::from_data(
+                    TensorData::new(feats.clone(), [1, x.n, c]),
+                    &self.device,
+                );
+                let p = net
+                    .probabilities(t, &x.graph)
+                    .map_err(|e| policy_err(format!("3DPickNet: {e}")))?
+                    .into_data()
+                    .convert::<f32>()
+                    .try_into_vec::<f32>()
+                    .map_err(|e| policy_err(format!("{e:?}")))?;
+                for (t, v) in total.iter_mut().zip(p) {
+                    *t += v;
+                }
+            }
+            let count = nets.len() as f32;
+            Ok(total.into_iter().map(|v| v / count).collect())
         };
         if x.copies.is_empty() {
             return forward(pick_features(&x.obs, &x.flow, x.layers.as_deref(), g.as_deref()));
@@ -488,6 +545,48 @@ fn argmax(v: &[f32]) -> usize {
 mod tests {
     use super::*;
     use clothcorr_nets::models::PickNet3dConfig;
+    use clothcorr_nets::weights::save_model;
+
+    #[test]
+    fn an_ensemble_averages_its_members_and_refuses_members_that_do_not_fit() {
+        let mesh = ClothMesh::grid(6, 6, 0.02).unwrap();
+        let device = Device::default();
+        let config = |channels| {
+            PickNet3dConfig::picknet1().with_in_channels(channels).with_output(PickOutput::Softmax)
+        };
+        let net = |channels, seed| config(channels).init_seeded(&device, seed).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let base =
+            [dir.path().join("picknet1.safetensors"), dir.path().join("picknet2.safetensors")];
+        let m2 = member_paths(&base, 2);
+        assert_eq!(m2[0], dir.path().join("picknet1_m2.safetensors"));
+        let flat: Vec<Point3<f32>> = (0..36)
+            .map(|k| Point3::new((k % 6) as f32 * 0.02, (k / 6) as f32 * 0.02, 0.0))
+            .collect();
+        let flow: Vec<Vector3<f32>> =
+            (0..36).map(|k| Vector3::new(0.01 * (k % 5) as f32, 0.0, 0.0)).collect();
+        let first =
+            |mut p: NetPicks| p.scores(&flat, &flow, &flat, &mesh).unwrap().first_probabilities;
+        // A missing member is an error naming the file.
+        let mut picks = NetPicks::from_nets(net(6, 1), net(7, 2));
+        let e = picks.add_member_files(m2.clone()).unwrap_err().to_string();
+        assert!(e.contains("picknet1_m2"), "{e}");
+        // Members are averaged.
+        save_model(&net(6, 3), &config(6), &m2[0]).unwrap();
+        save_model(&net(7, 4), &config(7), &m2[1]).unwrap();
+        picks.add_member_files(m2.clone()).unwrap();
+        let (a, b) = (
+            first(NetPicks::from_nets(net(6, 1), net(7, 2))),
+            first(NetPicks::from_nets(net(6, 3), net(7, 4))),
+        );
+        for ((m, a), b) in first(picks).iter().zip(&a).zip(&b) {
+            assert!((m - 0.5 * (a + b)).abs() < 1e-7);
+        }
+        // A member that takes other inputs does not fit.
+        save_model(&net(8, 3), &config(8), &m2[0]).unwrap();
+        let mut picks = NetPicks::from_nets(net(6, 1), net(7, 2));
+        assert!(picks.add_member_files(m2).is_err());
+    }
 
     #[test]
     fn pick_scores_averaged_over_the_grid_symmetries_turn_with_the_towel() {
