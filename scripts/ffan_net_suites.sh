@@ -25,6 +25,11 @@ for s in fold-aligned fold-val; do
   $B eval --policy ffan:pass2=aligned,snap=50,second-pick=flow --suite $s --no-picture --json out/ffan/eval_${s}_net_pass2aligned_snap50_flowsecond.json
   $B eval --policy ffan:pass2=aligned,snap=50,look=3 --suite $s --no-picture --json out/ffan/eval_${s}_net_pass2aligned_snap50_look3.json
 done
+# Session 9: both nets averaged over the towel's symmetries (sym=mesh for the flow, pick-sym=grid
+# for the pick nets: test-time augmentation).
+for s in fold-aligned fold-val; do
+  $B eval --policy ffan:pass2=aligned,snap=50,sym=mesh,pick-sym=grid --suite $s --no-picture --json out/ffan/eval_${s}_net_pass2aligned_snap50_tta.json
+done
 for s in fold-aligned fold-hard; do
   $B eval --policy ffan --iters 3 --suite $s --no-picture --json out/ffan/eval_${s}_net_k3.json
   $B eval --policy ffan:picks=rule --suite $s --no-picture --json out/ffan/eval_${s}_net_rule.json

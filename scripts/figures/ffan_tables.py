@@ -30,6 +30,7 @@ print(f"| `ffan:pass2=aligned` (the aligned-goal nets after alignment) | {ms('fo
 print(f"| `ffan:pass2=aligned,snap=50` (the same, goals RANSAC would move by at most 50 mm kept in place) | {ms('fold-aligned', 'net_pass2aligned_snap50')} | |")
 print(f"| `ffan:pass2=aligned,snap=50,second-pick=flow` (the same, a second arm at the longest flow) | {ms('fold-aligned', 'net_pass2aligned_snap50_flowsecond')} | |")
 print(f"| `ffan:pass2=aligned,snap=50,look=3` (privileged: the nets' candidates tried in the simulator) | {ms('fold-aligned', 'net_pass2aligned_snap50_look3')} | |")
+print(f"| `ffan:pass2=aligned,snap=50,sym=mesh,pick-sym=grid` (the same, both nets averaged over the towel's symmetries) | {ms('fold-aligned', 'net_pass2aligned_snap50_tta')} | |")
 print(f"| `ffan:picks=rule` (estimated flow, flow rule picks) | {ms('fold-aligned', 'net_rule')} | |")
 print(f"| `ffan --flow gt` (ground-truth flow, pick nets) | {ms('fold-aligned', 'gt')} | |")
 print(f"| `ffan:look=3 --flow gt` (privileged: ground-truth flow, the nets' candidates tried in the simulator) | {ms('fold-aligned', 'gt_look3')} | |")
@@ -48,9 +49,9 @@ print("| suite (metric) | K = 3 | K = 1 |")
 print("| --- | --- | --- |")
 print(f"| fold-aligned (particle distance) | {ms('fold-aligned', 'net_k3')} | {ms('fold-aligned', 'net')} |")
 print(f"| fold-hard (aligned distance) | {ms('fold-hard', 'net_k3', 'particle_distance_aligned_mm')} | {ms('fold-hard', 'net', 'particle_distance_aligned_mm')} |")
-print(f"\nfold-val (validation, 200 cases): `ffan` {ms('fold-val', 'net')}, `ffan:pass2=aligned` {ms('fold-val', 'net_pass2aligned')}, `ffan:pass2=aligned,snap=50` {ms('fold-val', 'net_pass2aligned_snap50')}, `second-pick=flow` {ms('fold-val', 'net_pass2aligned_snap50_flowsecond')}, `look=3` {ms('fold-val', 'net_pass2aligned_snap50_look3')}")
+print(f"\nfold-val (validation, 200 cases): `ffan` {ms('fold-val', 'net')}, `ffan:pass2=aligned` {ms('fold-val', 'net_pass2aligned')}, `ffan:pass2=aligned,snap=50` {ms('fold-val', 'net_pass2aligned_snap50')}, `second-pick=flow` {ms('fold-val', 'net_pass2aligned_snap50_flowsecond')}, `look=3` {ms('fold-val', 'net_pass2aligned_snap50_look3')}, `sym=mesh,pick-sym=grid` {ms('fold-val', 'net_pass2aligned_snap50_tta')}")
 print("\nInference, policy_ms per action (mean), fold-aligned:")
-for key in ["net", "net_pass2aligned", "net_pass2aligned_snap50", "net_pass2aligned_snap50_flowsecond", "net_pass2aligned_snap50_look3", "net_k3", "net_noalign", "gt", "gt_look3", "gt_rule"]:
+for key in ["net", "net_pass2aligned", "net_pass2aligned_snap50", "net_pass2aligned_snap50_flowsecond", "net_pass2aligned_snap50_look3", "net_pass2aligned_snap50_tta", "net_k3", "net_noalign", "gt", "gt_look3", "gt_rule"]:
     v = m("fold-aligned", key, "policy_ms")
     if v is not None:
         print(f"- {key}: {v['mean']:.1f} ms")

@@ -299,8 +299,10 @@ pub fn make_ffan_in(name: &str, dir: &std::path::Path) -> Result<Ffan, TaskError
             .map(|e| Box::new(SymmetrizedFlow::new(e, which)) as Box<dyn FlowEstimator>);
     }
     // `members=N` extends the pick nets that make the final choice: the aligned-goal ones
-    // with `pass2=aligned`, else the first pass' ones.
-    let members_of_aligned = aligned_estimator.is_some();
+    // with `pass2=aligned` (when they are there), else the first pass' ones.
+    let members_of_aligned = aligned_estimator.is_some()
+        && spec.pick_nets != Some(false)
+        && net::aligned_picknet_paths(dir).iter().all(|p| p.is_file());
     let configure = |mut p: net::NetPicks,
                      base: [std::path::PathBuf; 2],
                      members: bool|
