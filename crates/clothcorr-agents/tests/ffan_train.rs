@@ -7,7 +7,7 @@ use clothcorr_agents::ffan::PickSelector;
 use clothcorr_agents::ffan::net::NetPicks;
 use clothcorr_agents::train::{
     FlowNet3dConfig, FoldData, PickNet3dConfig, PickOutput, TrainConfig, estimate_pick_flows,
-    run_files, train_flownet, train_picknet,
+    estimate_pick_flows_cached, run_files, train_flownet, train_picknet,
 };
 use clothcorr_sim::TowelParams;
 use clothcorr_tasks::dataset::{DatasetKind, DatasetSpec, ShardSelection, generate_dataset};
@@ -134,6 +134,19 @@ fn flownet_and_picknet_train_checkpoint_and_resume_on_tiny_data() {
         assert!(flow.iter().all(|f| f.is_finite()));
         assert_ne!(*flow, s.flow(), "the estimate is not the ground truth");
     }
+    // The cached estimates: computed and written once, then read back bit for bit; other
+    // samples are not served from the cache.
+    let cache = tmp.path().join("cache").join("pick_flows.npz");
+    let direct: Vec<Vec<f32>> = data.samples.iter().map(|s| s.pick_flow.clone().unwrap()).collect();
+    let mut fresh = FoldData::load(&tmp.path().join("data"), None).unwrap();
+    assert!(!estimate_pick_flows_cached(&mut fresh, &flownet, &cache, &mut |_| ()).unwrap());
+    let mut again = FoldData::load(&tmp.path().join("data"), None).unwrap();
+    assert!(estimate_pick_flows_cached(&mut again, &flownet, &cache, &mut |_| ()).unwrap());
+    for (a, d) in [&fresh, &again].into_iter().flat_map(|x| &x.samples).zip(direct.iter().cycle()) {
+        assert_eq!(a.pick_flow.as_ref(), Some(d));
+    }
+    again.samples.pop();
+    assert!(!estimate_pick_flows_cached(&mut again, &flownet, &cache, &mut |_| ()).unwrap());
     let config = TrainConfig { flow_net: Some(flownet.clone()), ..config };
     let on_estimate = tmp.path().join("on-estimate");
     let state =

@@ -411,6 +411,69 @@ pub fn estimate_pick_flows(
     Ok(())
 }
 
+/// What a cache of estimated flows was made from: the flow net's file (its length and CRC-32),
+/// the samples (the CRC-32 of their observed and goal positions) and their shape.
+fn pick_flow_key(data: &FoldData, flow_net: &Path) -> Result<[u64; 4], TrainError> {
+    let bytes = std::fs::read(flow_net)
+        .map_err(|e| TrainError::Config(format!("--flow-net {}: {e}", flow_net.display())))?;
+    let mut samples = crc32fast::Hasher::new();
+    for s in &data.samples {
+        for v in s.obs.iter().chain(&s.goal) {
+            samples.update(&v.to_le_bytes());
+        }
+    }
+    Ok([
+        (u64::from(crc32fast::hash(&bytes)) << 32) | (bytes.len() as u64 & 0xffff_ffff),
+        u64::from(samples.finalize()),
+        data.samples.len() as u64,
+        data.mesh.len() as u64,
+    ])
+}
+
+/// [`estimate_pick_flows`], kept in `cache` (an `.npz`: `flow`, `[samples, particles, 3]` f32,
+/// metres; `key`, what it was made from) so that a resumed or repeated run skips the estimates
+/// (about 11 minutes for 8192 samples on 2 cores). A cache made from another flow net or other
+/// samples is recomputed and overwritten. Returns whether the flows came from the cache.
+pub fn estimate_pick_flows_cached(
+    data: &mut FoldData,
+    flow_net: &Path,
+    cache: &Path,
+    on_sample: &mut dyn FnMut(usize),
+) -> Result<bool, TrainError> {
+    use ndarray::{Array1, Array3};
+    let key = pick_flow_key(data, flow_net)?;
+    let (count, n) = (data.samples.len(), data.mesh.len());
+    let cached = (|| -> Option<Array3<f32>> {
+        let mut npz = ndarray_npy::NpzReader::new(std::fs::File::open(cache).ok()?).ok()?;
+        let k: Array1<u64> = npz.by_name("key").ok()?;
+        let flow: Array3<f32> = npz.by_name("flow").ok()?;
+        (k.as_slice()? == key && flow.dim() == (count, n, 3)).then_some(flow)
+    })();
+    if let Some(flow) = cached {
+        for (s, f) in data.samples.iter_mut().zip(flow.outer_iter()) {
+            s.pick_flow = Some(f.iter().copied().collect());
+        }
+        tracing::info!(cache = %cache.display(), "pick nets' input flows read from the cache");
+        return Ok(true);
+    }
+    estimate_pick_flows(data, flow_net, on_sample)?;
+    let mut flat = Vec::with_capacity(count * n * 3);
+    for s in &data.samples {
+        flat.extend_from_slice(s.pick_flow.as_deref().unwrap_or_default());
+    }
+    let flow = Array3::from_shape_vec((count, n, 3), flat)
+        .map_err(|e| TrainError::Config(format!("estimated flows: {e}")))?;
+    clothcorr_sim::io::write_atomic(cache, |f| {
+        let mut npz = ndarray_npy::NpzWriter::new(f);
+        let io = |e: ndarray_npy::WriteNpzError| std::io::Error::other(e.to_string());
+        npz.add_array("key", &Array1::from_vec(key.to_vec())).map_err(io)?;
+        npz.add_array("flow", &flow).map_err(io)?;
+        npz.finish().map(|_| ()).map_err(io)
+    })
+    .map_err(write_err(cache))?;
+    Ok(false)
+}
+
 /// Trains 3DFlowNet on `data` into `out` (`flownet.safetensors`, `flownet_state.json`,
 /// `flownet_loss.csv`, `flownet_loss.png`); resumes from them when present.
 pub fn train_flownet(

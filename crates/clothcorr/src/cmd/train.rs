@@ -7,8 +7,8 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use clothcorr_agents::train::{
     BlockKind, FlowHead, FlowNet3dConfig, FoldData, GlobalContext, NodeDegree, Octaves,
-    PickNet3dConfig, PickOutput, Progress, TrainConfig, estimate_pick_flows, flow_error_vs_k,
-    load_flownet, train_flownet_as, train_picknet,
+    PickNet3dConfig, PickOutput, Progress, TrainConfig, estimate_pick_flows_cached,
+    flow_error_vs_k, load_flownet, train_flownet_as, train_picknet,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -181,10 +181,16 @@ fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
             ProgressStyle::with_template("{bar:40} {pos}/{len} flows estimated, eta {eta}")
                 .unwrap_or_else(|_| ProgressStyle::default_bar()),
         );
-        estimate_pick_flows(&mut data, net, &mut |i| bar.set_position(i as u64 + 1)).with_context(
-            || format!("estimating the pick nets' input flow with {}", net.display()),
-        )?;
+        // Kept beside the run, so that resuming it does not estimate them again.
+        let cache = args.out.join("pick_flows.npz");
+        let from_cache = estimate_pick_flows_cached(&mut data, net, &cache, &mut |i| {
+            bar.set_position(i as u64 + 1)
+        })
+        .with_context(|| format!("estimating the pick nets' input flow with {}", net.display()))?;
         bar.finish_and_clear();
+        if from_cache {
+            println!("pick nets' input flows read from {}", cache.display());
+        }
     }
     let config = TrainConfig {
         steps: args.steps,
