@@ -11,7 +11,7 @@ use clothcorr_sim::{ClothMesh, PickPlace};
 use clothcorr_tasks::TaskError;
 use nalgebra::{Point3, Vector3};
 
-use super::symmetry::{Symmetries, Symmetry, symmetries_of};
+use super::symmetry::{Symmetries, Symmetry, symmetries_of, xy_centre};
 use super::{FlowEstimator, PickSelector, action_from_picks, towel_side};
 use crate::train::{first_pick_channel, goal_layer_channels, pick_features, takes_goal_layers};
 use crate::{OracleFlowParams, longest_flow_apart};
@@ -52,6 +52,13 @@ pub fn member_paths(base: &[PathBuf; 2], k: usize) -> [PathBuf; 2] {
         let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
         p.with_file_name(format!("{stem}_m{k}.safetensors"))
     })
+}
+
+/// One 3DPickNet from its weights file.
+fn load_pick_net(path: &Path) -> Result<PickNet3d, TaskError> {
+    load_model::<PickNet3d>(path, &Device::default())
+        .map(|m| m.0)
+        .map_err(|e| policy_err(format!("{e}; retrain with `clothcorr train picknet`")))
 }
 
 fn policy_err(problem: String) -> TaskError {
@@ -166,7 +173,7 @@ pub struct NetPicks {
     /// forward per net.
     pub symmetries: Option<Symmetries>,
     /// More (PickNet1, PickNet2) pairs whose scores are averaged with the first pair's
-    /// (`members=N`, an ensemble; [`NetPicks::add_member`]).
+    /// (`members=N`, an ensemble; [`NetPicks::add_member_files`]).
     members: Vec<(PickNet3d, PickNet3d)>,
     symmetry_cache: Option<((usize, usize), Vec<Symmetry>)>,
 }
@@ -182,13 +189,7 @@ impl NetPicks {
         if !(p1.is_file() && p2.is_file()) {
             return Ok(None);
         }
-        let device = Device::default();
-        let load = |p: &Path| {
-            load_model::<PickNet3d>(p, &device)
-                .map(|m| m.0)
-                .map_err(|e| policy_err(format!("{e}; retrain with `clothcorr train picknet`")))
-        };
-        Ok(Some(Self::from_nets(load(&p1)?, load(&p2)?)))
+        Ok(Some(Self::from_nets(load_pick_net(&p1)?, load_pick_net(&p2)?)))
     }
 
     /// 3DPickNet1 and 3DPickNet2 as they are, with the loading defaults.
@@ -215,7 +216,6 @@ impl NetPicks {
     /// Adds the nets in these two files as an ensemble member ([`NetPicks::members`]); they
     /// must take the same inputs and read their outputs the same way as the first pair.
     pub fn add_member_files(&mut self, [p1, p2]: [PathBuf; 2]) -> Result<(), TaskError> {
-        let device = Device::default();
         let load = |p: &Path| {
             if !p.is_file() {
                 return Err(policy_err(format!(
@@ -223,9 +223,7 @@ impl NetPicks {
                     p.display()
                 )));
             }
-            load_model::<PickNet3d>(p, &device)
-                .map(|m| m.0)
-                .map_err(|e| policy_err(format!("{e}; retrain with `clothcorr train picknet`")))
+            load_pick_net(p)
         };
         let (net1, net2) = (load(&p1)?, load(&p2)?);
         let same = |a: &PickNet3d, b: &PickNet3d| {
@@ -384,9 +382,7 @@ impl NetPicks {
                     self.symmetry_cache = Some((key, symmetries_of(mesh, which)));
                 }
                 let syms = self.symmetry_cache.as_ref().map_or(&[][..], |(_, s)| s.as_slice());
-                let centre =
-                    positions.iter().fold(nalgebra::Vector2::zeros(), |s, p| s + p.xy().coords)
-                        / n as f32;
+                let centre = xy_centre(positions);
                 syms.iter()
                     .map(|s| TurnedInputs {
                         symmetry: s.clone(),
@@ -609,7 +605,7 @@ mod tests {
             })
             .collect();
         let goal: Vec<Point3<f32>> = flat.iter().zip(&flow).map(|(p, f)| p + f).collect();
-        let centre = flat.iter().fold(nalgebra::Vector2::zeros(), |s, p| s + p.xy().coords) / 36.0;
+        let centre = xy_centre(&flat);
         let turned = |picks: &mut NetPicks, t: &Symmetry| {
             picks
                 .scores(

@@ -95,6 +95,11 @@ impl SymmetrizedFlow {
     }
 }
 
+/// The xy centroid of a cloud: the point the symmetries turn it about.
+pub(crate) fn xy_centre(cloud: &[Point3<f32>]) -> Vector2<f32> {
+    cloud.iter().fold(Vector2::zeros(), |s, p| s + p.xy().coords) / cloud.len().max(1) as f32
+}
+
 pub(crate) fn symmetries_of(mesh: &ClothMesh, which: Symmetries) -> Vec<Symmetry> {
     let edges: HashSet<[u32; 2]> = mesh.edges.iter().copied().collect();
     let rest = |k: usize| {
@@ -137,8 +142,7 @@ impl FlowEstimator for SymmetrizedFlow {
         mesh: &ClothMesh,
     ) -> Result<Vec<Vector3<f32>>, TaskError> {
         super::check_clouds_of(obs, goal, mesh)?;
-        let n = obs.len() as f32;
-        let centre = obs.iter().fold(Vector2::zeros(), |s, p| s + p.xy().coords) / n;
+        let centre = xy_centre(obs);
         self.cache_symmetries(mesh);
         // Borrows the cache and the inner estimator, two fields, side by side.
         let symmetries = self.cache.as_ref().map_or(&[][..], |(_, s)| s.as_slice());
