@@ -413,7 +413,7 @@ pub fn estimate_pick_flows(
 
 /// What a cache of estimated flows was made from: the flow net's file (its length and CRC-32),
 /// the samples (the CRC-32 of their observed and goal positions) and their shape.
-fn pick_flow_key(data: &FoldData, flow_net: &Path) -> Result<[u64; 4], TrainError> {
+fn pick_flow_key(data: &FoldData, flow_net: &Path) -> Result<[u64; 5], TrainError> {
     let bytes = std::fs::read(flow_net)
         .map_err(|e| TrainError::Config(format!("--flow-net {}: {e}", flow_net.display())))?;
     let mut samples = crc32fast::Hasher::new();
@@ -423,7 +423,8 @@ fn pick_flow_key(data: &FoldData, flow_net: &Path) -> Result<[u64; 4], TrainErro
         }
     }
     Ok([
-        (u64::from(crc32fast::hash(&bytes)) << 32) | (bytes.len() as u64 & 0xffff_ffff),
+        u64::from(crc32fast::hash(&bytes)),
+        bytes.len() as u64,
         u64::from(samples.finalize()),
         data.samples.len() as u64,
         data.mesh.len() as u64,
@@ -457,15 +458,12 @@ pub fn estimate_pick_flows_cached(
         return Ok(true);
     }
     estimate_pick_flows(data, flow_net, on_sample)?;
-    let mut flat = Vec::with_capacity(count * n * 3);
-    for s in &data.samples {
-        flat.extend_from_slice(s.pick_flow.as_deref().unwrap_or_default());
-    }
+    let flat = data.samples.iter().flat_map(|s| s.pick_flow.iter().flatten().copied()).collect();
     let flow = Array3::from_shape_vec((count, n, 3), flat)
         .map_err(|e| TrainError::Config(format!("estimated flows: {e}")))?;
     clothcorr_sim::io::write_atomic(cache, |f| {
         let mut npz = ndarray_npy::NpzWriter::new(f);
-        let io = |e: ndarray_npy::WriteNpzError| std::io::Error::other(e.to_string());
+        let io = std::io::Error::other;
         npz.add_array("key", &Array1::from_vec(key.to_vec())).map_err(io)?;
         npz.add_array("flow", &flow).map_err(io)?;
         npz.finish().map(|_| ()).map_err(io)
