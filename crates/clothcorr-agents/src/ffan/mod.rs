@@ -10,6 +10,7 @@
 //! The particles' positions are the clouds, as in the thesis (SoftGym particles, and the mesh
 //! graph the networks run on is the simulator's: privileged information, see the README).
 
+pub mod bank;
 pub mod lookahead;
 pub mod net;
 pub mod refine;
@@ -99,6 +100,14 @@ pub struct FfanSpec {
     /// Pick-net pairs averaged (`members=N`): the first pair and, for k = 2..N, the files
     /// named with `_mK` ([`net::member_paths`]).
     pub pick_members: usize,
+    /// Take the picks from the training examples nearest the estimated goal
+    /// ([`bank::BankPicks`], `picks=bank`) instead of the pick nets, consulting this many
+    /// (`bank-k=K`).
+    pub bank: Option<usize>,
+    /// [`bank::BankPicks::shape_weight`] (`bank-shape=W`).
+    pub bank_shape: f32,
+    /// [`bank::BankPicks::place_from_examples`] (`bank-place=examples|flow`).
+    pub bank_place: bool,
 }
 
 impl Default for FfanSpec {
@@ -117,6 +126,9 @@ impl Default for FfanSpec {
             second_by_flow: false,
             pick_symmetries: None,
             pick_members: 1,
+            bank: None,
+            bank_shape: 0.0,
+            bank_place: false,
         }
     }
 }
@@ -154,6 +166,21 @@ impl FfanSpec {
                 ("align", "off") => spec.align = false,
                 ("picks", "net") => spec.pick_nets = Some(true),
                 ("picks", "rule") => spec.pick_nets = Some(false),
+                ("picks", "bank") => spec.bank = Some(spec.bank.unwrap_or(BANK_NEIGHBOURS)),
+                ("bank-place", "examples") => spec.bank_place = true,
+                ("bank-place", "flow") => spec.bank_place = false,
+                ("bank-shape", w) => {
+                    spec.bank_shape =
+                        w.parse().ok().filter(|w: &f32| (0.0..=100.0).contains(w)).ok_or_else(
+                            || bad(format!("bank-shape={w}: pass a weight from 0 to 100")),
+                        )?;
+                }
+                ("bank-k", n) => {
+                    spec.bank =
+                        Some(n.parse().ok().filter(|k: &usize| (1..=256).contains(k)).ok_or_else(
+                            || bad(format!("bank-k={n}: pass a whole number from 1 to 256")),
+                        )?);
+                }
                 ("refine", "parts") => spec.refine = true,
                 ("refine", "off") => spec.refine = false,
                 ("sym", "mesh") => spec.symmetries = Some(Symmetries::Mesh),
@@ -194,7 +221,7 @@ impl FfanSpec {
                 }
                 _ => {
                     return Err(bad(format!(
-                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule, refine=parts|off, sym=mesh|grid|off, pass2=aligned|same, second=P, snap=MM, look=N|off, second-pick=net|flow, pick-sym=mesh|grid|off, members=N"
+                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule|bank, bank-k=K, bank-shape=W, bank-place=examples|flow, refine=parts|off, sym=mesh|grid|off, pass2=aligned|same, second=P, snap=MM, look=N|off, second-pick=net|flow, pick-sym=mesh|grid|off, members=N"
                     )));
                 }
             }
@@ -214,10 +241,12 @@ impl FfanSpec {
         if !self.align {
             parts.push("align=off".to_owned());
         }
-        match self.pick_nets {
-            Some(true) => parts.push("picks=net".to_owned()),
-            Some(false) => parts.push("picks=rule".to_owned()),
-            None => {}
+        match (self.bank, self.pick_nets) {
+            (Some(k), _) if k == BANK_NEIGHBOURS => parts.push("picks=bank".to_owned()),
+            (Some(k), _) => parts.push(format!("picks=bank,bank-k={k}")),
+            (None, Some(true)) => parts.push("picks=net".to_owned()),
+            (None, Some(false)) => parts.push("picks=rule".to_owned()),
+            (None, None) => {}
         }
         match self.aligned_net {
             Some(true) => parts.push("pass2=aligned".to_owned()),
@@ -228,6 +257,12 @@ impl FfanSpec {
             Some(Symmetries::Mesh) => parts.push("sym=mesh".to_owned()),
             Some(Symmetries::Grid) => parts.push("sym=grid".to_owned()),
             None => {}
+        }
+        if self.bank.is_some() && self.bank_shape > 0.0 {
+            parts.push(format!("bank-shape={}", self.bank_shape));
+        }
+        if self.bank.is_some() && self.bank_place {
+            parts.push("bank-place=examples".to_owned());
         }
         if self.refine {
             parts.push("refine=parts".to_owned());
@@ -255,6 +290,9 @@ impl FfanSpec {
         if parts.is_empty() { "ffan".to_owned() } else { format!("ffan:{}", parts.join(",")) }
     }
 }
+
+/// The examples `picks=bank` consults when `bank-k` does not say.
+pub const BANK_NEIGHBOURS: usize = 8;
 
 /// Builds the `ffan` policy a name describes ([`FfanSpec::parse`]) with the weights in
 /// [`net::models_dir`].
@@ -334,6 +372,17 @@ pub fn make_ffan_in(name: &str, dir: &std::path::Path) -> Result<Ffan, TaskError
             }
         }
         _ => None,
+    };
+    // The bank decides after either pass.
+    let (picks, aligned_picks) = match spec.bank {
+        Some(k) => {
+            let mut bank = bank::BankPicks::load(&bank::BankPicks::path(dir))?;
+            bank.neighbours = k;
+            bank.shape_weight = spec.bank_shape;
+            bank.place_from_examples = spec.bank_place;
+            (Box::new(bank) as Box<dyn PickSelector>, None)
+        }
+        None => (picks, aligned_picks),
     };
     let mut ffan = Ffan::new(spec.name(), estimator, picks, params);
     ffan.aligned_estimator = aligned_estimator;

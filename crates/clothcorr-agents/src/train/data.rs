@@ -19,6 +19,8 @@ pub struct FoldSample {
     pub goal: Vec<f32>,
     /// The picked particle of each arm used (one or two).
     pub picks: Vec<usize>,
+    /// Where each of those arms placed, m (as many as `picks`).
+    pub places: Vec<[f32; 3]>,
     /// The index the generator gave the sample.
     pub sample_index: i64,
     /// The flow the pick nets are trained on, `N × 3` flattened: `None` for the ground truth
@@ -159,12 +161,15 @@ fn read_shard(path: &Path, n: usize, out: &mut Vec<FoldSample>) -> Result<(), Tr
         npz.by_name("goal_positions").map_err(|e| bad(format!("goal_positions: {e}")))?;
     let picks: Array2<i32> =
         npz.by_name("pick_index").map_err(|e| bad(format!("pick_index: {e}")))?;
+    let places: Array3<f32> =
+        npz.by_name("place_positions").map_err(|e| bad(format!("place_positions: {e}")))?;
     let index: Array1<i64> =
         npz.by_name("sample_index").map_err(|e| bad(format!("sample_index: {e}")))?;
     let b = obs.shape()[0];
     if obs.shape() != [b, n, 3]
         || goal.shape() != [b, n, 3]
         || picks.shape() != [b, 2]
+        || places.shape() != [b, 2, 3]
         || index.len() != b
     {
         return Err(bad(format!(
@@ -182,8 +187,14 @@ fn read_shard(path: &Path, n: usize, out: &mut Vec<FoldSample>) -> Result<(), Tr
             return Err(bad(format!("sample {s} has a non-finite coordinate (value {k})")));
         }
         let mut p = Vec::new();
-        for &k in picks.row(s) {
+        let mut q = Vec::new();
+        for (arm, &k) in picks.row(s).iter().enumerate() {
             if k >= 0 {
+                let place = [places[[s, arm, 0]], places[[s, arm, 1]], places[[s, arm, 2]]];
+                if place.iter().any(|v| !v.is_finite()) {
+                    return Err(bad(format!("sample {s}: place {arm} is not finite")));
+                }
+                q.push(place);
                 let k = k as usize;
                 if k >= n {
                     return Err(bad(format!(
@@ -193,7 +204,14 @@ fn read_shard(path: &Path, n: usize, out: &mut Vec<FoldSample>) -> Result<(), Tr
                 p.push(k);
             }
         }
-        out.push(FoldSample { obs: o, goal: g, picks: p, sample_index: index[s], pick_flow: None });
+        out.push(FoldSample {
+            obs: o,
+            goal: g,
+            picks: p,
+            places: q,
+            sample_index: index[s],
+            pick_flow: None,
+        });
     }
     Ok(())
 }

@@ -472,6 +472,33 @@ pub fn estimate_pick_flows_cached(
     Ok(false)
 }
 
+/// The examples of `data` as a [`crate::ffan::bank::PickBank`] with descriptors on about
+/// `grid × grid` particles: each sample's observation, its goal as the policy will see it
+/// (observation + [`FoldSample::pick_flow`] when the flows were estimated, else the true goal)
+/// and its picked particles.
+pub fn build_pick_bank(
+    data: &FoldData,
+    grid: usize,
+) -> Result<crate::ffan::bank::PickBank, TrainError> {
+    let mut bank = crate::ffan::bank::PickBank::new(&data.mesh, grid);
+    for (i, s) in data.samples.iter().enumerate() {
+        let obs = points(&s.obs);
+        let goal = match &s.pick_flow {
+            Some(f) => obs
+                .iter()
+                .zip(f.chunks_exact(3))
+                .map(|(p, f)| p + nalgebra::Vector3::new(f[0], f[1], f[2]))
+                .collect(),
+            None => points(&s.goal),
+        };
+        bank.push(&obs, &goal, &s.picks, &s.places).map_err(|e| TrainError::Data {
+            path: data.dir.clone(),
+            problem: format!("sample {i}: {e}"),
+        })?;
+    }
+    Ok(bank)
+}
+
 /// Trains 3DFlowNet on `data` into `out` (`flownet.safetensors`, `flownet_state.json`,
 /// `flownet_loss.csv`, `flownet_loss.png`); resumes from them when present.
 pub fn train_flownet(
@@ -973,7 +1000,17 @@ mod tests {
         let flat = ClothState::flat(&mesh, 0.0025);
         let obs: Vec<f32> = flat.positions.iter().flat_map(|p| [p.x, p.y, p.z]).collect();
         let goal: Vec<f32> = flat.positions.iter().flat_map(|p| [-p.y, p.x, p.z]).collect();
-        (mesh, FoldSample { obs, goal, picks: vec![0], sample_index: 0, pick_flow: None })
+        (
+            mesh,
+            FoldSample {
+                obs,
+                goal,
+                picks: vec![0],
+                places: vec![[0.0; 3]],
+                sample_index: 0,
+                pick_flow: None,
+            },
+        )
     }
 
     #[test]

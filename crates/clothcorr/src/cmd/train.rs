@@ -7,8 +7,8 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use clothcorr_agents::train::{
     BlockKind, FlowHead, FlowNet3dConfig, FoldData, GlobalContext, NodeDegree, Octaves,
-    PickNet3dConfig, PickOutput, Progress, TrainConfig, estimate_pick_flows_cached,
-    flow_error_vs_k, load_flownet, train_flownet_as, train_picknet,
+    PickNet3dConfig, PickOutput, Progress, TrainConfig, build_pick_bank,
+    estimate_pick_flows_cached, flow_error_vs_k, load_flownet, train_flownet_as, train_picknet,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -21,6 +21,31 @@ pub enum TrainCommand {
     /// Flow error of trained 3DFlowNet weights against the number of iterations K (thesis
     /// Fig. 4.10), on the validation split.
     FlowError(FlowErrorArgs),
+    /// The pick bank `ffan:picks=bank` consults: every sample's observation, goal and picked
+    /// particles, on a coarse grid of particles (`OUT/pick_bank.npz`).
+    Pickbank(PickBankArgs),
+}
+
+#[derive(Args)]
+pub struct PickBankArgs {
+    /// Dataset folder from `clothcorr gen --kind fold`.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Output folder; the bank is `OUT/pick_bank.npz` (written atomically).
+    #[arg(long, default_value = "models")]
+    pub out: PathBuf,
+    /// The descriptors sample about GRID × GRID particles of the towel.
+    #[arg(long, default_value_t = 12, value_parser = clap::value_parser!(u16).range(2..=64))]
+    pub grid: u16,
+    /// Key each example by this 3DFlowNet's estimate of its goal (FFAN's pipeline, as
+    /// `train picknet --flow-net`) instead of the true goal, so that the bank is searched with
+    /// the kind of flow it is given at run time. The estimates are kept in
+    /// `DATA/pick_flows.npz` (the same cache as `train picknet --flow-net`, keyed by the net).
+    #[arg(long)]
+    pub flow_net: Option<PathBuf>,
+    /// Use at most this many samples.
+    #[arg(long)]
+    pub limit: Option<usize>,
 }
 
 #[derive(Args)]
@@ -163,7 +188,53 @@ pub fn run(command: TrainCommand) -> anyhow::Result<()> {
         TrainCommand::Flownet(a) => train(a, "flownet"),
         TrainCommand::Picknet(a) => train(a, "picknet"),
         TrainCommand::FlowError(a) => run_flow_error(a),
+        TrainCommand::Pickbank(a) => run_pick_bank(a),
     }
+}
+
+/// Estimates the pick nets' (or the bank's) input flows with `net`, kept in `cache`.
+fn estimate_flows(
+    data: &mut FoldData,
+    net: &std::path::Path,
+    cache: &std::path::Path,
+) -> anyhow::Result<()> {
+    let bar = ProgressBar::new(data.samples.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} flows estimated, eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let from_cache =
+        estimate_pick_flows_cached(data, net, cache, &mut |i| bar.set_position(i as u64 + 1))
+            .with_context(|| format!("estimating the input flows with {}", net.display()))?;
+    bar.finish_and_clear();
+    if from_cache {
+        println!("input flows read from {}", cache.display());
+    }
+    Ok(())
+}
+
+fn run_pick_bank(args: PickBankArgs) -> anyhow::Result<()> {
+    let started = std::time::Instant::now();
+    let mut data = FoldData::load(&args.data, args.limit)
+        .with_context(|| format!("loading {}", args.data.display()))?;
+    if let Some(net) = &args.flow_net {
+        estimate_flows(&mut data, net, &args.data.join("pick_flows.npz"))?;
+    }
+    let bank = build_pick_bank(&data, args.grid as usize)
+        .with_context(|| format!("building the pick bank from {}", args.data.display()))?;
+    let path = clothcorr_agents::ffan::bank::BankPicks::path(&args.out);
+    bank.save(&path).with_context(|| format!("writing {}", path.display()))?;
+    println!(
+        "pick bank: {} examples (goals: {}), {} descriptor particles, {:.1} s; wrote {}",
+        bank.examples.len(),
+        args.flow_net
+            .as_ref()
+            .map_or("the true ones".to_owned(), |p| format!("estimated by {}", p.display())),
+        bank.points.len(),
+        started.elapsed().as_secs_f64(),
+        path.display()
+    );
+    Ok(())
 }
 
 fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
@@ -176,21 +247,8 @@ fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
         anyhow::bail!("--name is for train flownet; the pick nets' files are picknet1/picknet2");
     }
     if let (Some(net), "picknet") = (&args.flow_net, which) {
-        let bar = ProgressBar::new(data.samples.len() as u64);
-        bar.set_style(
-            ProgressStyle::with_template("{bar:40} {pos}/{len} flows estimated, eta {eta}")
-                .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        );
         // Kept beside the run, so that resuming it does not estimate them again.
-        let cache = args.out.join("pick_flows.npz");
-        let from_cache = estimate_pick_flows_cached(&mut data, net, &cache, &mut |i| {
-            bar.set_position(i as u64 + 1)
-        })
-        .with_context(|| format!("estimating the pick nets' input flow with {}", net.display()))?;
-        bar.finish_and_clear();
-        if from_cache {
-            println!("pick nets' input flows read from {}", cache.display());
-        }
+        estimate_flows(&mut data, net, &args.out.join("pick_flows.npz"))?;
     }
     let config = TrainConfig {
         steps: args.steps,
