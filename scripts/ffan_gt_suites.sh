@@ -15,3 +15,5 @@ for s in fold-aligned fold-easy fold-medium fold-hard; do
 done
 # Session 8: the privileged simulator lookahead over the pick nets' candidates, on the true flow.
 $B eval --policy ffan:flow=gt,look=3 --suite fold-aligned --no-picture --json out/ffan/eval_fold-aligned_gt_look3.json
+# Session 10: the pick bank on the true flow (the query and the goal cloud exact).
+$B eval --policy ffan:flow=gt,picks=bank --suite fold-aligned --no-picture --json out/ffan/eval_fold-aligned_gt_bank.json

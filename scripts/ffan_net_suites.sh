@@ -34,3 +34,11 @@ for s in fold-aligned fold-hard; do
   $B eval --policy ffan --iters 3 --suite $s --no-picture --json out/ffan/eval_${s}_net_k3.json
   $B eval --policy ffan:picks=rule --suite $s --no-picture --json out/ffan/eval_${s}_net_rule.json
 done
+# Session 10: picks and places from the pick bank (models/pick_bank.npz, `clothcorr train
+# pickbank`), after the aligned-goal flow net and after the default pipeline.
+for s in fold-aligned fold-easy fold-medium fold-hard fold-val; do
+  $B eval --policy ffan:pass2=aligned,snap=50,picks=bank --suite $s --no-picture --json out/ffan/eval_${s}_net_pass2aligned_snap50_bank.json
+done
+for s in fold-aligned fold-easy fold-medium fold-hard; do
+  $B eval --policy ffan:picks=bank --suite $s --no-picture --json out/ffan/eval_${s}_net_bank.json
+done

@@ -31,14 +31,17 @@ print(f"| `ffan:pass2=aligned,snap=50` (the same, goals RANSAC would move by at 
 print(f"| `ffan:pass2=aligned,snap=50,second-pick=flow` (the same, a second arm at the longest flow) | {ms('fold-aligned', 'net_pass2aligned_snap50_flowsecond')} | |")
 print(f"| `ffan:pass2=aligned,snap=50,look=3` (privileged: the nets' candidates tried in the simulator) | {ms('fold-aligned', 'net_pass2aligned_snap50_look3')} | |")
 print(f"| `ffan:pass2=aligned,snap=50,sym=mesh,pick-sym=grid` (the same, both nets averaged over the towel's symmetries) | {ms('fold-aligned', 'net_pass2aligned_snap50_tta')} | |")
+print(f"| `ffan:pass2=aligned,snap=50,picks=bank` (the same, picks and places from the nearest training examples) | {ms('fold-aligned', 'net_pass2aligned_snap50_bank')} | |")
+print(f"| `ffan:picks=bank` (the default pipeline, picks and places from the pick bank) | {ms('fold-aligned', 'net_bank')} | |")
 print(f"| `ffan:picks=rule` (estimated flow, flow rule picks) | {ms('fold-aligned', 'net_rule')} | |")
 print(f"| `ffan --flow gt` (ground-truth flow, pick nets) | {ms('fold-aligned', 'gt')} | |")
 print(f"| `ffan:look=3 --flow gt` (privileged: ground-truth flow, the nets' candidates tried in the simulator) | {ms('fold-aligned', 'gt_look3')} | |")
 print(f"| `ffan:picks=rule --flow gt` (ground-truth flow, flow rule) | {ms('fold-aligned', 'gt_rule')} | |")
+print(f"| `ffan:picks=bank --flow gt` (ground-truth flow, the pick bank) | {ms('fold-aligned', 'gt_bank')} | |")
 print(f"| `oracle-flow` | {ms('fold-aligned', 'oracle')} | FFN 4.26 ± 2.62 |")
 print(f"| `random` | {ms('fold-aligned', 'random')} | |")
 print("\nFig. 4.7 analogue, aligned particle distance mm:\n")
-cols = [("net", "estimated flow + RANSAC"), ("net_pass2aligned", "estimated flow + RANSAC, pass2=aligned"), ("net_pass2aligned_snap50", "the same, snap=50"), ("gt", "GT flow + RANSAC"), ("net_noalign", "estimated flow, no alignment"),
+cols = [("net", "estimated flow + RANSAC"), ("net_pass2aligned", "estimated flow + RANSAC, pass2=aligned"), ("net_pass2aligned_snap50", "the same, snap=50"), ("net_pass2aligned_snap50_bank", "the same, picks=bank"), ("net_bank", "estimated flow + RANSAC, picks=bank"), ("gt", "GT flow + RANSAC"), ("net_noalign", "estimated flow, no alignment"),
         ("gt_noalign", "GT flow, no alignment"), ("gt_rule", "GT flow + RANSAC, rule picks"), ("oracle", "oracle-flow"), ("random", "random")]
 print("| suite | " + " | ".join(c[1] for c in cols) + " |")
 print("| --- |" + " --- |" * len(cols))
@@ -49,9 +52,9 @@ print("| suite (metric) | K = 3 | K = 1 |")
 print("| --- | --- | --- |")
 print(f"| fold-aligned (particle distance) | {ms('fold-aligned', 'net_k3')} | {ms('fold-aligned', 'net')} |")
 print(f"| fold-hard (aligned distance) | {ms('fold-hard', 'net_k3', 'particle_distance_aligned_mm')} | {ms('fold-hard', 'net', 'particle_distance_aligned_mm')} |")
-print(f"\nfold-val (validation, 200 cases): `ffan` {ms('fold-val', 'net')}, `ffan:pass2=aligned` {ms('fold-val', 'net_pass2aligned')}, `ffan:pass2=aligned,snap=50` {ms('fold-val', 'net_pass2aligned_snap50')}, `second-pick=flow` {ms('fold-val', 'net_pass2aligned_snap50_flowsecond')}, `look=3` {ms('fold-val', 'net_pass2aligned_snap50_look3')}, `sym=mesh,pick-sym=grid` {ms('fold-val', 'net_pass2aligned_snap50_tta')}")
+print(f"\nfold-val (validation, 200 cases): `ffan` {ms('fold-val', 'net')}, `ffan:pass2=aligned` {ms('fold-val', 'net_pass2aligned')}, `ffan:pass2=aligned,snap=50` {ms('fold-val', 'net_pass2aligned_snap50')}, `second-pick=flow` {ms('fold-val', 'net_pass2aligned_snap50_flowsecond')}, `look=3` {ms('fold-val', 'net_pass2aligned_snap50_look3')}, `sym=mesh,pick-sym=grid` {ms('fold-val', 'net_pass2aligned_snap50_tta')}, `picks=bank` {ms('fold-val', 'net_pass2aligned_snap50_bank')}")
 print("\nInference, policy_ms per action (mean), fold-aligned:")
-for key in ["net", "net_pass2aligned", "net_pass2aligned_snap50", "net_pass2aligned_snap50_flowsecond", "net_pass2aligned_snap50_look3", "net_pass2aligned_snap50_tta", "net_k3", "net_noalign", "gt", "gt_look3", "gt_rule"]:
+for key in ["net", "net_pass2aligned", "net_pass2aligned_snap50", "net_pass2aligned_snap50_flowsecond", "net_pass2aligned_snap50_look3", "net_pass2aligned_snap50_tta", "net_pass2aligned_snap50_bank", "net_bank", "net_k3", "net_noalign", "gt", "gt_look3", "gt_rule"]:
     v = m("fold-aligned", key, "policy_ms")
     if v is not None:
         print(f"- {key}: {v['mean']:.1f} ms")

@@ -7,7 +7,7 @@ use clothcorr_agents::ffan::PickSelector;
 use clothcorr_agents::ffan::net::NetPicks;
 use clothcorr_agents::train::{
     FlowNet3dConfig, FoldData, PickNet3dConfig, PickOutput, TrainConfig, estimate_pick_flows,
-    estimate_pick_flows_cached, run_files, train_flownet, train_picknet,
+    build_pick_bank, estimate_pick_flows_cached, run_files, train_flownet, train_picknet,
 };
 use clothcorr_sim::TowelParams;
 use clothcorr_tasks::dataset::{DatasetKind, DatasetSpec, ShardSelection, generate_dataset};
@@ -199,6 +199,44 @@ fn flownet_and_picknet_train_checkpoint_and_resume_on_tiny_data() {
     assert!(estimate_pick_flows(&mut data, &missing, &mut |_| ()).is_err());
 }
 
+/// `clothcorr train pickbank`'s library half on tiny data: every sample is in the bank, it
+/// round-trips through its file, and asked about a training sample's own goal it answers with
+/// that sample's picks and places (the sample itself is the nearest example).
+#[test]
+fn the_pick_bank_is_built_from_tiny_data_and_finds_its_own_examples() {
+    use clothcorr_agents::ffan::bank::{BankPicks, PickBank};
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tiny_data(&tmp.path().join("data"));
+    let bank = build_pick_bank(&data, 6).unwrap();
+    assert_eq!(bank.examples.len(), data.samples.len());
+    let path = BankPicks::path(tmp.path());
+    bank.save(&path).unwrap();
+    assert_eq!(PickBank::load(&path).unwrap(), bank);
+    let mut picks = BankPicks::load(&path).unwrap();
+    picks.neighbours = 1;
+    let points = |v: &[f32]| -> Vec<Point3<f32>> {
+        v.chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect()
+    };
+    let mut found = 0;
+    for s in &data.samples {
+        let (obs, goal) = (points(&s.obs), points(&s.goal));
+        let flow: Vec<Vector3<f32>> = obs.iter().zip(&goal).map(|(o, g)| g - o).collect();
+        let c = picks.choose(&obs, &flow, &goal, &data.mesh).unwrap();
+        assert!(c.distances[0] < 1e-5, "{:?}", c.distances);
+        // A symmetric copy of another example may tie with the sample itself (a flat start
+        // folded the mirror way); the sample's own answer must at least be among the best.
+        if c.picks == s.picks {
+            found += 1;
+            for (q, want) in c.places.iter().zip(&s.places) {
+                assert!((q.xy() - Point3::new(want[0], want[1], 0.0).xy()).norm() < 1e-4);
+            }
+        }
+        let a = picks.select(&obs, &flow, &goal, &data.mesh).unwrap().unwrap();
+        assert_eq!(a.arms.len(), c.picks.len());
+    }
+    assert!(found * 4 >= data.samples.len() * 3, "{found} of {}", data.samples.len());
+}
+
 #[test]
 fn missing_or_empty_data_is_an_error() {
     let tmp = tempfile::tempdir().unwrap();
@@ -249,11 +287,13 @@ fn shipped_pick_nets_beat_random() {
 #[test]
 fn shipped_ffan_beats_random() {
     use clothcorr_agents::ffan::{make_ffan_in, net};
-    for name in ["ffan", "ffan:pass2=aligned"] {
+    for name in ["ffan", "ffan:pass2=aligned", "ffan:pass2=aligned,snap=50,picks=bank"] {
         let (a, b) = fold_aligned_vs_random(|models| {
             assert!(net::aligned_flownet_path(models).is_file(), "flownet_aligned is shipped");
             let ffan = make_ffan_in(name, models)?;
-            assert_eq!(ffan.aligned_picks.is_some(), name.contains("aligned"));
+            // The bank decides after either pass, in place of the aligned-goal pick nets.
+            let aligned_nets = name.contains("aligned") && !name.contains("bank");
+            assert_eq!(ffan.aligned_picks.is_some(), aligned_nets);
             Ok(Box::new(ffan))
         });
         assert!(a * 2.0 < b, "{name} {a} mm vs random {b} mm");
@@ -278,4 +318,9 @@ fn missing_weights_are_named() {
         .to_string();
     assert!(err.contains("flownet_aligned") && err.contains("pass2=same"), "{err}");
     assert!(make_ffan_in("ffan:pass2=aligned,flow=gt", tmp.path()).is_ok(), "gt needs no nets");
+    let err = make_ffan_in("ffan:flow=gt,picks=bank", tmp.path())
+        .err()
+        .expect("no pick bank")
+        .to_string();
+    assert!(err.contains("pick_bank.npz") && err.contains("train pickbank"), "{err}");
 }

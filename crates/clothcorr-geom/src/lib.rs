@@ -43,8 +43,8 @@ pub use cloud::{Aabb, bounding_box, centroid, gaussian_heatmap, mean_centred};
 pub use error::GeomError;
 pub use fold::{FoldFit, FoldLine, ransac_fold_line, ransac_fold_line_from_flow};
 pub use neighbours::{
-    BallQuery, InterpolationWeights, Neighbours, SelfMatch, ball_query, interpolation_weights, knn,
-    knn_self,
+    BallQuery, InterpolationWeights, NearestPoints, Neighbours, SelfMatch, ball_query,
+    interpolation_weights, knn, knn_self,
 };
 pub use ransac::{
     RansacConfig, RigidAlignment, ransac_rigid, ransac_rigid_from_flow, ransac_rigid_planar,

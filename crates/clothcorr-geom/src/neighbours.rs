@@ -242,6 +242,33 @@ pub fn knn_self(
     Ok(Neighbours { k, indices })
 }
 
+/// A cloud indexed for many nearest-point distance queries: how far a point lies from the
+/// cloud, as a one-sided Chamfer term needs it (the distance only, so ties do not matter).
+pub struct NearestPoints {
+    tree: ImmutableKdTree<f32, 3>,
+}
+
+impl NearestPoints {
+    /// Indexes `points`. Errors: empty or not finite.
+    pub fn new(points: &[Point3<f32>]) -> Result<Self, GeomError> {
+        check_points(points, "points")?;
+        let coords: Vec<[f32; 3]> = points.iter().map(|p| [p.x, p.y, p.z]).collect();
+        Ok(Self { tree: ImmutableKdTree::new_from_slice(&coords) })
+    }
+
+    /// The distance from `query` to the nearest indexed point, m.
+    pub fn distance(&self, query: &Point3<f32>) -> f32 {
+        self.tree.nearest_one::<SquaredEuclidean>(&[query.x, query.y, query.z]).distance.sqrt()
+    }
+
+    /// The mean of [`NearestPoints::distance`] over `queries` (0 for none).
+    pub fn mean_distance<'a>(&self, queries: impl IntoIterator<Item = &'a Point3<f32>>) -> f32 {
+        let (sum, n) =
+            queries.into_iter().fold((0.0f32, 0usize), |(s, n), q| (s + self.distance(q), n + 1));
+        if n == 0 { 0.0 } else { sum / n as f32 }
+    }
+}
+
 /// The result of [`ball_query`]: `max_neighbours` indices per centre and how many are real.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct BallQuery {
@@ -366,6 +393,24 @@ pub fn interpolation_weights(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn nearest_point_distances_match_brute_force() {
+        let cloud = grid(7, 0.013);
+        let index = NearestPoints::new(&cloud).unwrap();
+        let queries: Vec<Point3<f32>> = (0..50)
+            .map(|i| Point3::new(0.011 * i as f32 - 0.1, 0.007 * i as f32, 0.002 * (i % 5) as f32))
+            .collect();
+        for q in &queries {
+            let brute = cloud.iter().map(|p| (p - q).norm()).fold(f32::INFINITY, f32::min);
+            assert!((index.distance(q) - brute).abs() < 1e-6, "{q} {brute}");
+        }
+        let mean = queries.iter().map(|q| index.distance(q)).sum::<f32>() / 50.0;
+        assert!((index.mean_distance(&queries) - mean).abs() < 1e-6);
+        assert_eq!(index.mean_distance(&[]), 0.0);
+        assert!(NearestPoints::new(&[]).is_err());
+        assert!(NearestPoints::new(&[Point3::new(f32::NAN, 0.0, 0.0)]).is_err());
+    }
 
     fn grid(n: usize, spacing: f32) -> Vec<Point3<f32>> {
         (0..n * n)

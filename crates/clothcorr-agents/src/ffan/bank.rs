@@ -378,17 +378,18 @@ impl BankPicks {
         dir.join("pick_bank.npz")
     }
 
-    /// A selector over `bank`, consulting 8 examples.
+    /// A selector over `bank` with the settings chosen on `fold-val` (README, Session 10): the
+    /// 4 nearest of a shortlist of 4096 re-ranked with shape weight 30, placing where they did.
     pub fn new(bank: PickBank) -> Self {
         Self {
             bank,
             search: None,
-            neighbours: 8,
+            neighbours: 4,
             agree_steps: 2,
             min_flow: 0.01,
-            shape_weight: 0.0,
-            shortlist: 256,
-            place_from_examples: false,
+            shape_weight: 30.0,
+            shortlist: 4096,
+            place_from_examples: true,
         }
     }
 
@@ -453,17 +454,17 @@ impl BankPicks {
                 .map(|p| Point3::new(p.x - centre.0, p.y - centre.1, p.z))
                 .collect();
             let mut near = search.nearest(&query, shortlist);
+            let index = clothcorr_geom::NearestPoints::new(&cloud)?;
             let m = search.width / 6;
-            for (i, d) in near.iter_mut() {
+            near.par_iter_mut().for_each(|(i, d)| {
                 let e = &search.descriptors[*i * search.width + 3 * m..][..3 * m];
-                let pts: Vec<Point3<f32>> =
-                    e.chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect();
-                let nn = clothcorr_geom::knn(&cloud, &pts, 1)?;
-                let shape =
-                    pts.iter().zip(nn.as_flat()).map(|(p, &j)| (p - cloud[j]).norm()).sum::<f32>()
-                        / m.max(1) as f32;
+                let shape = e
+                    .chunks_exact(3)
+                    .map(|c| index.distance(&Point3::new(c[0], c[1], c[2])))
+                    .sum::<f32>()
+                    / m.max(1) as f32;
                 *d += weight * shape;
-            }
+            });
             near.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
             near.truncate(k);
             near

@@ -100,14 +100,18 @@ pub struct FfanSpec {
     /// Pick-net pairs averaged (`members=N`): the first pair and, for k = 2..N, the files
     /// named with `_mK` ([`net::member_paths`]).
     pub pick_members: usize,
-    /// Take the picks from the training examples nearest the estimated goal
-    /// ([`bank::BankPicks`], `picks=bank`) instead of the pick nets, consulting this many
-    /// (`bank-k=K`).
-    pub bank: Option<usize>,
-    /// [`bank::BankPicks::shape_weight`] (`bank-shape=W`).
-    pub bank_shape: f32,
-    /// [`bank::BankPicks::place_from_examples`] (`bank-place=examples|flow`).
-    pub bank_place: bool,
+    /// Take the picks and places from the training examples nearest the estimated goal
+    /// ([`bank::BankPicks`], `picks=bank`) instead of the pick nets.
+    pub bank: bool,
+    /// [`bank::BankPicks::neighbours`] (`bank-k=K`); `None`: its default.
+    pub bank_k: Option<usize>,
+    /// [`bank::BankPicks::shape_weight`] (`bank-shape=W`); `None`: its default.
+    pub bank_shape: Option<f32>,
+    /// [`bank::BankPicks::shortlist`] (`bank-list=N`); `None`: its default.
+    pub bank_list: Option<usize>,
+    /// [`bank::BankPicks::place_from_examples`] (`bank-place=examples|flow`); `None`: its
+    /// default.
+    pub bank_place: Option<bool>,
 }
 
 impl Default for FfanSpec {
@@ -126,9 +130,11 @@ impl Default for FfanSpec {
             second_by_flow: false,
             pick_symmetries: None,
             pick_members: 1,
-            bank: None,
-            bank_shape: 0.0,
-            bank_place: false,
+            bank: false,
+            bank_k: None,
+            bank_shape: None,
+            bank_list: None,
+            bank_place: None,
         }
     }
 }
@@ -166,17 +172,25 @@ impl FfanSpec {
                 ("align", "off") => spec.align = false,
                 ("picks", "net") => spec.pick_nets = Some(true),
                 ("picks", "rule") => spec.pick_nets = Some(false),
-                ("picks", "bank") => spec.bank = Some(spec.bank.unwrap_or(BANK_NEIGHBOURS)),
-                ("bank-place", "examples") => spec.bank_place = true,
-                ("bank-place", "flow") => spec.bank_place = false,
+                ("picks", "bank") => spec.bank = true,
+                ("bank-list", n) => {
+                    spec.bank_list = Some(
+                        n.parse().ok().filter(|k: &usize| (1..=65536).contains(k)).ok_or_else(
+                            || bad(format!("bank-list={n}: pass a whole number from 1 to 65536")),
+                        )?,
+                    );
+                }
+                ("bank-place", "examples") => spec.bank_place = Some(true),
+                ("bank-place", "flow") => spec.bank_place = Some(false),
                 ("bank-shape", w) => {
-                    spec.bank_shape =
+                    spec.bank_shape = Some(
                         w.parse().ok().filter(|w: &f32| (0.0..=100.0).contains(w)).ok_or_else(
                             || bad(format!("bank-shape={w}: pass a weight from 0 to 100")),
-                        )?;
+                        )?,
+                    );
                 }
                 ("bank-k", n) => {
-                    spec.bank =
+                    spec.bank_k =
                         Some(n.parse().ok().filter(|k: &usize| (1..=256).contains(k)).ok_or_else(
                             || bad(format!("bank-k={n}: pass a whole number from 1 to 256")),
                         )?);
@@ -221,10 +235,19 @@ impl FfanSpec {
                 }
                 _ => {
                     return Err(bad(format!(
-                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule|bank, bank-k=K, bank-shape=W, bank-place=examples|flow, refine=parts|off, sym=mesh|grid|off, pass2=aligned|same, second=P, snap=MM, look=N|off, second-pick=net|flow, pick-sym=mesh|grid|off, members=N"
+                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule|bank, bank-k=K, bank-shape=W, bank-list=N, bank-place=examples|flow, refine=parts|off, sym=mesh|grid|off, pass2=aligned|same, second=P, snap=MM, look=N|off, second-pick=net|flow, pick-sym=mesh|grid|off, members=N"
                     )));
                 }
             }
+        }
+        let bank_keys = spec.bank_k.is_some()
+            || spec.bank_shape.is_some()
+            || spec.bank_list.is_some()
+            || spec.bank_place.is_some();
+        if bank_keys && !spec.bank {
+            return Err(bad(
+                "bank-k, bank-shape, bank-list and bank-place go with picks=bank".into()
+            ));
         }
         Ok(spec)
     }
@@ -242,11 +265,10 @@ impl FfanSpec {
             parts.push("align=off".to_owned());
         }
         match (self.bank, self.pick_nets) {
-            (Some(k), _) if k == BANK_NEIGHBOURS => parts.push("picks=bank".to_owned()),
-            (Some(k), _) => parts.push(format!("picks=bank,bank-k={k}")),
-            (None, Some(true)) => parts.push("picks=net".to_owned()),
-            (None, Some(false)) => parts.push("picks=rule".to_owned()),
-            (None, None) => {}
+            (true, _) => parts.push("picks=bank".to_owned()),
+            (false, Some(true)) => parts.push("picks=net".to_owned()),
+            (false, Some(false)) => parts.push("picks=rule".to_owned()),
+            (false, None) => {}
         }
         match self.aligned_net {
             Some(true) => parts.push("pass2=aligned".to_owned()),
@@ -258,11 +280,19 @@ impl FfanSpec {
             Some(Symmetries::Grid) => parts.push("sym=grid".to_owned()),
             None => {}
         }
-        if self.bank.is_some() && self.bank_shape > 0.0 {
-            parts.push(format!("bank-shape={}", self.bank_shape));
+        if let Some(k) = self.bank_k {
+            parts.push(format!("bank-k={k}"));
         }
-        if self.bank.is_some() && self.bank_place {
-            parts.push("bank-place=examples".to_owned());
+        if let Some(w) = self.bank_shape {
+            parts.push(format!("bank-shape={w}"));
+        }
+        if let Some(n) = self.bank_list {
+            parts.push(format!("bank-list={n}"));
+        }
+        match self.bank_place {
+            Some(true) => parts.push("bank-place=examples".to_owned()),
+            Some(false) => parts.push("bank-place=flow".to_owned()),
+            None => {}
         }
         if self.refine {
             parts.push("refine=parts".to_owned());
@@ -290,9 +320,6 @@ impl FfanSpec {
         if parts.is_empty() { "ffan".to_owned() } else { format!("ffan:{}", parts.join(",")) }
     }
 }
-
-/// The examples `picks=bank` consults when `bank-k` does not say.
-pub const BANK_NEIGHBOURS: usize = 8;
 
 /// Builds the `ffan` policy a name describes ([`FfanSpec::parse`]) with the weights in
 /// [`net::models_dir`].
@@ -374,15 +401,15 @@ pub fn make_ffan_in(name: &str, dir: &std::path::Path) -> Result<Ffan, TaskError
         _ => None,
     };
     // The bank decides after either pass.
-    let (picks, aligned_picks) = match spec.bank {
-        Some(k) => {
-            let mut bank = bank::BankPicks::load(&bank::BankPicks::path(dir))?;
-            bank.neighbours = k;
-            bank.shape_weight = spec.bank_shape;
-            bank.place_from_examples = spec.bank_place;
-            (Box::new(bank) as Box<dyn PickSelector>, None)
-        }
-        None => (picks, aligned_picks),
+    let (picks, aligned_picks) = if spec.bank {
+        let mut bank = bank::BankPicks::load(&bank::BankPicks::path(dir))?;
+        bank.neighbours = spec.bank_k.unwrap_or(bank.neighbours);
+        bank.shape_weight = spec.bank_shape.unwrap_or(bank.shape_weight);
+        bank.shortlist = spec.bank_list.unwrap_or(bank.shortlist);
+        bank.place_from_examples = spec.bank_place.unwrap_or(bank.place_from_examples);
+        (Box::new(bank) as Box<dyn PickSelector>, None)
+    } else {
+        (picks, aligned_picks)
     };
     let mut ffan = Ffan::new(spec.name(), estimator, picks, params);
     ffan.aligned_estimator = aligned_estimator;
@@ -911,7 +938,19 @@ mod tests {
         assert_eq!(s.pick_symmetries, Some(Symmetries::Grid));
         assert_eq!(s.name(), "ffan:sym=mesh,pick-sym=grid");
         assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
+        let s = FfanSpec::parse("ffan:pass2=aligned,picks=bank,bank-k=2,bank-place=flow").unwrap();
+        assert!(s.bank && s.bank_k == Some(2) && s.bank_place == Some(false));
+        assert_eq!(s.name(), "ffan:picks=bank,pass2=aligned,bank-k=2,bank-place=flow");
+        assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
+        let s = FfanSpec::parse("ffan:picks=bank,bank-shape=0,bank-list=64").unwrap();
+        assert_eq!((s.bank_shape, s.bank_list), (Some(0.0), Some(64)));
+        assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
         for bad in [
+            "ffan:bank-k=2",
+            "ffan:picks=bank,bank-k=0",
+            "ffan:picks=bank,bank-shape=-1",
+            "ffan:picks=bank,bank-list=lots",
+            "ffan:picks=bank,bank-place=air",
             "ffanx",
             "ffan:iters=0",
             "ffan:flow=magic",
