@@ -26,6 +26,7 @@ SERIES = [
     ("net", "FFAN, estimated flow + RANSAC"),
     ("net_pass2aligned", "FFAN, estimated flow + RANSAC, aligned-goal nets after alignment"),
     ("net_pass2aligned_snap50", "the same, small alignments (≤ 50 mm) skipped"),
+    ("net_pass2aligned_snap50_bank", "the same, picks and places from the pick bank"),
     ("gt", "FFAN, ground-truth flow + RANSAC"),
     ("net_noalign", "FFAN, estimated flow, no alignment"),
     ("gt_noalign", "FFAN, ground-truth flow, no alignment"),

@@ -6,8 +6,8 @@ use std::path::Path;
 use clothcorr_agents::ffan::PickSelector;
 use clothcorr_agents::ffan::net::NetPicks;
 use clothcorr_agents::train::{
-    FlowNet3dConfig, FoldData, PickNet3dConfig, PickOutput, TrainConfig, estimate_pick_flows,
-    build_pick_bank, estimate_pick_flows_cached, run_files, train_flownet, train_picknet,
+    FlowNet3dConfig, FoldData, PickNet3dConfig, PickOutput, TrainConfig, build_pick_bank,
+    estimate_pick_flows, estimate_pick_flows_cached, run_files, train_flownet, train_picknet,
 };
 use clothcorr_sim::TowelParams;
 use clothcorr_tasks::dataset::{DatasetKind, DatasetSpec, ShardSelection, generate_dataset};

@@ -258,7 +258,13 @@ impl NearestPoints {
 
     /// The distance from `query` to the nearest indexed point, m.
     pub fn distance(&self, query: &Point3<f32>) -> f32 {
-        self.tree.nearest_one::<SquaredEuclidean>(&[query.x, query.y, query.z]).distance.sqrt()
+        self.nearest(query).1
+    }
+
+    /// The index of the indexed point nearest `query` and its distance, m.
+    pub fn nearest(&self, query: &Point3<f32>) -> (usize, f32) {
+        let nb = self.tree.nearest_one::<SquaredEuclidean>(&[query.x, query.y, query.z]);
+        (nb.item as usize, nb.distance.sqrt())
     }
 
     /// The mean of [`NearestPoints::distance`] over `queries` (0 for none).
@@ -404,6 +410,8 @@ mod tests {
         for q in &queries {
             let brute = cloud.iter().map(|p| (p - q).norm()).fold(f32::INFINITY, f32::min);
             assert!((index.distance(q) - brute).abs() < 1e-6, "{q} {brute}");
+            let (k, d) = index.nearest(q);
+            assert!(((cloud[k] - q).norm() - brute).abs() < 1e-6 && (d - brute).abs() < 1e-6);
         }
         let mean = queries.iter().map(|q| index.distance(q)).sum::<f32>() / 50.0;
         assert!((index.mean_distance(&queries) - mean).abs() < 1e-6);

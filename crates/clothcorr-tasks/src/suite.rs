@@ -33,6 +33,8 @@ pub enum SuiteKind {
     FoldAligned,
     /// `fold-aligned`'s goals rotated about z by U(`min_deg`, `max_deg`) (seeded); flat start.
     FoldRotated { min_deg: f32, max_deg: f32 },
+    /// `fold-val`'s goals rotated the same way: validation for the turned suites.
+    ValRotated { min_deg: f32, max_deg: f32 },
     /// The named multi-step goals ([`NAMED_MULTISTEP`]), 2–4 actions each.
     FoldMultistep,
     /// VCD's crumpled starts; goal: the flat towel at the centre.
@@ -57,7 +59,7 @@ pub struct SuiteSpec {
 }
 
 /// Every named suite.
-pub const SUITES: [SuiteSpec; 9] = [
+pub const SUITES: [SuiteSpec; 11] = [
     SuiteSpec {
         name: "fold-aligned",
         kind: SuiteKind::FoldAligned,
@@ -139,6 +141,24 @@ pub const SUITES: [SuiteSpec; 9] = [
         judged_on: JudgedOn::ParticleDistance,
         description: "200 more goals like fold-aligned's (another seed): a validation set to choose variants on, leaving the test suites alone",
     },
+    SuiteSpec {
+        name: "fold-val-medium",
+        kind: SuiteKind::ValRotated { min_deg: -45.0, max_deg: 45.0 },
+        count: 200,
+        seed: 4_101,
+        horizon: 1,
+        judged_on: JudgedOn::Aligned,
+        description: "fold-val's goals rotated about z by U(-45, 45) degrees: validation for the turned suites",
+    },
+    SuiteSpec {
+        name: "fold-val-hard",
+        kind: SuiteKind::ValRotated { min_deg: 0.0, max_deg: 360.0 },
+        count: 200,
+        seed: 4_102,
+        horizon: 1,
+        judged_on: JudgedOn::Aligned,
+        description: "fold-val's goals rotated about z by U(0, 360) degrees: validation for the turned suites",
+    },
 ];
 
 /// The spec of the suite called `name`.
@@ -201,9 +221,17 @@ pub fn fold_goal(
     last.ok_or(TaskError::Empty { what: "fold goal" })
 }
 
+/// The suite whose goals a rotated suite turns.
+fn base_of(spec: &SuiteSpec) -> &'static str {
+    match spec.kind {
+        SuiteKind::ValRotated { .. } => "fold-val",
+        _ => "fold-aligned",
+    }
+}
+
 /// Generates the suite `spec` for `towel` and `params` (deterministic: same inputs, same bits).
-/// Rotated suites take the goals of `aligned` (fold-aligned of the same towel), made here when
-/// it is `None`.
+/// Rotated suites take the goals of `aligned` (`fold-aligned`, or `fold-val` for the
+/// validation ones, of the same towel), made here when it is `None`.
 pub fn generate_suite(
     spec: &SuiteSpec,
     towel: &TowelParams,
@@ -227,12 +255,13 @@ pub fn generate_suite(
                 })
             })
             .collect::<Result<_, TaskError>>()?,
-        SuiteKind::FoldRotated { min_deg, max_deg } => {
+        SuiteKind::FoldRotated { min_deg, max_deg }
+        | SuiteKind::ValRotated { min_deg, max_deg } => {
             let made;
             let base = match aligned {
                 Some(s) => s,
                 None => {
-                    made = generate_suite(&SUITES[0], towel, params, None)?;
+                    made = generate_suite(suite_spec(base_of(spec))?, towel, params, None)?;
                     &made
                 }
             };
@@ -457,8 +486,8 @@ pub fn load_or_generate_with(
         Err(e) => return Err(e),
     }
     let aligned = match spec.kind {
-        SuiteKind::FoldRotated { .. } => {
-            Some(load_or_generate_with(root, "fold-aligned", towel, params)?.0)
+        SuiteKind::FoldRotated { .. } | SuiteKind::ValRotated { .. } => {
+            Some(load_or_generate_with(root, base_of(spec), towel, params)?.0)
         }
         _ => None,
     };

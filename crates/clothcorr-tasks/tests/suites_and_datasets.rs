@@ -49,6 +49,16 @@ fn suites_are_bitwise_identical_across_runs() {
         let d = clothcorr_tasks::particle_distance_aligned_mm(&a.mesh, &h.goal, &c.goal).unwrap();
         assert!(d < 1e-3, "a rotated goal aligns back onto its original: {d} mm");
     }
+    // The turned validation suites turn fold-val's goals, not fold-aligned's: made without a
+    // base, they make fold-val's themselves.
+    let val = generate_suite(&small("fold-val", 2), &towel, &params, None).unwrap();
+    let val_hard = generate_suite(&small("fold-val-hard", 2), &towel, &params, None).unwrap();
+    for (h, c) in val_hard.cases.iter().zip(&val.cases) {
+        let d = clothcorr_tasks::particle_distance_aligned_mm(&a.mesh, &h.goal, &c.goal).unwrap();
+        assert!(d < 1e-3, "a turned validation goal aligns back onto fold-val's: {d} mm");
+    }
+    let d = particle_distance_mm(&a.mesh, &val.cases[0].goal, &a.cases[0].goal).unwrap();
+    assert!(d > 1.0, "fold-val's goals are not fold-aligned's ({d} mm)");
     for name in ["smooth-crumpled", "smooth-flipped", "smooth-align"] {
         let spec = small(name, 1);
         let a = generate_suite(&spec, &SMALL_TOWEL, &params, None).unwrap();

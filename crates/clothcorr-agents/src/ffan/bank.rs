@@ -17,7 +17,9 @@
 //! observation's xy centroid over `points` is the origin), `picks` (`[n, 2]` int32, −1 for no
 //! second arm). The symmetric copies are made when it is loaded.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::SystemTime;
 
 use clothcorr_sim::{Arm, ClothMesh, PickPlace};
 use clothcorr_tasks::TaskError;
@@ -271,6 +273,29 @@ impl PickBank {
     }
 }
 
+/// Which file a loaded bank came from, and as it was then (a rewritten file is loaded again).
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct BankFile {
+    path: PathBuf,
+    len: u64,
+    modified: Option<SystemTime>,
+}
+
+/// A bank as loaded, with its search layout.
+struct LoadedBank {
+    bank: PickBank,
+    search: SearchBank,
+}
+
+impl LoadedBank {
+    fn new(bank: PickBank) -> Result<Self, TaskError> {
+        // The symmetries depend on the grid alone, not on the spacing.
+        let mesh = ClothMesh::grid(bank.rows, bank.cols, 0.01)?;
+        let search = SearchBank::new(&bank, &mesh)?;
+        Ok(Self { bank, search })
+    }
+}
+
 /// A bank ready to search: every example and its copies under the towel's symmetries, the
 /// descriptors in one contiguous block.
 struct SearchBank {
@@ -350,8 +375,7 @@ impl SearchBank {
 /// A [`PickSelector`] that takes its picks from the [`PickBank`] examples nearest the
 /// (observation, observation + flow) pair (module docs).
 pub struct BankPicks {
-    bank: PickBank,
-    search: Option<((usize, usize), SearchBank)>,
+    shared: Arc<LoadedBank>,
     /// Examples consulted per decision.
     pub neighbours: usize,
     /// Two examples agree on a pick when their particles lie within this many grid steps
@@ -370,6 +394,9 @@ pub struct BankPicks {
     pub shortlist: usize,
     /// Place where the agreeing examples placed (their mean), not at pick + flow.
     pub place_from_examples: bool,
+    /// Judge an example's goal shape after moving it rigidly (in the table's plane) onto the
+    /// goal cloud, so that a goal RANSAC left slightly turned still finds its fold (`bank-fit=rigid`).
+    pub rigid_shape: bool,
 }
 
 impl BankPicks {
@@ -380,48 +407,63 @@ impl BankPicks {
 
     /// A selector over `bank` with the settings chosen on `fold-val` (README, Session 10): the
     /// 4 nearest of a shortlist of 4096 re-ranked with shape weight 30, placing where they did.
-    pub fn new(bank: PickBank) -> Self {
+    pub fn new(bank: PickBank) -> Result<Self, TaskError> {
+        Ok(Self::over(Arc::new(LoadedBank::new(bank)?)))
+    }
+
+    fn over(shared: Arc<LoadedBank>) -> Self {
         Self {
-            bank,
-            search: None,
+            shared,
             neighbours: 4,
             agree_steps: 2,
             min_flow: 0.01,
             shape_weight: 30.0,
             shortlist: 4096,
             place_from_examples: true,
+            rigid_shape: false,
         }
     }
 
-    /// The selector over the bank at `path`.
+    /// The selector over the bank at `path`. The bank and its symmetric copies (about 230 MB
+    /// and 0.45 s for the shipped one) are made once per process and file: `eval` builds a
+    /// policy per episode, and every one shares them.
     pub fn load(path: &Path) -> Result<Self, TaskError> {
-        Ok(Self::new(PickBank::load(path)?))
+        static LOADED: Mutex<Option<(BankFile, Arc<LoadedBank>)>> = Mutex::new(None);
+        let meta = std::fs::metadata(path).ok();
+        let file = BankFile {
+            path: path.to_owned(),
+            len: meta.as_ref().map_or(0, |m| m.len()),
+            modified: meta.and_then(|m| m.modified().ok()),
+        };
+        // A poisoned lock only means another thread panicked while loading: load afresh.
+        let mut slot = LOADED.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((f, shared)) = slot.as_ref()
+            && *f == file
+        {
+            return Ok(Self::over(Arc::clone(shared)));
+        }
+        let shared = Arc::new(LoadedBank::new(PickBank::load(path)?)?);
+        *slot = Some((file, Arc::clone(&shared)));
+        Ok(Self::over(shared))
+    }
+
+    /// The bank this selector consults.
+    pub fn bank(&self) -> &PickBank {
+        &self.shared.bank
     }
 
     fn check_towel(&self, mesh: &ClothMesh) -> Result<(), TaskError> {
-        if (mesh.rows, mesh.cols) != (self.bank.rows, self.bank.cols) {
+        let bank = &self.shared.bank;
+        if (mesh.rows, mesh.cols) != (bank.rows, bank.cols) {
             return Err(TaskError::Policy {
                 policy: "ffan:picks=bank".into(),
                 problem: format!(
                     "the pick bank was built for a {}×{} towel and this one is {}×{}; rebuild it with `clothcorr train pickbank` on data of this towel",
-                    self.bank.rows, self.bank.cols, mesh.rows, mesh.cols
+                    bank.rows, bank.cols, mesh.rows, mesh.cols
                 ),
             });
         }
         Ok(())
-    }
-
-    fn search_for(&mut self, mesh: &ClothMesh) -> Result<&SearchBank, TaskError> {
-        self.check_towel(mesh)?;
-        let key = (mesh.rows, mesh.cols);
-        if self.search.as_ref().is_none_or(|(k, _)| *k != key) {
-            self.search = Some((key, SearchBank::new(&self.bank, mesh)?));
-        }
-        // Just made or kept above.
-        self.search.as_ref().map(|(_, s)| s).ok_or_else(|| TaskError::Policy {
-            policy: "ffan:picks=bank".into(),
-            problem: "no search bank".into(),
-        })
     }
 
     /// The pick particles most of the nearest examples agree on (ties: the nearer example's),
@@ -442,12 +484,13 @@ impl BankPicks {
         }
         self.check_towel(mesh)?;
         let goal: Vec<Point3<f32>> = positions.iter().zip(flow).map(|(p, f)| p + f).collect();
-        let (start, goal) = self.bank.describe(positions, &goal)?;
+        let (start, goal) = self.shared.bank.describe(positions, &goal)?;
         let query: Vec<f32> = start.iter().chain(&goal).flatten().copied().collect();
         let (k, steps, cols) = (self.neighbours, self.agree_steps as i64, mesh.cols as i64);
         let (weight, shortlist) = (self.shape_weight, self.shortlist.max(k));
-        let centre = self.bank.centre(positions);
-        let search = self.search_for(mesh)?;
+        let rigid = self.rigid_shape;
+        let centre = self.shared.bank.centre(positions);
+        let search = &self.shared.search;
         let near = if weight > 0.0 && !goal_cloud.is_empty() {
             let cloud: Vec<Point3<f32>> = goal_cloud
                 .iter()
@@ -458,11 +501,13 @@ impl BankPicks {
             let m = search.width / 6;
             near.par_iter_mut().for_each(|(i, d)| {
                 let e = &search.descriptors[*i * search.width + 3 * m..][..3 * m];
-                let shape = e
-                    .chunks_exact(3)
-                    .map(|c| index.distance(&Point3::new(c[0], c[1], c[2])))
-                    .sum::<f32>()
-                    / m.max(1) as f32;
+                let pts: Vec<Point3<f32>> =
+                    e.chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect();
+                let shape = if rigid {
+                    rigid_shape_distance(&pts, &cloud, &index)
+                } else {
+                    index.mean_distance(&pts)
+                };
                 *d += weight * shape;
             });
             near.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
@@ -521,6 +566,27 @@ impl BankPicks {
             distances: near.iter().map(|n| n.1).collect(),
         })
     }
+}
+
+/// Rounds of ICP (planar) in [`rigid_shape_distance`].
+const SHAPE_ICP_ROUNDS: usize = 4;
+
+/// The mean distance from `points` to `cloud` after a planar rigid ICP of `points` onto it
+/// (rotation about z, translation in xy; a few rounds from the identity).
+fn rigid_shape_distance(
+    points: &[Point3<f32>],
+    cloud: &[Point3<f32>],
+    index: &clothcorr_geom::NearestPoints,
+) -> f32 {
+    let mut moved = points.to_vec();
+    for _ in 0..SHAPE_ICP_ROUNDS {
+        let matched: Vec<Point3<f32>> = moved.iter().map(|p| cloud[index.nearest(p).0]).collect();
+        match clothcorr_geom::fit_rigid_planar(&moved, &matched, None) {
+            Ok(t) => moved.iter_mut().for_each(|p| *p = t * *p),
+            Err(_) => break,
+        }
+    }
+    index.mean_distance(&moved)
 }
 
 /// What [`BankPicks::choose`] found.
@@ -619,7 +685,7 @@ mod tests {
         bank.save(&path).unwrap();
         let loaded = PickBank::load(&path).unwrap();
         assert_eq!(loaded, bank);
-        let mut picks = BankPicks::new(loaded);
+        let mut picks = BankPicks::new(loaded).unwrap();
         picks.neighbours = 1;
         for corner in [0, 11, 132, 143] {
             let goal = fold_of(&mesh, &start, corner);

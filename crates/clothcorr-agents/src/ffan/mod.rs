@@ -112,6 +112,8 @@ pub struct FfanSpec {
     /// [`bank::BankPicks::place_from_examples`] (`bank-place=examples|flow`); `None`: its
     /// default.
     pub bank_place: Option<bool>,
+    /// [`bank::BankPicks::rigid_shape`] (`bank-fit=rigid|fixed`); `None`: its default.
+    pub bank_rigid: Option<bool>,
 }
 
 impl Default for FfanSpec {
@@ -135,6 +137,7 @@ impl Default for FfanSpec {
             bank_shape: None,
             bank_list: None,
             bank_place: None,
+            bank_rigid: None,
         }
     }
 }
@@ -180,6 +183,8 @@ impl FfanSpec {
                         )?,
                     );
                 }
+                ("bank-fit", "rigid") => spec.bank_rigid = Some(true),
+                ("bank-fit", "fixed") => spec.bank_rigid = Some(false),
                 ("bank-place", "examples") => spec.bank_place = Some(true),
                 ("bank-place", "flow") => spec.bank_place = Some(false),
                 ("bank-shape", w) => {
@@ -235,7 +240,7 @@ impl FfanSpec {
                 }
                 _ => {
                     return Err(bad(format!(
-                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule|bank, bank-k=K, bank-shape=W, bank-list=N, bank-place=examples|flow, refine=parts|off, sym=mesh|grid|off, pass2=aligned|same, second=P, snap=MM, look=N|off, second-pick=net|flow, pick-sym=mesh|grid|off, members=N"
+                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule|bank, bank-k=K, bank-shape=W, bank-list=N, bank-place=examples|flow, bank-fit=rigid|fixed, refine=parts|off, sym=mesh|grid|off, pass2=aligned|same, second=P, snap=MM, look=N|off, second-pick=net|flow, pick-sym=mesh|grid|off, members=N"
                     )));
                 }
             }
@@ -243,10 +248,11 @@ impl FfanSpec {
         let bank_keys = spec.bank_k.is_some()
             || spec.bank_shape.is_some()
             || spec.bank_list.is_some()
-            || spec.bank_place.is_some();
+            || spec.bank_place.is_some()
+            || spec.bank_rigid.is_some();
         if bank_keys && !spec.bank {
             return Err(bad(
-                "bank-k, bank-shape, bank-list and bank-place go with picks=bank".into()
+                "bank-k, bank-shape, bank-list, bank-place and bank-fit go with picks=bank".into(),
             ));
         }
         Ok(spec)
@@ -292,6 +298,11 @@ impl FfanSpec {
         match self.bank_place {
             Some(true) => parts.push("bank-place=examples".to_owned()),
             Some(false) => parts.push("bank-place=flow".to_owned()),
+            None => {}
+        }
+        match self.bank_rigid {
+            Some(true) => parts.push("bank-fit=rigid".to_owned()),
+            Some(false) => parts.push("bank-fit=fixed".to_owned()),
             None => {}
         }
         if self.refine {
@@ -407,6 +418,7 @@ pub fn make_ffan_in(name: &str, dir: &std::path::Path) -> Result<Ffan, TaskError
         bank.shape_weight = spec.bank_shape.unwrap_or(bank.shape_weight);
         bank.shortlist = spec.bank_list.unwrap_or(bank.shortlist);
         bank.place_from_examples = spec.bank_place.unwrap_or(bank.place_from_examples);
+        bank.rigid_shape = spec.bank_rigid.unwrap_or(bank.rigid_shape);
         (Box::new(bank) as Box<dyn PickSelector>, None)
     } else {
         (picks, aligned_picks)
