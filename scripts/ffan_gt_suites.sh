@@ -17,3 +17,6 @@ done
 $B eval --policy ffan:flow=gt,look=3 --suite fold-aligned --no-picture --json out/ffan/eval_fold-aligned_gt_look3.json
 # Session 10: the pick bank on the true flow (the query and the goal cloud exact).
 $B eval --policy ffan:flow=gt,picks=bank --suite fold-aligned --no-picture --json out/ffan/eval_fold-aligned_gt_bank.json
+for s in fold-aligned fold-hard; do
+  $B eval --policy ffan:flow=gt,picks=bank,bank-turn=on --suite $s --no-picture --json out/ffan/eval_${s}_gt_bank_turn.json
+done

@@ -42,3 +42,7 @@ done
 for s in fold-aligned fold-easy fold-medium fold-hard; do
   $B eval --policy ffan:picks=bank --suite $s --no-picture --json out/ffan/eval_${s}_net_bank.json
 done
+# Session 10: the pick bank's turn search (every turn of every example; the flow only labels).
+for s in fold-aligned fold-hard; do
+  $B eval --policy ffan:picks=bank,bank-turn=on --suite $s --no-picture --json out/ffan/eval_${s}_net_bank_turn.json
+done

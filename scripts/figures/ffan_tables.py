@@ -47,6 +47,9 @@ print("| suite | " + " | ".join(c[1] for c in cols) + " |")
 print("| --- |" + " --- |" * len(cols))
 for s in ["fold-aligned", "fold-easy", "fold-medium", "fold-hard"]:
     print(f"| {s} | " + " | ".join(ms(s, c, "particle_distance_aligned_mm") for c, _ in cols) + " |")
+print("\nThe pick bank's turn search (bank-turn=on), aligned / aligned up to symmetry, mm:\n")
+for key, label in [("net_bank_turn", "`ffan:picks=bank,bank-turn=on`"), ("gt_bank_turn", "`ffan:flow=gt,picks=bank,bank-turn=on`")]:
+    print(f"- {label}: " + ", ".join(f"{s} {ms(s, key, 'particle_distance_aligned_mm')} / {ms(s, key, 'particle_distance_aligned_sym_mm')}" for s in ["fold-aligned", "fold-hard"]))
 print("\nTable 4.2 analogue, estimated flow with (K = 3) and without (K = 1) iterative correspondences:\n")
 print("| suite (metric) | K = 3 | K = 1 |")
 print("| --- | --- | --- |")

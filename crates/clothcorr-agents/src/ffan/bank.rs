@@ -304,6 +304,8 @@ struct SearchBank {
     picks: Vec<[i32; 2]>,
     places: Vec<[[f32; 3]; 2]>,
     width: usize,
+    /// Per copy, [`shape_histogram`] of its goal: a turn-invariant prefilter for `bank-turn`.
+    histograms: Vec<[f32; 2 * RADIAL_BINS]>,
 }
 
 impl SearchBank {
@@ -342,7 +344,16 @@ impl SearchBank {
                 places.push(e.places.map(|p| turn(&p)));
             }
         }
-        Ok(Self { descriptors, picks, places, width: 2 * m * 3 })
+        let width = 2 * m * 3;
+        let histograms = descriptors
+            .chunks_exact(width)
+            .map(|e| {
+                let goal: Vec<Point3<f32>> =
+                    e[3 * m..].chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect();
+                shape_histogram(&goal)
+            })
+            .collect();
+        Ok(Self { descriptors, picks, places, width, histograms })
     }
 
     /// The `k` copies nearest the query (mean point distance over the observation's and the
@@ -397,6 +408,12 @@ pub struct BankPicks {
     /// Judge an example's goal shape after moving it rigidly (in the table's plane) onto the
     /// goal cloud, so that a goal RANSAC left slightly turned still finds its fold (`bank-fit=rigid`).
     pub rigid_shape: bool,
+    /// Search turns of each example about its goal's centroid (`bank-turn=on`, the whole
+    /// circle, refined to 1°): the shape decides the fold and the turn, and the flow
+    /// descriptor which of the towel's symmetric labellings ([`turned_nearest`]). The examples
+    /// are shortlisted by a turn-invariant histogram instead of the flow descriptor. For goals
+    /// turned by more than RANSAC recovers.
+    pub turn_search: bool,
 }
 
 impl BankPicks {
@@ -421,6 +438,7 @@ impl BankPicks {
             shortlist: 4096,
             place_from_examples: true,
             rigid_shape: false,
+            turn_search: false,
         }
     }
 
@@ -491,7 +509,13 @@ impl BankPicks {
         let rigid = self.rigid_shape;
         let centre = self.shared.bank.centre(positions);
         let search = &self.shared.search;
-        let near = if weight > 0.0 && !goal_cloud.is_empty() {
+        let near = if self.turn_search && !goal_cloud.is_empty() {
+            let cloud: Vec<Point3<f32>> = goal_cloud
+                .iter()
+                .map(|p| Point3::new(p.x - centre.0, p.y - centre.1, p.z))
+                .collect();
+            turned_nearest(search, &query, &cloud, weight.max(1.0), k)?
+        } else if weight > 0.0 && !goal_cloud.is_empty() {
             let cloud: Vec<Point3<f32>> = goal_cloud
                 .iter()
                 .map(|p| Point3::new(p.x - centre.0, p.y - centre.1, p.z))
@@ -566,6 +590,144 @@ impl BankPicks {
             distances: near.iter().map(|n| n.1).collect(),
         })
     }
+}
+
+/// Examples the turn-invariant histogram shortlists for `bank-turn`.
+const TURN_SHORTLIST: usize = 512;
+/// Coarse turns tried per copy (the whole circle in 10° steps), and the copies whose best
+/// turn is refined (to 1°) and labelled.
+const TURN_STEPS: usize = 36;
+const TURN_REFINED: usize = 64;
+
+/// `bank-turn`'s ranking ([`BankPicks::turn_search`]): the `k` best copies and their scores.
+/// A copy's score is the shape weight × its shape distance at its best turn, plus the distance
+/// of its turned goal descriptor from the query's (observation + flow: the flow says which
+/// particle went where, which the cloud's shape cannot, since a flat towel's copies fold to
+/// the same shapes), plus its observation descriptor's distance.
+fn turned_nearest(
+    search: &SearchBank,
+    query: &[f32],
+    cloud: &[Point3<f32>],
+    weight: f32,
+    k: usize,
+) -> Result<Vec<(usize, f32)>, TaskError> {
+    let index = clothcorr_geom::NearestPoints::new(cloud)?;
+    let want = shape_histogram(cloud);
+    let n = cloud.len() as f32;
+    let centre = cloud.iter().fold(nalgebra::Vector2::zeros(), |s, p| s + p.xy().coords) / n;
+    let m = search.width / 6;
+    let mut by_hist: Vec<(usize, f32)> = search
+        .histograms
+        .iter()
+        .enumerate()
+        .map(|(i, h)| (i, h.iter().zip(&want).map(|(a, b)| (a - b).abs()).sum()))
+        .collect();
+    let list = TURN_SHORTLIST.min(by_hist.len());
+    by_hist.select_nth_unstable_by(list - 1, |a, b| a.1.total_cmp(&b.1));
+    by_hist.truncate(list);
+    by_hist.sort_by_key(|&(i, _)| i);
+    let goal_of = |i: usize| -> Vec<Point3<f32>> {
+        search.descriptors[i * search.width + 3 * m..][..3 * m]
+            .chunks_exact(3)
+            .map(|c| Point3::new(c[0], c[1], c[2]))
+            .collect()
+    };
+    let mean_distance = |a: &[f32], b: &[f32]| {
+        a.chunks_exact(3)
+            .zip(b.chunks_exact(3))
+            .map(|(a, b)| {
+                ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+            })
+            .sum::<f32>()
+            / m.max(1) as f32
+    };
+    let shape = |pts: &[Point3<f32>], angle: f32| turned_shape_distance(pts, angle, centre, &index);
+    // Each copy at its best coarse turn.
+    let mut coarse: Vec<(usize, f32, f32)> = by_hist
+        .par_iter()
+        .map(|&(i, _)| {
+            let pts = goal_of(i);
+            (0..TURN_STEPS)
+                .map(|j| {
+                    let angle = (j as f32 * 360.0 / TURN_STEPS as f32 - 180.0).to_radians();
+                    (i, angle, shape(&pts, angle))
+                })
+                .fold((i, 0.0, f32::INFINITY), |b, c| if c.2 < b.2 { c } else { b })
+        })
+        .collect();
+    coarse.sort_by(|a, b| a.2.total_cmp(&b.2).then(a.0.cmp(&b.0)));
+    coarse.truncate(TURN_REFINED.max(k));
+    let mut best: Vec<(usize, f32)> = coarse
+        .par_iter()
+        .map(|&(i, angle, _)| {
+            let pts = goal_of(i);
+            let (angle, d) = (-5..=5)
+                .map(|d| {
+                    let a = angle + (d as f32).to_radians();
+                    (a, shape(&pts, a))
+                })
+                .fold((angle, f32::INFINITY), |b, c| if c.1 < b.1 { c } else { b });
+            // The copy's goal descriptor as the turn puts it, against observation + flow.
+            let c = pts.iter().fold(nalgebra::Vector2::zeros(), |s, p| s + p.xy().coords)
+                / pts.len().max(1) as f32;
+            let turn = nalgebra::Rotation2::new(angle);
+            let turned: Vec<f32> = pts
+                .iter()
+                .flat_map(|p| {
+                    let xy = turn * (p.xy().coords - c) + centre;
+                    [xy.x, xy.y, p.z]
+                })
+                .collect();
+            let label = mean_distance(&turned, &query[3 * m..]);
+            let start = mean_distance(&search.descriptors[i * search.width..][..3 * m], query);
+            (i, weight * d + label + start)
+        })
+        .collect();
+    best.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+    best.truncate(k);
+    Ok(best)
+}
+
+/// Radial bins of [`shape_histogram`] (2 cm each).
+const RADIAL_BINS: usize = 12;
+/// A point higher than this lies on another layer of cloth, m (the table's layer sits at
+/// 2.5 mm, the next one 5 mm above it).
+const RAISED_M: f32 = 0.005;
+
+/// How a goal's points spread about their xy centroid, for the layer on the table and for the
+/// raised ones (each a share of all points in 2 cm rings): unchanged by a turn about z, so that
+/// `bank-turn` can shortlist examples before it tries turns.
+fn shape_histogram(points: &[Point3<f32>]) -> [f32; 2 * RADIAL_BINS] {
+    let mut h = [0.0f32; 2 * RADIAL_BINS];
+    let n = points.len().max(1) as f32;
+    let c = points.iter().fold(nalgebra::Vector2::zeros(), |s, p| s + p.xy().coords) / n;
+    for p in points {
+        let r = (p.xy().coords - c).norm();
+        let bin = ((r / 0.02) as usize).min(RADIAL_BINS - 1);
+        h[bin + if p.z > RAISED_M { RADIAL_BINS } else { 0 }] += 1.0 / n;
+    }
+    h
+}
+
+/// The shape distance of `points` (an example's goal descriptor) turned by `angle` about their
+/// xy centroid and moved onto `centre` (the goal cloud's), to the goal cloud.
+fn turned_shape_distance(
+    points: &[Point3<f32>],
+    angle: f32,
+    centre: nalgebra::Vector2<f32>,
+    index: &clothcorr_geom::NearestPoints,
+) -> f32 {
+    let n = points.len().max(1) as f32;
+    let c = points.iter().fold(nalgebra::Vector2::zeros(), |s, p| s + p.xy().coords) / n;
+    let turn = nalgebra::Rotation2::new(angle);
+    points
+        .iter()
+        .map(|p| {
+            let xy = turn * (p.xy().coords - c) + centre;
+            index.distance(&Point3::new(xy.x, xy.y, p.z))
+        })
+        .sum::<f32>()
+        / n
 }
 
 /// Rounds of ICP (planar) in [`rigid_shape_distance`].
@@ -660,6 +822,16 @@ mod tests {
             .collect()
     }
 
+    /// A 12 × 12 towel, flat, and a bank holding its fold of corner 0.
+    fn corner_bank() -> (ClothMesh, Vec<Point3<f32>>, PickBank) {
+        let mesh = ClothMesh::grid(12, 12, 0.02).unwrap();
+        let start = flat(&mesh);
+        let mut bank = PickBank::new(&mesh, 6);
+        let goal0 = fold_of(&mesh, &start, 0);
+        bank.push(&start, &goal0, &[0], &[[goal0[0].x, goal0[0].y, 0.0]]).unwrap();
+        (mesh, start, bank)
+    }
+
     #[test]
     fn even_indices_are_symmetric_and_keep_the_ends() {
         for (n, m) in [(48, 12), (10, 4), (7, 7), (5, 1)] {
@@ -673,12 +845,8 @@ mod tests {
 
     #[test]
     fn the_example_of_a_corner_is_found_for_every_corner_and_round_trips() {
-        let mesh = ClothMesh::grid(12, 12, 0.02).unwrap();
-        let start = flat(&mesh);
-        let mut bank = PickBank::new(&mesh, 6);
         // One fold, of corner 0; its symmetric copies cover the other three corners.
-        let goal0 = fold_of(&mesh, &start, 0);
-        bank.push(&start, &goal0, &[0], &[[goal0[0].x, goal0[0].y, 0.0]]).unwrap();
+        let (mesh, start, mut bank) = corner_bank();
         bank.push(&start, &start, &[5 * 12 + 6], &[[0.0; 3]]).unwrap();
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("bank.npz");
@@ -704,6 +872,36 @@ mod tests {
         let f = vec![Vector3::zeros(); s.len()];
         let e = picks.choose(&s, &f, &s, &other).unwrap_err().to_string();
         assert!(e.contains("12×12") && e.contains("train pickbank"), "{e}");
+    }
+
+    #[test]
+    fn a_turned_goal_is_found_by_the_turn_search_and_labelled_by_the_flow() {
+        let (mesh, start, bank) = corner_bank();
+        // Turn corner 11's fold by 35° about its centroid: the fixed frame cannot match it.
+        let goal = fold_of(&mesh, &start, 11);
+        let n = goal.len() as f32;
+        let c = goal.iter().fold(Vector3::zeros(), |s, p| s + p.coords) / n;
+        let turn = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), 35f32.to_radians());
+        let turned: Vec<Point3<f32>> =
+            goal.iter().map(|p| Point3::from(c + turn * (p.coords - c))).collect();
+        let pts: Vec<Point3<f32>> = turned.iter().map(|p| Point3::new(p.x, p.y, p.z)).collect();
+        assert!(
+            shape_histogram(&pts)
+                .iter()
+                .zip(shape_histogram(&goal).iter())
+                .all(|(a, b)| (a - b).abs() < 0.05),
+            "the histogram barely changes under a turn"
+        );
+        let flow: Vec<Vector3<f32>> = turned.iter().zip(&start).map(|(g, s)| g - s).collect();
+        let mut picks = BankPicks::new(bank).unwrap();
+        picks.neighbours = 1;
+        picks.turn_search = true;
+        let found = picks.choose(&start, &flow, &turned, &mesh).unwrap();
+        assert_eq!(found.picks, vec![11], "{found:?}");
+        // The same exact flow without the turn search finds the fold but not as well.
+        picks.turn_search = false;
+        let fixed = picks.choose(&start, &flow, &turned, &mesh).unwrap();
+        assert!(found.distances[0] < fixed.distances[0], "{found:?} {fixed:?}");
     }
 
     #[test]

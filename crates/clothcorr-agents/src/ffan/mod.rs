@@ -114,6 +114,8 @@ pub struct FfanSpec {
     pub bank_place: Option<bool>,
     /// [`bank::BankPicks::rigid_shape`] (`bank-fit=rigid|fixed`); `None`: its default.
     pub bank_rigid: Option<bool>,
+    /// [`bank::BankPicks::turn_search`] (`bank-turn=on|off`); `None`: its default.
+    pub bank_turn: Option<bool>,
 }
 
 impl Default for FfanSpec {
@@ -138,6 +140,7 @@ impl Default for FfanSpec {
             bank_list: None,
             bank_place: None,
             bank_rigid: None,
+            bank_turn: None,
         }
     }
 }
@@ -183,6 +186,8 @@ impl FfanSpec {
                         )?,
                     );
                 }
+                ("bank-turn", "on") => spec.bank_turn = Some(true),
+                ("bank-turn", "off") => spec.bank_turn = Some(false),
                 ("bank-fit", "rigid") => spec.bank_rigid = Some(true),
                 ("bank-fit", "fixed") => spec.bank_rigid = Some(false),
                 ("bank-place", "examples") => spec.bank_place = Some(true),
@@ -240,7 +245,7 @@ impl FfanSpec {
                 }
                 _ => {
                     return Err(bad(format!(
-                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule|bank, bank-k=K, bank-shape=W, bank-list=N, bank-place=examples|flow, bank-fit=rigid|fixed, refine=parts|off, sym=mesh|grid|off, pass2=aligned|same, second=P, snap=MM, look=N|off, second-pick=net|flow, pick-sym=mesh|grid|off, members=N"
+                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule|bank, bank-k=K, bank-shape=W, bank-list=N, bank-place=examples|flow, bank-fit=rigid|fixed, bank-turn=on|off, refine=parts|off, sym=mesh|grid|off, pass2=aligned|same, second=P, snap=MM, look=N|off, second-pick=net|flow, pick-sym=mesh|grid|off, members=N"
                     )));
                 }
             }
@@ -249,10 +254,11 @@ impl FfanSpec {
             || spec.bank_shape.is_some()
             || spec.bank_list.is_some()
             || spec.bank_place.is_some()
-            || spec.bank_rigid.is_some();
+            || spec.bank_rigid.is_some()
+            || spec.bank_turn.is_some();
         if bank_keys && !spec.bank {
             return Err(bad(
-                "bank-k, bank-shape, bank-list, bank-place and bank-fit go with picks=bank".into(),
+                "bank-k, bank-shape, bank-list, bank-place, bank-fit and bank-turn go with picks=bank".into(),
             ));
         }
         Ok(spec)
@@ -303,6 +309,11 @@ impl FfanSpec {
         match self.bank_rigid {
             Some(true) => parts.push("bank-fit=rigid".to_owned()),
             Some(false) => parts.push("bank-fit=fixed".to_owned()),
+            None => {}
+        }
+        match self.bank_turn {
+            Some(true) => parts.push("bank-turn=on".to_owned()),
+            Some(false) => parts.push("bank-turn=off".to_owned()),
             None => {}
         }
         if self.refine {
@@ -419,6 +430,7 @@ pub fn make_ffan_in(name: &str, dir: &std::path::Path) -> Result<Ffan, TaskError
         bank.shortlist = spec.bank_list.unwrap_or(bank.shortlist);
         bank.place_from_examples = spec.bank_place.unwrap_or(bank.place_from_examples);
         bank.rigid_shape = spec.bank_rigid.unwrap_or(bank.rigid_shape);
+        bank.turn_search = spec.bank_turn.unwrap_or(bank.turn_search);
         (Box::new(bank) as Box<dyn PickSelector>, None)
     } else {
         (picks, aligned_picks)
@@ -954,8 +966,12 @@ mod tests {
         assert!(s.bank && s.bank_k == Some(2) && s.bank_place == Some(false));
         assert_eq!(s.name(), "ffan:picks=bank,pass2=aligned,bank-k=2,bank-place=flow");
         assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
-        let s = FfanSpec::parse("ffan:picks=bank,bank-shape=0,bank-list=64").unwrap();
+        let s = FfanSpec::parse(
+            "ffan:picks=bank,bank-shape=0,bank-list=64,bank-turn=on,bank-fit=rigid",
+        )
+        .unwrap();
         assert_eq!((s.bank_shape, s.bank_list), (Some(0.0), Some(64)));
+        assert_eq!((s.bank_turn, s.bank_rigid), (Some(true), Some(true)));
         assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
         for bad in [
             "ffan:bank-k=2",
@@ -963,6 +979,8 @@ mod tests {
             "ffan:picks=bank,bank-shape=-1",
             "ffan:picks=bank,bank-list=lots",
             "ffan:picks=bank,bank-place=air",
+            "ffan:picks=bank,bank-turn=maybe",
+            "ffan:bank-turn=on",
             "ffanx",
             "ffan:iters=0",
             "ffan:flow=magic",
