@@ -23,6 +23,11 @@ fn bank(c: &mut Criterion) {
     c.bench_function("BankPicks::choose, shipped bank, shortlist 4096", |b| {
         b.iter(|| picks.choose(black_box(obs), &flow, goal, &suite.mesh).unwrap())
     });
+    picks.turn_search = true;
+    c.bench_function("BankPicks::choose, bank-turn=on", |b| {
+        b.iter(|| picks.choose(black_box(obs), &flow, goal, &suite.mesh).unwrap())
+    });
+    picks.turn_search = false;
     picks.shape_weight = 0.0;
     c.bench_function("BankPicks::choose, descriptors only", |b| {
         b.iter(|| picks.choose(black_box(obs), &flow, goal, &suite.mesh).unwrap())
