@@ -1,5 +1,6 @@
-//! `clothcorr demo`: the main job for a new user. Runs FFAN with the shipped weights (or
-//! `--policy`) on a few cases of `fold-aligned` and `smooth-crumpled`, prints the metrics and
+//! `clothcorr demo`: the main job for a new user. Runs FFAN with the shipped weights (its best
+//! folding setting on `fold-aligned`, the default on `smooth-crumpled`, or `--policy` on both)
+//! on a few cases of each, prints the metrics and
 //! writes pictures to `out/demo/`.
 
 use std::path::PathBuf;
@@ -14,9 +15,11 @@ pub struct DemoArgs {
     /// Cases per suite.
     #[arg(long, default_value_t = 4)]
     pub cases: usize,
-    /// The policy (default: FFAN with the shipped weights).
-    #[arg(long, default_value = clothcorr_agents::DEMO_POLICY)]
-    pub policy: String,
+    /// The policy for both suites (default: FFAN with the shipped weights, its best folding
+    /// setting `ffan:pass2=aligned,snap=50,picks=bank` on `fold-aligned` and `ffan` on
+    /// `smooth-crumpled`).
+    #[arg(long)]
+    pub policy: Option<String>,
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,
     /// Folder the suites are cached in.
@@ -26,11 +29,15 @@ pub struct DemoArgs {
 
 pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     let camera = PinholeCamera::fabricflownet();
-    for name in ["fold-aligned", "smooth-crumpled"] {
+    for (name, default) in [
+        ("fold-aligned", clothcorr_agents::DEMO_FOLD_POLICY),
+        ("smooth-crumpled", clothcorr_agents::DEMO_POLICY),
+    ] {
+        let policy = args.policy.as_deref().unwrap_or(default);
         let suite = super::suite::load(&args.data, name)?;
         let options =
             EpisodeOptions { keep_states: true, camera: camera.clone(), ..Default::default() };
-        let eval = super::eval::run_policy(&suite, &args.policy, &options, Some(args.cases))?;
+        let eval = super::eval::run_policy(&suite, policy, &options, Some(args.cases))?;
         super::eval::print_table(&eval, true);
         let grid = args.out.join(format!("{name}.png"));
         super::eval::write_picture(&grid, &suite, &eval, args.cases)?;
