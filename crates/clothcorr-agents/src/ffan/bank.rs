@@ -228,7 +228,12 @@ impl PickBank {
         let picks: Array2<i32> = npz.by_name("picks").map_err(|e| bad(format!("picks: {e}")))?;
         let places: Array3<f32> = npz.by_name("places").map_err(|e| bad(format!("places: {e}")))?;
         let (n, m) = (picks.nrows(), points.len());
-        let particles = rows * cols;
+        // A towel of more than a million particles is no towel this simulator makes: refuse it
+        // before laying out its symmetries.
+        let particles = rows
+            .checked_mul(cols)
+            .filter(|&n| n <= 1 << 20)
+            .ok_or_else(|| bad(format!("a {rows}×{cols} towel is too large for a pick bank")))?;
         if starts.dim() != (n, m, 3)
             || goals.dim() != (n, m, 3)
             || picks.ncols() != 2
@@ -758,7 +763,8 @@ pub struct BankChoice {
     pub picks: Vec<usize>,
     /// Where the examples that agree on those picks placed them, on average (world frame).
     pub places: Vec<Point3<f32>>,
-    /// The distances of the examples consulted, nearest first, m.
+    /// The ranking scores of the examples consulted, best first, m: the descriptor distance,
+    /// plus the shape term when it is on (the settings' weight × a mean distance).
     pub distances: Vec<f32>,
 }
 
@@ -927,5 +933,20 @@ mod tests {
         // An empty bank cannot be written and read back as a usable one.
         bank.save(&path).unwrap();
         assert!(PickBank::load(&path).is_err());
+        // Nor can one that claims a towel too large to lay out.
+        let huge = PickBank {
+            rows: 1 << 16,
+            cols: 1 << 16,
+            points: vec![0],
+            examples: vec![BankExample {
+                start: vec![[0.0; 3]],
+                goal: vec![[0.0; 3]],
+                picks: [0, -1],
+                places: [[0.0; 3]; 2],
+            }],
+        };
+        huge.save(&path).unwrap();
+        let e = PickBank::load(&path).unwrap_err().to_string();
+        assert!(e.contains("too large"), "{e}");
     }
 }
