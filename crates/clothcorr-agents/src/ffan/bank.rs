@@ -27,7 +27,7 @@ use nalgebra::{Point3, Vector3};
 use ndarray::{Array1, Array2, Array3};
 use rayon::prelude::*;
 
-use super::symmetry::{Symmetries, symmetries_of};
+use super::symmetry::{Symmetries, symmetries_of, xy_centre};
 use super::{PickSelector, action_from_picks};
 
 /// A cloud sampled at [`PickBank::points`], centred: one xyz per point, m.
@@ -349,36 +349,40 @@ impl SearchBank {
                 places.push(e.places.map(|p| turn(&p)));
             }
         }
-        let width = 2 * m * 3;
-        let histograms = descriptors
-            .chunks_exact(width)
-            .map(|e| {
-                let goal: Vec<Point3<f32>> =
-                    e[3 * m..].chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect();
-                shape_histogram(&goal)
-            })
-            .collect();
-        Ok(Self { descriptors, picks, places, width, histograms })
+        let mut search =
+            Self { descriptors, picks, places, width: 2 * m * 3, histograms: Vec::new() };
+        search.histograms =
+            (0..search.picks.len()).map(|i| shape_histogram(&search.goal_points(i))).collect();
+        Ok(search)
+    }
+
+    /// Points per descriptor.
+    fn points(&self) -> usize {
+        self.width / 6
+    }
+
+    /// Copy `i`'s observation descriptor, xyz flattened.
+    fn start_of(&self, i: usize) -> &[f32] {
+        &self.descriptors[i * self.width..][..self.width / 2]
+    }
+
+    /// Copy `i`'s goal descriptor as points.
+    fn goal_points(&self, i: usize) -> Vec<Point3<f32>> {
+        self.descriptors[i * self.width + self.width / 2..][..self.width / 2]
+            .chunks_exact(3)
+            .map(|c| Point3::new(c[0], c[1], c[2]))
+            .collect()
     }
 
     /// The `k` copies nearest the query (mean point distance over the observation's and the
     /// goal's descriptors, summed), nearest first: (index, distance in m).
     fn nearest(&self, query: &[f32], k: usize) -> Vec<(usize, f32)> {
-        let w = self.width;
-        let half = w / 2;
-        let points = (half / 3).max(1) as f32;
+        let points = self.points().max(1) as f32;
         let mut d: Vec<(usize, f32)> = self
             .descriptors
-            .par_chunks_exact(w)
+            .par_chunks_exact(self.width)
             .enumerate()
-            .map(|(i, e)| {
-                let mut total = 0.0f32;
-                for (a, b) in e.chunks_exact(3).zip(query.chunks_exact(3)) {
-                    let (x, y, z) = (a[0] - b[0], a[1] - b[1], a[2] - b[2]);
-                    total += (x * x + y * y + z * z).sqrt();
-                }
-                (i, total / points)
-            })
+            .map(|(i, e)| (i, point_distance_sum(e, query) / points))
             .collect();
         let k = k.clamp(1, d.len());
         d.select_nth_unstable_by(k - 1, |a, b| a.1.total_cmp(&b.1));
@@ -470,11 +474,6 @@ impl BankPicks {
         Ok(Self::over(shared))
     }
 
-    /// The bank this selector consults.
-    pub fn bank(&self) -> &PickBank {
-        &self.shared.bank
-    }
-
     fn check_towel(&self, mesh: &ClothMesh) -> Result<(), TaskError> {
         let bank = &self.shared.bank;
         if (mesh.rows, mesh.cols) != (bank.rows, bank.cols) {
@@ -514,24 +513,16 @@ impl BankPicks {
         let rigid = self.rigid_shape;
         let centre = self.shared.bank.centre(positions);
         let search = &self.shared.search;
-        let near = if self.turn_search && !goal_cloud.is_empty() {
-            let cloud: Vec<Point3<f32>> = goal_cloud
-                .iter()
-                .map(|p| Point3::new(p.x - centre.0, p.y - centre.1, p.z))
-                .collect();
+        // The goal cloud in the descriptors' frame.
+        let cloud: Vec<Point3<f32>> =
+            goal_cloud.iter().map(|p| Point3::new(p.x - centre.0, p.y - centre.1, p.z)).collect();
+        let near = if self.turn_search && !cloud.is_empty() {
             turned_nearest(search, &query, &cloud, weight.max(1.0), k)?
-        } else if weight > 0.0 && !goal_cloud.is_empty() {
-            let cloud: Vec<Point3<f32>> = goal_cloud
-                .iter()
-                .map(|p| Point3::new(p.x - centre.0, p.y - centre.1, p.z))
-                .collect();
+        } else if weight > 0.0 && !cloud.is_empty() {
             let mut near = search.nearest(&query, shortlist);
             let index = clothcorr_geom::NearestPoints::new(&cloud)?;
-            let m = search.width / 6;
             near.par_iter_mut().for_each(|(i, d)| {
-                let e = &search.descriptors[*i * search.width + 3 * m..][..3 * m];
-                let pts: Vec<Point3<f32>> =
-                    e.chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect();
+                let pts = search.goal_points(*i);
                 let shape = if rigid {
                     rigid_shape_distance(&pts, &cloud, &index)
                 } else {
@@ -618,9 +609,8 @@ fn turned_nearest(
 ) -> Result<Vec<(usize, f32)>, TaskError> {
     let index = clothcorr_geom::NearestPoints::new(cloud)?;
     let want = shape_histogram(cloud);
-    let n = cloud.len() as f32;
-    let centre = cloud.iter().fold(nalgebra::Vector2::zeros(), |s, p| s + p.xy().coords) / n;
-    let m = search.width / 6;
+    let centre = xy_centre(cloud);
+    let m = search.points();
     let mut by_hist: Vec<(usize, f32)> = search
         .histograms
         .iter()
@@ -631,27 +621,16 @@ fn turned_nearest(
     by_hist.select_nth_unstable_by(list - 1, |a, b| a.1.total_cmp(&b.1));
     by_hist.truncate(list);
     by_hist.sort_by_key(|&(i, _)| i);
-    let goal_of = |i: usize| -> Vec<Point3<f32>> {
-        search.descriptors[i * search.width + 3 * m..][..3 * m]
-            .chunks_exact(3)
-            .map(|c| Point3::new(c[0], c[1], c[2]))
-            .collect()
+    let mean_distance = |a: &[f32], b: &[f32]| point_distance_sum(a, b) / m.max(1) as f32;
+    let shape = |pts: &[Point3<f32>], angle: f32| {
+        let turned = turn_onto(pts, angle, centre);
+        index.mean_distance(&turned)
     };
-    let mean_distance = |a: &[f32], b: &[f32]| {
-        a.chunks_exact(3)
-            .zip(b.chunks_exact(3))
-            .map(|(a, b)| {
-                ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-            })
-            .sum::<f32>()
-            / m.max(1) as f32
-    };
-    let shape = |pts: &[Point3<f32>], angle: f32| turned_shape_distance(pts, angle, centre, &index);
     // Each copy at its best coarse turn.
     let mut coarse: Vec<(usize, f32, f32)> = by_hist
         .par_iter()
         .map(|&(i, _)| {
-            let pts = goal_of(i);
+            let pts = search.goal_points(i);
             (0..TURN_STEPS)
                 .map(|j| {
                     let angle = (j as f32 * 360.0 / TURN_STEPS as f32 - 180.0).to_radians();
@@ -665,7 +644,7 @@ fn turned_nearest(
     let mut best: Vec<(usize, f32)> = coarse
         .par_iter()
         .map(|&(i, angle, _)| {
-            let pts = goal_of(i);
+            let pts = search.goal_points(i);
             let (angle, d) = (-5..=5)
                 .map(|d| {
                     let a = angle + (d as f32).to_radians();
@@ -673,18 +652,10 @@ fn turned_nearest(
                 })
                 .fold((angle, f32::INFINITY), |b, c| if c.1 < b.1 { c } else { b });
             // The copy's goal descriptor as the turn puts it, against observation + flow.
-            let c = pts.iter().fold(nalgebra::Vector2::zeros(), |s, p| s + p.xy().coords)
-                / pts.len().max(1) as f32;
-            let turn = nalgebra::Rotation2::new(angle);
-            let turned: Vec<f32> = pts
-                .iter()
-                .flat_map(|p| {
-                    let xy = turn * (p.xy().coords - c) + centre;
-                    [xy.x, xy.y, p.z]
-                })
-                .collect();
+            let turned: Vec<f32> =
+                turn_onto(&pts, angle, centre).iter().flat_map(|p| [p.x, p.y, p.z]).collect();
             let label = mean_distance(&turned, &query[3 * m..]);
-            let start = mean_distance(&search.descriptors[i * search.width..][..3 * m], query);
+            let start = mean_distance(search.start_of(i), query);
             (i, weight * d + label + start)
         })
         .collect();
@@ -705,7 +676,7 @@ const RAISED_M: f32 = 0.005;
 fn shape_histogram(points: &[Point3<f32>]) -> [f32; 2 * RADIAL_BINS] {
     let mut h = [0.0f32; 2 * RADIAL_BINS];
     let n = points.len().max(1) as f32;
-    let c = points.iter().fold(nalgebra::Vector2::zeros(), |s, p| s + p.xy().coords) / n;
+    let c = xy_centre(points);
     for p in points {
         let r = (p.xy().coords - c).norm();
         let bin = ((r / 0.02) as usize).min(RADIAL_BINS - 1);
@@ -714,25 +685,34 @@ fn shape_histogram(points: &[Point3<f32>]) -> [f32; 2 * RADIAL_BINS] {
     h
 }
 
-/// The shape distance of `points` (an example's goal descriptor) turned by `angle` about their
-/// xy centroid and moved onto `centre` (the goal cloud's), to the goal cloud.
-fn turned_shape_distance(
+/// `points` (an example's goal descriptor) turned by `angle` about their xy centroid and moved
+/// onto `centre` (the goal cloud's); z is kept.
+fn turn_onto(
     points: &[Point3<f32>],
     angle: f32,
     centre: nalgebra::Vector2<f32>,
-    index: &clothcorr_geom::NearestPoints,
-) -> f32 {
-    let n = points.len().max(1) as f32;
-    let c = points.iter().fold(nalgebra::Vector2::zeros(), |s, p| s + p.xy().coords) / n;
+) -> Vec<Point3<f32>> {
+    let c = xy_centre(points);
     let turn = nalgebra::Rotation2::new(angle);
     points
         .iter()
         .map(|p| {
             let xy = turn * (p.xy().coords - c) + centre;
-            index.distance(&Point3::new(xy.x, xy.y, p.z))
+            Point3::new(xy.x, xy.y, p.z)
         })
-        .sum::<f32>()
-        / n
+        .collect()
+}
+
+/// The sum over point pairs of their distance, for two xyz-flattened clouds (the shorter's
+/// length).
+fn point_distance_sum(a: &[f32], b: &[f32]) -> f32 {
+    a.chunks_exact(3)
+        .zip(b.chunks_exact(3))
+        .map(|(a, b)| {
+            let (x, y, z) = (a[0] - b[0], a[1] - b[1], a[2] - b[2]);
+            (x * x + y * y + z * z).sqrt()
+        })
+        .sum()
 }
 
 /// Rounds of ICP (planar) in [`rigid_shape_distance`].
