@@ -404,25 +404,7 @@ pub fn make_ffan_in(name: &str, dir: &std::path::Path) -> Result<Ffan, TaskError
         }
         Ok(Box::new(p))
     };
-    let picks: Box<dyn PickSelector> = match spec.pick_nets {
-        Some(false) => Box::<FlowPickSelector>::default(),
-        want => match net_picks(name, dir, want == Some(true))? {
-            Some(p) => configure(p, net::picknet_paths(dir), !members_of_aligned)?,
-            None => Box::<FlowPickSelector>::default(),
-        },
-    };
-    // The aligned-goal pick nets go with the aligned-goal flow net, and with the pick nets.
-    let aligned_picks = match (&aligned_estimator, spec.pick_nets) {
-        (Some(_), Some(true) | None) => {
-            let base = net::aligned_picknet_paths(dir);
-            match net::NetPicks::load_files(base.clone())? {
-                Some(p) => Some(configure(p, base, true)?),
-                None => None,
-            }
-        }
-        _ => None,
-    };
-    // The bank decides after either pass.
+    // The bank decides after either pass, in place of every pick net, so none is loaded.
     let (picks, aligned_picks) = if spec.bank {
         let mut bank = bank::BankPicks::load(&bank::BankPicks::path(dir))?;
         bank.neighbours = spec.bank_k.unwrap_or(bank.neighbours);
@@ -433,6 +415,24 @@ pub fn make_ffan_in(name: &str, dir: &std::path::Path) -> Result<Ffan, TaskError
         bank.turn_search = spec.bank_turn.unwrap_or(bank.turn_search);
         (Box::new(bank) as Box<dyn PickSelector>, None)
     } else {
+        let picks: Box<dyn PickSelector> = match spec.pick_nets {
+            Some(false) => Box::<FlowPickSelector>::default(),
+            want => match net_picks(name, dir, want == Some(true))? {
+                Some(p) => configure(p, net::picknet_paths(dir), !members_of_aligned)?,
+                None => Box::<FlowPickSelector>::default(),
+            },
+        };
+        // The aligned-goal pick nets go with the aligned-goal flow net, and with the pick nets.
+        let aligned_picks = match (&aligned_estimator, spec.pick_nets) {
+            (Some(_), Some(true) | None) => {
+                let base = net::aligned_picknet_paths(dir);
+                match net::NetPicks::load_files(base.clone())? {
+                    Some(p) => Some(configure(p, base, true)?),
+                    None => None,
+                }
+            }
+            _ => None,
+        };
         (picks, aligned_picks)
     };
     let mut ffan = Ffan::new(spec.name(), estimator, picks, params);
