@@ -10,7 +10,7 @@ use std::path::Path;
 
 use nalgebra::{Point3, Vector3};
 use ndarray::{Array0, Array2};
-use ndarray_npy::{NpzReader, NpzWriter};
+use ndarray_npy::NpzReader;
 
 use crate::{ClothMesh, ClothState, PARTICLE_RADIUS, SimError};
 
@@ -23,16 +23,12 @@ pub fn save_state_npz(path: &Path, mesh: &ClothMesh, state: &ClothState) -> Resu
     let faces = Array2::from_shape_fn((mesh.faces.len(), 3), |(f, a)| mesh.faces[f][a] as i32);
     let rows = Array0::from_elem((), mesh.rows as i32);
     let cols = Array0::from_elem((), mesh.cols as i32);
-    crate::io::write_atomic(path, |file| {
-        let mut npz = NpzWriter::new(file);
-        let err = std::io::Error::other;
-        npz.add_array("positions", &positions).map_err(err)?;
-        npz.add_array("velocities", &velocities).map_err(err)?;
-        npz.add_array("faces", &faces).map_err(err)?;
-        npz.add_array("rows", &rows).map_err(err)?;
-        npz.add_array("cols", &cols).map_err(err)?;
-        npz.finish().map_err(err)?;
-        Ok(())
+    crate::io::write_npz_atomic(path, |npz| {
+        npz.add("positions", &positions)?;
+        npz.add("velocities", &velocities)?;
+        npz.add("faces", &faces)?;
+        npz.add("rows", &rows)?;
+        npz.add("cols", &cols)
     })
     .map_err(|source| SimError::Io { action: "write", path: path.to_owned(), source })
 }

@@ -23,7 +23,7 @@ use std::path::{Path, PathBuf};
 use clothcorr_sim::{ClothMesh, ClothSim, ClothState, SimParams, TowelParams, scene};
 use clothcorr_vision::{PinholeCamera, VisibilityRule, render_depth, visible_particles};
 use ndarray::{Array0, Array1, Array2, Array3};
-use ndarray_npy::{NpzReader, NpzWriter};
+use ndarray_npy::NpzReader;
 use rand::Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -176,10 +176,6 @@ pub fn shard_path(dir: &Path, k: usize) -> PathBuf {
     dir.join(format!("shard_{k:05}.npz"))
 }
 
-fn npz_err(e: impl std::fmt::Display) -> std::io::Error {
-    std::io::Error::other(e.to_string())
-}
-
 /// Writes samples `first ..` of `samples` as a shard file, atomically.
 fn write_shard(
     path: &Path,
@@ -204,23 +200,20 @@ fn write_shard(
     let rot: Array1<f32> = samples.iter().map(|s| s.goal_rotation_deg).collect();
     let index: Array1<i64> = (first..first + b).map(|i| i as i64).collect();
     let edges = Array2::from_shape_fn((mesh.edges.len(), 2), |(e, a)| mesh.edges[e][a] as i32);
-    clothcorr_sim::io::write_atomic(path, |file| {
-        let mut npz = NpzWriter::new(file);
-        npz.add_array("obs_positions", &obs).map_err(npz_err)?;
-        npz.add_array("obs_visible", &obs_visible).map_err(npz_err)?;
-        npz.add_array("goal_positions", &goal).map_err(npz_err)?;
-        npz.add_array("goal_visible", &goal_visible).map_err(npz_err)?;
-        npz.add_array("pick_index", &pick_index).map_err(npz_err)?;
-        npz.add_array("pick_positions", &picks).map_err(npz_err)?;
-        npz.add_array("place_positions", &places).map_err(npz_err)?;
-        npz.add_array("arms", &arms).map_err(npz_err)?;
-        npz.add_array("goal_rotation_deg", &rot).map_err(npz_err)?;
-        npz.add_array("sample_index", &index).map_err(npz_err)?;
-        npz.add_array("edges", &edges).map_err(npz_err)?;
-        npz.add_array("rows", &Array0::from_elem((), mesh.rows as i32)).map_err(npz_err)?;
-        npz.add_array("cols", &Array0::from_elem((), mesh.cols as i32)).map_err(npz_err)?;
-        npz.finish().map_err(npz_err)?;
-        Ok(())
+    clothcorr_sim::io::write_npz_atomic(path, |npz| {
+        npz.add("obs_positions", &obs)?;
+        npz.add("obs_visible", &obs_visible)?;
+        npz.add("goal_positions", &goal)?;
+        npz.add("goal_visible", &goal_visible)?;
+        npz.add("pick_index", &pick_index)?;
+        npz.add("pick_positions", &picks)?;
+        npz.add("place_positions", &places)?;
+        npz.add("arms", &arms)?;
+        npz.add("goal_rotation_deg", &rot)?;
+        npz.add("sample_index", &index)?;
+        npz.add("edges", &edges)?;
+        npz.add("rows", &Array0::from_elem((), mesh.rows as i32))?;
+        npz.add("cols", &Array0::from_elem((), mesh.cols as i32))
     })
     .map_err(|e| TaskError::io("write", path, e))
 }

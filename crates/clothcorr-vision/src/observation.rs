@@ -5,7 +5,6 @@ use std::path::Path;
 
 use clothcorr_sim::{ClothMesh, ClothState};
 use ndarray::{Array1, Array2};
-use ndarray_npy::NpzWriter;
 
 use crate::{
     DepthImage, DepthRenderer, PinholeCamera, VisibilityRule, VisiblePointCloud, VisionError,
@@ -100,17 +99,13 @@ pub fn save_observation_npz(
     let t = camera.world_from_camera_matrix();
     let intrinsics = Array2::from_shape_fn((3, 3), |(r, c)| k[(r, c)]);
     let world_from_camera = Array2::from_shape_fn((4, 4), |(r, c)| t[(r, c)]);
-    clothcorr_sim::io::write_atomic(path, |file| {
-        let mut npz = NpzWriter::new(file);
-        let io = std::io::Error::other;
-        npz.add_array("depth", &depth).map_err(io)?;
-        npz.add_array("visible", &visible).map_err(io)?;
-        npz.add_array("points", &points).map_err(io)?;
-        npz.add_array("point_particle", &particle).map_err(io)?;
-        npz.add_array("intrinsics", &intrinsics).map_err(io)?;
-        npz.add_array("world_from_camera", &world_from_camera).map_err(io)?;
-        npz.finish().map_err(io)?;
-        Ok(())
+    clothcorr_sim::io::write_npz_atomic(path, |npz| {
+        npz.add("depth", &depth)?;
+        npz.add("visible", &visible)?;
+        npz.add("points", &points)?;
+        npz.add("point_particle", &particle)?;
+        npz.add("intrinsics", &intrinsics)?;
+        npz.add("world_from_camera", &world_from_camera)
     })
     .map_err(|source| VisionError::Io { path: path.display().to_string(), source })
 }

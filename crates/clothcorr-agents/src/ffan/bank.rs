@@ -182,17 +182,14 @@ impl PickBank {
         )
         .map_err(shape)?;
         let points = Array1::from_vec(self.points.iter().map(|&k| k as i32).collect());
-        clothcorr_sim::io::write_atomic(path, |f| {
-            let mut npz = ndarray_npy::NpzWriter::new(f);
-            let io = std::io::Error::other;
-            npz.add_array("rows", &ndarray::arr0(self.rows as i32)).map_err(io)?;
-            npz.add_array("cols", &ndarray::arr0(self.cols as i32)).map_err(io)?;
-            npz.add_array("points", &points).map_err(io)?;
-            npz.add_array("starts", &starts).map_err(io)?;
-            npz.add_array("goals", &goals).map_err(io)?;
-            npz.add_array("picks", &picks).map_err(io)?;
-            npz.add_array("places", &places).map_err(io)?;
-            npz.finish().map(|_| ()).map_err(io)
+        clothcorr_sim::io::write_npz_atomic(path, |npz| {
+            npz.add("rows", &ndarray::arr0(self.rows as i32))?;
+            npz.add("cols", &ndarray::arr0(self.cols as i32))?;
+            npz.add("points", &points)?;
+            npz.add("starts", &starts)?;
+            npz.add("goals", &goals)?;
+            npz.add("picks", &picks)?;
+            npz.add("places", &places)
         })
         .map_err(|source| TaskError::Io {
             action: "write",

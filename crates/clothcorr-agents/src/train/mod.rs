@@ -461,12 +461,9 @@ pub fn estimate_pick_flows_cached(
     let flat = data.samples.iter().flat_map(|s| s.pick_flow.iter().flatten().copied()).collect();
     let flow = Array3::from_shape_vec((count, n, 3), flat)
         .map_err(|e| TrainError::Config(format!("estimated flows: {e}")))?;
-    clothcorr_sim::io::write_atomic(cache, |f| {
-        let mut npz = ndarray_npy::NpzWriter::new(f);
-        let io = std::io::Error::other;
-        npz.add_array("key", &Array1::from_vec(key.to_vec())).map_err(io)?;
-        npz.add_array("flow", &flow).map_err(io)?;
-        npz.finish().map(|_| ()).map_err(io)
+    clothcorr_sim::io::write_npz_atomic(cache, |npz| {
+        npz.add("key", &Array1::from_vec(key.to_vec()))?;
+        npz.add("flow", &flow)
     })
     .map_err(write_err(cache))?;
     Ok(false)
