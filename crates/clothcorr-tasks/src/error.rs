@@ -30,8 +30,22 @@ pub enum TaskError {
     },
     #[error("malformed {path}: {problem}; delete it and it is regenerated")]
     Malformed { path: PathBuf, problem: String },
-    #[error("policy `{policy}` failed: {problem}")]
-    Policy { policy: String, problem: String },
+    #[error("policy `{policy}` failed: {source}")]
+    Policy {
+        policy: String,
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+    #[error("policy `{policy}`'s action {step} on case {case} was rejected: {source}")]
+    ActionRejected {
+        policy: String,
+        step: usize,
+        case: String,
+        #[source]
+        source: clothcorr_sim::SimError,
+    },
+    #[error("training data {path}: {problem}")]
+    Data { path: PathBuf, problem: String },
     #[error("invalid dataset request: {problem}")]
     InvalidDataset { problem: String },
     #[error(

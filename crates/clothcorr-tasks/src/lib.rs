@@ -13,20 +13,22 @@
 //! reported in mm.
 
 mod error;
+mod fold_data;
 pub mod goals;
 pub mod metrics;
 mod policy;
 mod suite;
 
 pub use error::TaskError;
+pub use fold_data::{FoldData, FoldSample};
 pub use metrics::{
     EpisodeMetrics, JudgedOn, SUCCESS_THRESHOLDS_MM, Stats, grid_symmetries,
     particle_distance_aligned_mm, particle_distance_aligned_sym_mm, particle_distance_mm,
     particle_distance_sym_mm,
 };
 pub use policy::{
-    CaseResult, Decision, Episode, EpisodeOptions, Evaluation, Observation, Policy, SuccessRates,
-    Summary, case_seed, evaluate, run_episode,
+    CaseResult, Decision, Episode, EpisodeOptions, Evaluation, Observation, Policy, Privilege,
+    PrivilegedState, SuccessRates, Summary, case_seed, evaluate, run_episode,
 };
 pub use suite::{
     CacheStatus, Case, GENERATOR_VERSION, SUITES, Suite, SuiteKind, SuiteSpec, default_suite_root,

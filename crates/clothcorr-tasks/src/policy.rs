@@ -5,7 +5,7 @@ use std::cell::OnceCell;
 use std::time::Instant;
 
 use clothcorr_sim::{ClothMesh, ClothSim, ClothState, PickPlace, SimParams, TowelParams};
-use clothcorr_vision::{ObserveOptions, PinholeCamera};
+use clothcorr_vision::{CameraView, ObserveOptions, PinholeCamera};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -13,83 +13,123 @@ use crate::TaskError;
 use crate::metrics::{EpisodeMetrics, JudgedOn, SUCCESS_THRESHOLDS_MM, Stats};
 use crate::suite::{Case, Suite};
 
-/// Everything a policy may look at before one action. The full states are privileged
-/// (simulator) information; a policy that claims to work from a camera uses only [`view`] and
-/// [`goal_view`] (computed on first use).
+/// Information a real robot with a depth camera does not have, which a policy may be given in
+/// simulation. Every results table says which rows use which.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Privilege {
+    /// The simulator's full particle state (every particle's position, hidden ones too, and
+    /// particle ids that match between the observation and the goal).
+    FullState,
+    /// The simulator's mesh graph (which particles are neighbours in the cloth).
+    MeshGraph,
+    /// The ground-truth flow `goal − current` per particle.
+    GroundTruthFlow,
+    /// Simulated lookahead: candidate actions tried in the true dynamics.
+    SimulatorLookahead,
+    /// The actions that made the goal.
+    GoalActions,
+}
+
+impl Privilege {
+    /// What it is, in words.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Privilege::FullState => "the simulator's full particle state",
+            Privilege::MeshGraph => "the simulator's mesh graph",
+            Privilege::GroundTruthFlow => "ground-truth flow",
+            Privilege::SimulatorLookahead => "simulated lookahead",
+            Privilege::GoalActions => "the goal's actions",
+        }
+    }
+}
+
+/// Everything a policy may look at before one action. What a robot's depth camera gives is the
+/// [`view`] of the current state and the [`goal_view`] (computed on first use); what only a
+/// simulator knows is behind [`Observation::privileged`], and a policy that reads it says so in
+/// [`Policy::privileges`].
 ///
 /// [`view`]: Observation::view
 /// [`goal_view`]: Observation::goal_view
 pub struct Observation<'a> {
-    pub mesh: &'a ClothMesh,
-    pub towel: &'a TowelParams,
-    pub params: &'a SimParams,
+    /// The depth camera (its intrinsics and pose are known to a robot).
     pub camera: &'a PinholeCamera,
-    /// The current full cloth state (privileged).
-    pub state: &'a ClothState,
-    /// The goal's full state (privileged; FFAN and the oracles use its particles).
-    pub goal: &'a ClothState,
+    /// The simulator's settings; a policy may read the workspace bounds (a robot knows its
+    /// reach), the rest only as privileged information (e.g. for simulated lookahead).
+    pub params: &'a SimParams,
     /// Actions taken so far in this episode.
     pub history: &'a [PickPlace],
-    /// The actions that made the goal from the start (privileged; `oracle-replay` only; empty
-    /// for smoothing cases).
-    pub goal_actions: &'a [PickPlace],
     /// This is action number `step` (0-based) of at most `horizon`.
     pub step: usize,
+    /// Most actions in this episode.
     pub horizon: usize,
-    view: OnceCell<clothcorr_vision::Observation>,
-    goal_view: OnceCell<clothcorr_vision::Observation>,
+    /// What only a simulator knows.
+    pub privileged: PrivilegedState<'a>,
+    view: OnceCell<CameraView>,
+    goal_view: OnceCell<CameraView>,
+}
+
+/// The simulator's side of an [`Observation`]: privileged information.
+pub struct PrivilegedState<'a> {
+    /// The cloth's mesh ([`Privilege::MeshGraph`]).
+    pub mesh: &'a ClothMesh,
+    /// The towel's size and mass.
+    pub towel: &'a TowelParams,
+    /// The current full cloth state ([`Privilege::FullState`]).
+    pub state: &'a ClothState,
+    /// The goal's full state ([`Privilege::FullState`]).
+    pub goal: &'a ClothState,
+    /// The actions that made the goal from the start ([`Privilege::GoalActions`]; empty for
+    /// smoothing cases).
+    pub goal_actions: &'a [PickPlace],
 }
 
 impl<'a> Observation<'a> {
-    #[allow(clippy::too_many_arguments)]
     fn new(
-        mesh: &'a ClothMesh,
-        towel: &'a TowelParams,
-        params: &'a SimParams,
         camera: &'a PinholeCamera,
-        state: &'a ClothState,
-        goal: &'a ClothState,
+        params: &'a SimParams,
         history: &'a [PickPlace],
-        goal_actions: &'a [PickPlace],
         step: usize,
         horizon: usize,
+        privileged: PrivilegedState<'a>,
     ) -> Self {
         Self {
-            mesh,
-            towel,
-            params,
             camera,
-            state,
-            goal,
+            params,
             history,
-            goal_actions,
             step,
             horizon,
+            privileged,
             view: OnceCell::new(),
             goal_view: OnceCell::new(),
         }
     }
 
-    fn observe(&self, state: &ClothState) -> Result<clothcorr_vision::Observation, TaskError> {
-        Ok(clothcorr_vision::observe(self.camera, self.mesh, state, &ObserveOptions::default())?)
+    fn observe(&self, state: &ClothState) -> Result<CameraView, TaskError> {
+        Ok(clothcorr_vision::observe(
+            self.camera,
+            self.privileged.mesh,
+            state,
+            &ObserveOptions::default(),
+        )?)
     }
 
     /// The camera's view of the current state: depth image, visibility mask over particles and
     /// the visible point cloud (back-projected depth pixels).
-    pub fn view(&self) -> Result<&clothcorr_vision::Observation, TaskError> {
+    pub fn view(&self) -> Result<&CameraView, TaskError> {
         if let Some(v) = self.view.get() {
             return Ok(v);
         }
-        let v = self.observe(self.state)?;
+        let v = self.observe(self.privileged.state)?;
         Ok(self.view.get_or_init(|| v))
     }
 
     /// The camera's view of the goal.
-    pub fn goal_view(&self) -> Result<&clothcorr_vision::Observation, TaskError> {
+    pub fn goal_view(&self) -> Result<&CameraView, TaskError> {
         if let Some(v) = self.goal_view.get() {
             return Ok(v);
         }
-        let v = self.observe(self.goal)?;
+        let v = self.observe(self.privileged.goal)?;
         Ok(self.goal_view.get_or_init(|| v))
     }
 }
@@ -112,6 +152,8 @@ pub trait Policy: Send {
     fn reset(&mut self, seed: u64);
     /// The next action for `obs`.
     fn act(&mut self, obs: &Observation<'_>) -> Result<Decision, TaskError>;
+    /// The privileged information it reads (empty: only what a depth camera gives).
+    fn privileges(&self) -> Vec<Privilege>;
 }
 
 /// How to run episodes.
@@ -165,25 +207,29 @@ pub fn run_episode(
     let mut states = if options.keep_states { vec![state.clone()] } else { Vec::new() };
     for step in 0..horizon {
         let obs = Observation::new(
-            &suite.mesh,
-            &suite.towel,
-            &suite.params,
             &options.camera,
-            &state,
-            &case.goal,
+            &suite.params,
             &actions,
-            &case.goal_actions,
             step,
             horizon,
+            PrivilegedState {
+                mesh: &suite.mesh,
+                towel: &suite.towel,
+                state: &state,
+                goal: &case.goal,
+                goal_actions: &case.goal_actions,
+            },
         );
         let t = Instant::now();
         let decision = policy.act(&obs)?;
         policy_ms += t.elapsed().as_secs_f64() * 1e3;
         let Decision::Act(action) = decision else { break };
         let t = Instant::now();
-        sim.pick_place(&action).map_err(|e| TaskError::Policy {
+        sim.pick_place(&action).map_err(|source| TaskError::ActionRejected {
             policy: policy.name().to_owned(),
-            problem: format!("its action {} on case {} was rejected: {e}", step, case.id),
+            step,
+            case: case.id.clone(),
+            source,
         })?;
         state = sim.state();
         sim_ms += t.elapsed().as_secs_f64() * 1e3;
@@ -245,7 +291,15 @@ pub struct Summary {
 #[derive(Debug, Clone, Serialize)]
 pub struct Evaluation {
     pub suite: String,
+    /// The policy's compact label.
     pub policy: String,
+    /// Whether the policy reads anything a depth camera does not give.
+    pub privileged: bool,
+    /// What privileged information it reads.
+    pub privileged_info: Vec<Privilege>,
+    /// The policy's whole configuration, where the caller gives it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub policy_config: Option<serde_json::Value>,
     pub horizon: usize,
     pub cases: Vec<CaseResult>,
     pub summary: Summary,
@@ -305,7 +359,10 @@ pub fn evaluate(
     let t = Instant::now();
     let horizon = options.horizon.unwrap_or(suite.spec.horizon);
     let n = cases.unwrap_or(suite.cases.len()).min(suite.cases.len());
-    let name = make_policy()?.name().to_owned();
+    let (name, privileged_info) = {
+        let p = make_policy()?;
+        (p.name().to_owned(), p.privileges())
+    };
     let episodes = suite.cases[..n]
         .par_iter()
         .enumerate()
@@ -337,6 +394,9 @@ pub fn evaluate(
     Ok(Evaluation {
         suite: suite.spec.name.to_owned(),
         policy: name,
+        privileged: !privileged_info.is_empty(),
+        privileged_info,
+        policy_config: None,
         horizon,
         cases: results,
         summary,

@@ -31,7 +31,7 @@ pub use coverage::{
 };
 pub use depth::{DepthImage, DepthRenderer, NEAR_PLANE, NO_FACE, render_depth};
 pub use error::VisionError;
-pub use observation::{CloudSource, Observation, ObserveOptions, observe, save_observation_npz};
+pub use observation::{CameraView, CloudSource, ObserveOptions, observe, save_observation_npz};
 pub use render::{
     PickPlaceMark, ReportRow, TABLE_COLOUR, TOP_COLOUR, UNDERSIDE_COLOUR, draw_pick_place,
     render_report, render_rgb, save_episode_gif, save_gif, save_png, tile,

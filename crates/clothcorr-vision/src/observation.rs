@@ -47,7 +47,7 @@ impl Default for ObserveOptions {
 
 /// What the camera gives of one state.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Observation {
+pub struct CameraView {
     pub depth: DepthImage,
     /// Visibility mask over particles.
     pub visible: Vec<bool>,
@@ -60,7 +60,7 @@ pub fn observe(
     mesh: &ClothMesh,
     state: &ClothState,
     options: &ObserveOptions,
-) -> Result<Observation, VisionError> {
+) -> Result<CameraView, VisionError> {
     let mut depth = DepthImage::new(camera.width(), camera.height());
     DepthRenderer::new().render_into(camera, mesh, state, &mut depth)?;
     let visible = visible_particles(camera, &depth, mesh, state, options.visibility)?;
@@ -72,7 +72,7 @@ pub fn observe(
         Some(n) => cloud.resample(n, options.seed)?,
         None => cloud,
     };
-    Ok(Observation { depth, visible, cloud })
+    Ok(CameraView { depth, visible, cloud })
 }
 
 /// Writes an observation to `path` (atomically) with the keys
@@ -82,7 +82,7 @@ pub fn observe(
 pub fn save_observation_npz(
     path: &Path,
     camera: &PinholeCamera,
-    obs: &Observation,
+    obs: &CameraView,
 ) -> Result<(), VisionError> {
     let shape_err = |e: ndarray::ShapeError| VisionError::Image(e.to_string());
     let depth =

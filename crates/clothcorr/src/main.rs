@@ -1,7 +1,8 @@
 //! `clothcorr`: the one binary. Each subcommand group lives in its own module under `cmd/`.
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, Parser, Subcommand};
 
+mod cli_doc;
 mod cmd;
 
 // Large tensor temporaries otherwise cost an mmap and page faults each (ARCHITECTURE.md §5:
@@ -43,6 +44,12 @@ enum Command {
     Train(cmd::train::TrainCommand),
     /// The main job: the best policy on a few folding and smoothing cases, pictures in out/demo/.
     Demo(cmd::demo::DemoArgs),
+    /// Policy presets and configurations: list them, show one resolved.
+    #[command(subcommand)]
+    Policy(cmd::policy::PolicyCommand),
+    /// Print docs/cli.md (this reference, generated from the definitions above).
+    #[command(hide = true)]
+    CliDoc,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -64,5 +71,33 @@ fn main() -> anyhow::Result<()> {
         Command::Gen(a) => cmd::r#gen::run(a),
         Command::Demo(a) => cmd::demo::run(a),
         Command::Train(c) => cmd::train::run(c),
+        Command::Policy(c) => cmd::policy::run(c),
+        Command::CliDoc => {
+            print!("{}", cli_doc::markdown(&Cli::command()));
+            Ok(())
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// docs/cli.md is what the definitions generate; rewrite it with
+    /// `cargo run --release -- cli-doc > docs/cli.md`.
+    #[test]
+    fn cli_reference_is_current() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../docs/cli.md");
+        let on_disk = std::fs::read_to_string(path).unwrap_or_default();
+        let generated = cli_doc::markdown(&Cli::command());
+        assert!(
+            on_disk == generated,
+            "docs/cli.md is stale: run `cargo run --release -- cli-doc > docs/cli.md`"
+        );
+    }
+
+    #[test]
+    fn the_definitions_are_consistent() {
+        Cli::command().debug_assert();
     }
 }

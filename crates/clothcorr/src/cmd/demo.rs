@@ -15,11 +15,14 @@ pub struct DemoArgs {
     /// Cases per suite.
     #[arg(long, default_value_t = 4)]
     pub cases: usize,
-    /// The policy for both suites (default: FFAN with the shipped weights, its best folding
-    /// setting `ffan:pass2=aligned,snap=50,picks=bank` on `fold-aligned` and `ffan` on
-    /// `smooth-crumpled`).
+    /// The policy for both suites (default: FFAN with the shipped weights, the preset
+    /// `ffan-best` on `fold-aligned` and `ffan` on `smooth-crumpled`): a preset, a TOML file or a
+    /// compact label.
     #[arg(long)]
     pub policy: Option<String>,
+    /// Overrides of the policy's keys, `key=value` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,
     /// Folder the suites are cached in.
@@ -30,14 +33,15 @@ pub struct DemoArgs {
 pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     let camera = PinholeCamera::fabricflownet();
     for (name, default) in [
-        ("fold-aligned", clothcorr_agents::DEMO_FOLD_POLICY),
-        ("smooth-crumpled", clothcorr_agents::DEMO_POLICY),
+        ("fold-aligned", clothcorr_policies::DEMO_FOLD_POLICY),
+        ("smooth-crumpled", clothcorr_policies::DEMO_POLICY),
     ] {
-        let policy = args.policy.as_deref().unwrap_or(default);
+        let policy =
+            super::policy::resolve_args(args.policy.as_deref().unwrap_or(default), &args.set)?;
         let suite = super::suite::load(&args.data, name)?;
         let options =
             EpisodeOptions { keep_states: true, camera: camera.clone(), ..Default::default() };
-        let eval = super::eval::run_policy(&suite, policy, &options, Some(args.cases))?;
+        let eval = super::eval::run_policy(&suite, &policy.config, &options, Some(args.cases))?;
         super::eval::print_table(&eval, true);
         let grid = args.out.join(format!("{name}.png"));
         super::eval::write_picture(&grid, &suite, &eval, args.cases)?;

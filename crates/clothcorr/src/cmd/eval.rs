@@ -1,18 +1,24 @@
-//! `clothcorr eval --policy P --suite S [--horizon H] [--json OUT]`: a policy on a suite.
+//! `clothcorr eval --policy P [--set KEY=VALUE ...] --suite S [--horizon H] [--json OUT]`: a
+//! policy on a suite.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use clap::Args;
+use clothcorr_policies::PolicyConfig;
 use clothcorr_sim::ClothMesh;
 use clothcorr_tasks::{EpisodeOptions, Evaluation, Stats, Suite, evaluate};
 use clothcorr_vision::{PickPlaceMark, PinholeCamera, ReportRow, render_report, save_png};
 
 #[derive(Args)]
 pub struct EvalArgs {
-    /// The policy: ffan, oracle-flow, oracle-replay or random.
+    /// The policy: a preset (`clothcorr policy list`), a TOML file, or a compact label such as
+    /// `ffan:pass2=aligned,snap=50` (docs/policies.md).
     #[arg(long)]
     pub policy: String,
+    /// Overrides of the policy's keys, `key=value` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
     /// The suite (`clothcorr suite list`).
     #[arg(long)]
     pub suite: String,
@@ -35,47 +41,46 @@ pub struct EvalArgs {
     #[arg(long, default_value = "data/suites")]
     pub data: PathBuf,
     /// Where the PNG grid of observation | goal | achieved goes (default:
-    /// out/eval/SUITE_POLICY.png).
+    /// out/eval/SUITE_POLICY.png, the policy's label made safe for a file name).
     #[arg(long)]
     pub picture: Option<PathBuf>,
     /// Skip the picture.
     #[arg(long)]
     pub no_picture: bool,
-    /// FFAN only: where the flow comes from, `net` (3DFlowNet) or `gt` (ground truth).
+    /// FFAN only: where the flow comes from, `net` (3DFlowNet) or `gt` (ground truth): `--set
+    /// flow=F`.
     #[arg(long)]
     pub flow: Option<String>,
     /// FFAN only: passes of iterative flow estimation K (default 1, chosen on validation flow
-    /// error; the thesis used 3).
+    /// error; the thesis used 3): `--set iters=K`.
     #[arg(long)]
     pub iters: Option<usize>,
-    /// FFAN only: skip the RANSAC alignment of the goal.
+    /// FFAN only: skip the RANSAC alignment of the goal: `--set align=off`.
     #[arg(long)]
     pub no_align: bool,
 }
 
-/// `--policy ffan --flow gt --iters 1 --no-align` → `ffan:flow=gt,iters=1,align=off`.
-fn policy_name(args: &EvalArgs) -> anyhow::Result<String> {
-    let mut opts = Vec::new();
-    if let Some(f) = &args.flow {
-        opts.push(format!("flow={f}"));
-    }
-    if let Some(k) = args.iters {
-        opts.push(format!("iters={k}"));
-    }
+/// `--set` with `--flow F --iters K --no-align` added as `flow=F`, `iters=K`, `align=off`.
+fn overrides(args: &EvalArgs) -> Vec<String> {
+    let mut set = args.set.clone();
+    set.extend(args.flow.iter().map(|f| format!("flow={f}")));
+    set.extend(args.iters.iter().map(|k| format!("iters={k}")));
     if args.no_align {
-        opts.push("align=off".to_owned());
+        set.push("align=off".to_owned());
     }
-    if opts.is_empty() {
-        return Ok(args.policy.clone());
-    }
-    if !args.policy.starts_with("ffan") {
-        anyhow::bail!("--flow, --iters and --no-align apply to --policy ffan only");
-    }
-    let sep = if args.policy.contains(':') { "," } else { ":" };
-    Ok(format!("{}{sep}{}", args.policy, opts.join(",")))
+    set
+}
+
+/// `label` with every character a file name may not safely hold (`:`, `,`, `=`, `/`, …) made `_`.
+pub fn file_safe(label: &str) -> String {
+    label
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() || "-_.".contains(c) { c } else { '_' })
+        .collect()
 }
 
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
+    let policy = super::policy::resolve_args(&args.policy, &overrides(&args))?;
     let suite = super::suite::load(&args.data, &args.suite)?;
     let options = EpisodeOptions {
         horizon: args.horizon,
@@ -83,8 +88,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         keep_states: false,
         ..Default::default()
     };
-    let policy = policy_name(&args)?;
-    let eval = run_policy(&suite, &policy, &options, args.cases)?;
+    let eval = run_policy(&suite, &policy.config, &options, args.cases)?;
     print_table(&eval, args.verbose);
     if let Some(path) = &args.json {
         write_json(path, &eval)?;
@@ -92,7 +96,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     }
     if !args.no_picture {
         let path = args.picture.clone().unwrap_or_else(|| {
-            PathBuf::from(format!("out/eval/{}_{}.png", eval.suite, eval.policy))
+            PathBuf::from(format!("out/eval/{}_{}.png", eval.suite, file_safe(&eval.policy)))
         });
         write_picture(&path, &suite, &eval, 10)?;
         println!("wrote {}", path.display());
@@ -100,17 +104,20 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Evaluates the policy called `policy` on `suite`.
+/// Evaluates the policy `config` describes on `suite`; the result carries the configuration.
 pub fn run_policy(
     suite: &Suite,
-    policy: &str,
+    config: &PolicyConfig,
     options: &EpisodeOptions,
     cases: Option<usize>,
 ) -> anyhow::Result<Evaluation> {
-    let make = |name: &str| clothcorr_agents::make_policy(name);
-    make(policy).with_context(|| format!("making policy {policy}"))?;
-    evaluate(suite, &|| make(policy), options, cases)
-        .with_context(|| format!("evaluating {policy} on {}", suite.spec.name))
+    let label = config.label();
+    let make = || clothcorr_policies::make_policy(config);
+    make().with_context(|| format!("making policy {label}"))?;
+    let mut eval = evaluate(suite, &make, options, cases)
+        .with_context(|| format!("evaluating {label} on {}", suite.spec.name))?;
+    eval.policy_config = Some(serde_json::to_value(config.to_table())?);
+    Ok(eval)
 }
 
 fn fmt_stats(s: &Stats, precision: usize) -> String {
@@ -120,14 +127,16 @@ fn fmt_stats(s: &Stats, precision: usize) -> String {
 /// Prints the summary table (and per-case rows with `verbose`).
 pub fn print_table(eval: &Evaluation, verbose: bool) {
     let s = &eval.summary;
+    let privileged: Vec<&str> = eval.privileged_info.iter().map(|p| p.describe()).collect();
     println!(
-        "{} on {} ({} cases, horizon {}, {:.1} s wall on {} threads)",
+        "{} on {} ({} cases, horizon {}, {:.1} s wall on {} threads; privileged: {})",
         eval.policy,
         eval.suite,
         eval.cases.len(),
         eval.horizon,
         eval.wall_s,
-        rayon::current_num_threads()
+        rayon::current_num_threads(),
+        if privileged.is_empty() { "none".to_owned() } else { privileged.join(", ") }
     );
     if verbose {
         println!(

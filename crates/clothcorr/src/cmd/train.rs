@@ -5,10 +5,11 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::{Args, Subcommand};
-use clothcorr_agents::train::{
-    BlockKind, FlowHead, FlowNet3dConfig, FoldData, GlobalContext, NodeDegree, Octaves,
-    PickNet3dConfig, PickOutput, Progress, TrainConfig, build_pick_bank,
-    estimate_pick_flows_cached, flow_error_vs_k, load_flownet, train_flownet_as, train_picknet,
+use clothcorr_tasks::FoldData;
+use clothcorr_train::{
+    BlockKind, FlowHead, FlowNet3dConfig, GlobalContext, NodeDegree, Octaves, PickNet3dConfig,
+    PickOutput, Progress, TrainConfig, build_pick_bank, estimate_pick_flows_cached,
+    flow_error_vs_k, load_flownet, train_flownet_as, train_picknet,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -222,7 +223,7 @@ fn run_pick_bank(args: PickBankArgs) -> anyhow::Result<()> {
     }
     let bank = build_pick_bank(&data, args.grid as usize)
         .with_context(|| format!("building the pick bank from {}", args.data.display()))?;
-    let path = clothcorr_agents::ffan::bank::BankPicks::path(&args.out);
+    let path = clothcorr_policies::ffan::bank::BankPicks::path(&args.out);
     bank.save(&path).with_context(|| format!("writing {}", path.display()))?;
     println!(
         "pick bank: {} examples (goals: {}), {} descriptor particles, {:.1} s; wrote {}",

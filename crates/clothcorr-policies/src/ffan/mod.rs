@@ -11,6 +11,7 @@
 //! graph the networks run on is the simulator's: privileged information, see the README).
 
 pub mod bank;
+pub mod features;
 pub mod lookahead;
 pub mod net;
 pub mod refine;
@@ -18,10 +19,14 @@ pub mod symmetry;
 
 use clothcorr_geom::{RansacConfig, ransac_rigid_from_flow};
 use clothcorr_sim::{Arm, ClothMesh, PickPlace};
-use clothcorr_tasks::{Decision, Observation, Policy, TaskError};
+use clothcorr_tasks::{Decision, Observation, Policy, Privilege, TaskError};
 use nalgebra::{Isometry3, Point3, Vector3};
 
-use crate::{OracleFlow, OracleFlowParams};
+use crate::config::{
+    BankFit, BankPlace, FfanConfig, FlowSource, PickSource, Refine, SecondPass, SecondPick,
+    SymmetryAverage,
+};
+use crate::{OracleFlow, OracleFlowParams, PolicyError};
 use refine::RefineParams;
 use symmetry::{Symmetries, SymmetrizedFlow};
 
@@ -30,6 +35,10 @@ use symmetry::{Symmetries, SymmetrizedFlow};
 pub trait FlowEstimator: Send {
     /// A short name (`gt`, `net`).
     fn name(&self) -> &str;
+    /// Whether it reads the ground truth (privileged).
+    fn is_ground_truth(&self) -> bool {
+        false
+    }
     /// Flow from `obs[i]` to its estimated place in the goal, m, one per particle.
     fn flow(
         &mut self,
@@ -48,6 +57,10 @@ impl FlowEstimator for GroundTruthFlow {
         "gt"
     }
 
+    fn is_ground_truth(&self) -> bool {
+        true
+    }
+
     fn flow(
         &mut self,
         obs: &[Point3<f32>],
@@ -59,383 +72,110 @@ impl FlowEstimator for GroundTruthFlow {
     }
 }
 
-/// Where the flow of an `ffan` policy comes from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum FlowSource {
-    /// 3DFlowNet with the weights in the models folder.
-    Net,
-    /// The ground truth (privileged).
-    Gt,
-}
-
-/// The settings an `ffan` policy name carries: `ffan` or `ffan:flow=gt,iters=1,align=off,picks=rule`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct FfanSpec {
-    pub flow: FlowSource,
-    pub iters: usize,
-    pub align: bool,
-    /// Use 3DPickNet1/2 (`picks=net`, the default when their weights exist) or the flow rule.
-    pub pick_nets: Option<bool>,
-    /// Sharpen the final flow against the goal cloud ([`refine::refine_flow`], `refine=parts`).
-    pub refine: bool,
-    /// The second pass (after alignment) with the nets trained on aligned goals
-    /// (`flownet_aligned.safetensors` and, when there, `picknet{1,2}_aligned.safetensors`:
-    /// `pass2=aligned`) or with the first pass' nets (`pass2=same`, the thesis, and the default:
-    /// the aligned-goal nets are better on aligned goals and worse on turned ones, README).
-    /// `None`: the default.
-    pub aligned_net: Option<bool>,
-    /// Average the flow over the towel's symmetries ([`symmetry::SymmetrizedFlow`], `sym=mesh|grid`).
-    pub symmetries: Option<Symmetries>,
-    /// PickNet2's threshold for a second arm (`second=P`): its best probability (a sigmoid net)
-    /// or its particles' mass (a softmax net); `None`: [`net::NetPicks`]' defaults.
-    pub second_arm: Option<f32>,
-    /// [`FfanParams::snap_m`] in mm (`snap=MM`).
-    pub snap_mm: f32,
-    /// [`FfanParams::lookahead`] (`look=N`: N first picks × (one arm + N second arms)).
-    pub look: Option<usize>,
-    /// [`net::NetPicks::second_by_flow`] (`second-pick=flow`; `net`: PickNet2's argmax).
-    pub second_by_flow: bool,
-    /// [`net::NetPicks::symmetries`] (`pick-sym=mesh|grid|off`).
-    pub pick_symmetries: Option<Symmetries>,
-    /// Pick-net pairs averaged (`members=N`): the first pair and, for k = 2..N, the files
-    /// named with `_mK` ([`net::member_paths`]).
-    pub pick_members: usize,
-    /// Take the picks and places from the training examples nearest the estimated goal
-    /// ([`bank::BankPicks`], `picks=bank`) instead of the pick nets.
-    pub bank: bool,
-    /// [`bank::BankPicks::neighbours`] (`bank-k=K`); `None`: its default.
-    pub bank_k: Option<usize>,
-    /// [`bank::BankPicks::shape_weight`] (`bank-shape=W`); `None`: its default.
-    pub bank_shape: Option<f32>,
-    /// [`bank::BankPicks::shortlist`] (`bank-list=N`); `None`: its default.
-    pub bank_list: Option<usize>,
-    /// [`bank::BankPicks::place_from_examples`] (`bank-place=examples|flow`); `None`: its
-    /// default.
-    pub bank_place: Option<bool>,
-    /// [`bank::BankPicks::rigid_shape`] (`bank-fit=rigid|fixed`); `None`: its default.
-    pub bank_rigid: Option<bool>,
-    /// [`bank::BankPicks::turn_search`] (`bank-turn=on|off`); `None`: its default.
-    pub bank_turn: Option<bool>,
-}
-
-impl Default for FfanSpec {
-    fn default() -> Self {
-        Self {
-            flow: FlowSource::Net,
-            iters: FfanParams::default().iters,
-            align: true,
-            pick_nets: None,
-            refine: false,
-            symmetries: None,
-            aligned_net: None,
-            second_arm: None,
-            snap_mm: 0.0,
-            look: None,
-            second_by_flow: false,
-            pick_symmetries: None,
-            pick_members: 1,
-            bank: false,
-            bank_k: None,
-            bank_shape: None,
-            bank_list: None,
-            bank_place: None,
-            bank_rigid: None,
-            bank_turn: None,
-        }
+fn symmetries(which: SymmetryAverage) -> Option<Symmetries> {
+    match which {
+        SymmetryAverage::Off => None,
+        SymmetryAverage::Mesh => Some(Symmetries::Mesh),
+        SymmetryAverage::Grid => Some(Symmetries::Grid),
     }
 }
 
-impl FfanSpec {
-    /// Parses `ffan[:key=value,...]` (keys `flow` = `net`|`gt`, `iters` = K ≥ 1, `align` =
-    /// `on`|`off`, `picks` = `net`|`rule`, `refine` = `parts`|`off`, `sym` = `mesh`|`grid`|`off`, `pass2` = `aligned`|`same`, `second` = PickNet2's
-    /// threshold for a second arm, 0–1, `snap` = mm below which the goal is not moved, `look` = N
-    /// candidates per pick net for the simulator lookahead, 1–8, or `off`, `second-pick` =
-    /// `net`|`flow`: where a second arm picks, `pick-sym` = `mesh`|`grid`|`off`: the pick nets'
-    /// scores averaged over the towel's symmetries).
-    pub fn parse(name: &str) -> Result<Self, TaskError> {
-        let bad = |problem: String| TaskError::Policy { policy: name.to_owned(), problem };
-        let rest = match name.strip_prefix("ffan") {
-            Some("") => return Ok(Self::default()),
-            Some(r) => r
-                .strip_prefix(':')
-                .ok_or_else(|| bad("expected `ffan` or `ffan:key=value,...`".into()))?,
-            None => return Err(bad("not an ffan policy name".into())),
-        };
-        let mut spec = Self::default();
-        for item in rest.split(',').filter(|s| !s.is_empty()) {
-            let (k, v) =
-                item.split_once('=').ok_or_else(|| bad(format!("`{item}`: expected key=value")))?;
-            match (k, v) {
-                ("flow", "net") => spec.flow = FlowSource::Net,
-                ("flow", "gt") => spec.flow = FlowSource::Gt,
-                ("iters", n) => {
-                    spec.iters =
-                        n.parse().ok().filter(|&k: &usize| (1..=16).contains(&k)).ok_or_else(
-                            || bad(format!("iters={n}: pass a whole number from 1 to 16")),
-                        )?;
-                }
-                ("align", "on") => spec.align = true,
-                ("align", "off") => spec.align = false,
-                ("picks", "net") => spec.pick_nets = Some(true),
-                ("picks", "rule") => spec.pick_nets = Some(false),
-                ("picks", "bank") => spec.bank = true,
-                ("bank-list", n) => {
-                    spec.bank_list = Some(
-                        n.parse().ok().filter(|k: &usize| (1..=65536).contains(k)).ok_or_else(
-                            || bad(format!("bank-list={n}: pass a whole number from 1 to 65536")),
-                        )?,
-                    );
-                }
-                ("bank-turn", "on") => spec.bank_turn = Some(true),
-                ("bank-turn", "off") => spec.bank_turn = Some(false),
-                ("bank-fit", "rigid") => spec.bank_rigid = Some(true),
-                ("bank-fit", "fixed") => spec.bank_rigid = Some(false),
-                ("bank-place", "examples") => spec.bank_place = Some(true),
-                ("bank-place", "flow") => spec.bank_place = Some(false),
-                ("bank-shape", w) => {
-                    spec.bank_shape = Some(
-                        w.parse().ok().filter(|w: &f32| (0.0..=100.0).contains(w)).ok_or_else(
-                            || bad(format!("bank-shape={w}: pass a weight from 0 to 100")),
-                        )?,
-                    );
-                }
-                ("bank-k", n) => {
-                    spec.bank_k =
-                        Some(n.parse().ok().filter(|k: &usize| (1..=256).contains(k)).ok_or_else(
-                            || bad(format!("bank-k={n}: pass a whole number from 1 to 256")),
-                        )?);
-                }
-                ("refine", "parts") => spec.refine = true,
-                ("refine", "off") => spec.refine = false,
-                ("sym", "mesh") => spec.symmetries = Some(Symmetries::Mesh),
-                ("sym", "grid") => spec.symmetries = Some(Symmetries::Grid),
-                ("sym", "off") => spec.symmetries = None,
-                ("pass2", "aligned") => spec.aligned_net = Some(true),
-                ("pass2", "same") => spec.aligned_net = Some(false),
-                ("snap", mm) => {
-                    spec.snap_mm =
-                        mm.parse().ok().filter(|m: &f32| (0.0..=100.0).contains(m)).ok_or_else(
-                            || bad(format!("snap={mm}: pass a distance from 0 to 100 mm")),
-                        )?;
-                }
-                ("second-pick", "flow") => spec.second_by_flow = true,
-                ("second-pick", "net") => spec.second_by_flow = false,
-                ("pick-sym", "mesh") => spec.pick_symmetries = Some(Symmetries::Mesh),
-                ("pick-sym", "grid") => spec.pick_symmetries = Some(Symmetries::Grid),
-                ("pick-sym", "off") => spec.pick_symmetries = None,
-                ("members", n) => {
-                    spec.pick_members =
-                        n.parse().ok().filter(|k: &usize| (1..=8).contains(k)).ok_or_else(
-                            || bad(format!("members={n}: pass a whole number from 1 to 8")),
-                        )?;
-                }
-                ("look", "off") => spec.look = None,
-                ("look", n) => {
-                    spec.look =
-                        Some(n.parse().ok().filter(|k: &usize| (1..=8).contains(k)).ok_or_else(
-                            || bad(format!("look={n}: pass a whole number from 1 to 8, or off")),
-                        )?);
-                }
-                ("second", p) => {
-                    spec.second_arm = Some(
-                        p.parse().ok().filter(|p: &f32| (0.0..=1.01).contains(p)).ok_or_else(
-                            || bad(format!("second={p}: pass a threshold from 0 to 1 (above 1: never two arms)")),
-                        )?,
-                    );
-                }
-                _ => {
-                    return Err(bad(format!(
-                        "`{item}`: the keys are flow=net|gt, iters=K, align=on|off, picks=net|rule|bank, bank-k=K, bank-shape=W, bank-list=N, bank-place=examples|flow, bank-fit=rigid|fixed, bank-turn=on|off, refine=parts|off, sym=mesh|grid|off, pass2=aligned|same, second=P, snap=MM, look=N|off, second-pick=net|flow, pick-sym=mesh|grid|off, members=N"
-                    )));
-                }
-            }
-        }
-        let bank_keys = spec.bank_k.is_some()
-            || spec.bank_shape.is_some()
-            || spec.bank_list.is_some()
-            || spec.bank_place.is_some()
-            || spec.bank_rigid.is_some()
-            || spec.bank_turn.is_some();
-        if bank_keys && !spec.bank {
-            return Err(bad(
-                "bank-k, bank-shape, bank-list, bank-place, bank-fit and bank-turn go with picks=bank".into(),
-            ));
-        }
-        Ok(spec)
-    }
-
-    /// The canonical name (what `eval` prints and files are named by).
-    pub fn name(&self) -> String {
-        let mut parts = Vec::new();
-        if self.flow == FlowSource::Gt {
-            parts.push("flow=gt".to_owned());
-        }
-        if self.iters != FfanParams::default().iters {
-            parts.push(format!("iters={}", self.iters));
-        }
-        if !self.align {
-            parts.push("align=off".to_owned());
-        }
-        match (self.bank, self.pick_nets) {
-            (true, _) => parts.push("picks=bank".to_owned()),
-            (false, Some(true)) => parts.push("picks=net".to_owned()),
-            (false, Some(false)) => parts.push("picks=rule".to_owned()),
-            (false, None) => {}
-        }
-        match self.aligned_net {
-            Some(true) => parts.push("pass2=aligned".to_owned()),
-            Some(false) => parts.push("pass2=same".to_owned()),
-            None => {}
-        }
-        match self.symmetries {
-            Some(Symmetries::Mesh) => parts.push("sym=mesh".to_owned()),
-            Some(Symmetries::Grid) => parts.push("sym=grid".to_owned()),
-            None => {}
-        }
-        if let Some(k) = self.bank_k {
-            parts.push(format!("bank-k={k}"));
-        }
-        if let Some(w) = self.bank_shape {
-            parts.push(format!("bank-shape={w}"));
-        }
-        if let Some(n) = self.bank_list {
-            parts.push(format!("bank-list={n}"));
-        }
-        match self.bank_place {
-            Some(true) => parts.push("bank-place=examples".to_owned()),
-            Some(false) => parts.push("bank-place=flow".to_owned()),
-            None => {}
-        }
-        match self.bank_rigid {
-            Some(true) => parts.push("bank-fit=rigid".to_owned()),
-            Some(false) => parts.push("bank-fit=fixed".to_owned()),
-            None => {}
-        }
-        match self.bank_turn {
-            Some(true) => parts.push("bank-turn=on".to_owned()),
-            Some(false) => parts.push("bank-turn=off".to_owned()),
-            None => {}
-        }
-        if self.refine {
-            parts.push("refine=parts".to_owned());
-        }
-        if self.snap_mm > 0.0 {
-            parts.push(format!("snap={}", self.snap_mm));
-        }
-        if let Some(p) = self.second_arm {
-            parts.push(format!("second={p}"));
-        }
-        if let Some(n) = self.look {
-            parts.push(format!("look={n}"));
-        }
-        if self.second_by_flow {
-            parts.push("second-pick=flow".to_owned());
-        }
-        match self.pick_symmetries {
-            Some(Symmetries::Mesh) => parts.push("pick-sym=mesh".to_owned()),
-            Some(Symmetries::Grid) => parts.push("pick-sym=grid".to_owned()),
-            None => {}
-        }
-        if self.pick_members > 1 {
-            parts.push(format!("members={}", self.pick_members));
-        }
-        if parts.is_empty() { "ffan".to_owned() } else { format!("ffan:{}", parts.join(",")) }
-    }
-}
-
-/// Builds the `ffan` policy a name describes ([`FfanSpec::parse`]) with the weights in
-/// [`net::models_dir`].
-pub fn make_ffan(name: &str) -> Result<Ffan, TaskError> {
-    make_ffan_in(name, &net::models_dir())
+/// Builds the `ffan` policy `config` describes with the weights in [`net::models_dir`].
+pub fn make_ffan(config: &FfanConfig) -> Result<Ffan, TaskError> {
+    make_ffan_in(config, &net::models_dir())
 }
 
 /// [`make_ffan`] with the weights in `dir`.
-pub fn make_ffan_in(name: &str, dir: &std::path::Path) -> Result<Ffan, TaskError> {
-    let spec = FfanSpec::parse(name)?;
+pub fn make_ffan_in(config: &FfanConfig, dir: &std::path::Path) -> Result<Ffan, TaskError> {
+    let name = config.label();
     let params = FfanParams {
-        iters: spec.iters,
-        align: spec.align,
-        refine: spec.refine.then(RefineParams::default),
-        snap_m: spec.snap_mm * 1e-3,
-        lookahead: spec.look.map(lookahead::LookaheadParams::square),
+        iters: config.iters as usize,
+        align: config.align.is_on(),
+        refine: (config.refine == Refine::Parts).then(RefineParams::default),
+        snap_m: config.snap * 1e-3,
+        lookahead: config.look.get().map(|n| lookahead::LookaheadParams::square(n as usize)),
         ..FfanParams::default()
     };
-    let mut estimator: Box<dyn FlowEstimator> = match spec.flow {
+    let mut estimator: Box<dyn FlowEstimator> = match config.flow {
         FlowSource::Gt => Box::new(GroundTruthFlow),
         FlowSource::Net => net_flow(&net::flownet_path(dir))?,
     };
-    let mut aligned_estimator = match (spec.flow, spec.align, spec.aligned_net) {
-        (FlowSource::Net, true, Some(true)) => {
-            let path = net::aligned_flownet_path(dir);
-            if !path.is_file() {
-                return Err(TaskError::Policy {
-                    policy: name.to_owned(),
-                    problem: format!(
-                        "pass2=aligned needs {}; train it with `clothcorr train flownet --name flownet_aligned` or pass pass2=same",
-                        path.display()
-                    ),
-                });
+    let aligned_net = config.flow == FlowSource::Net
+        && config.align.is_on()
+        && config.pass2 == SecondPass::Aligned;
+    let mut aligned_estimator = if aligned_net {
+        let path = net::aligned_flownet_path(dir);
+        if !path.is_file() {
+            return Err(PolicyError::Missing {
+                what: "aligned-goal 3DFlowNet (pass2=aligned)",
+                path,
+                fix: "train it with `clothcorr train flownet --name flownet_aligned` or pass pass2=same",
             }
-            Some(net_flow(&path)?)
+            .at(name));
         }
-        _ => None,
+        Some(net_flow(&path)?)
+    } else {
+        None
     };
-    if let Some(which) = spec.symmetries {
+    if let Some(which) = symmetries(config.sym) {
         estimator = Box::new(SymmetrizedFlow::new(estimator, which));
         aligned_estimator = aligned_estimator
             .map(|e| Box::new(SymmetrizedFlow::new(e, which)) as Box<dyn FlowEstimator>);
     }
+    let pick_nets_allowed = matches!(config.picks, PickSource::Auto | PickSource::Net);
     // `members=N` extends the pick nets that make the final choice: the aligned-goal ones
     // with `pass2=aligned` (when they are there), else the first pass' ones.
     let members_of_aligned = aligned_estimator.is_some()
-        && spec.pick_nets != Some(false)
+        && pick_nets_allowed
         && net::aligned_picknet_paths(dir).iter().all(|p| p.is_file());
     let configure = |mut p: net::NetPicks,
                      base: [std::path::PathBuf; 2],
                      members: bool|
      -> Result<Box<dyn PickSelector>, TaskError> {
-        if let Some(t) = spec.second_arm {
+        if let Some(t) = config.second.get() {
             p.min_second = t;
         }
-        p.second_by_flow = spec.second_by_flow;
-        p.symmetries = spec.pick_symmetries;
-        for k in (2..=spec.pick_members).filter(|_| members) {
+        p.second_by_flow = config.second_pick == SecondPick::Flow;
+        p.symmetries = symmetries(config.pick_sym);
+        for k in (2..=config.members as usize).filter(|_| members) {
             p.add_member_files(net::member_paths(&base, k))?;
         }
         Ok(Box::new(p))
     };
     // The bank decides after either pass, in place of every pick net, so none is loaded.
-    let (picks, aligned_picks) = if spec.bank {
-        let mut bank = bank::BankPicks::load(&bank::BankPicks::path(dir))?;
-        bank.neighbours = spec.bank_k.unwrap_or(bank.neighbours);
-        bank.shape_weight = spec.bank_shape.unwrap_or(bank.shape_weight);
-        bank.shortlist = spec.bank_list.unwrap_or(bank.shortlist);
-        bank.place_from_examples = spec.bank_place.unwrap_or(bank.place_from_examples);
-        bank.rigid_shape = spec.bank_rigid.unwrap_or(bank.rigid_shape);
-        bank.turn_search = spec.bank_turn.unwrap_or(bank.turn_search);
-        (Box::new(bank) as Box<dyn PickSelector>, None)
-    } else {
-        let picks: Box<dyn PickSelector> = match spec.pick_nets {
-            Some(false) => Box::<FlowPickSelector>::default(),
-            want => match net_picks(name, dir, want == Some(true))? {
+    let (picks, aligned_picks) = match config.picks {
+        PickSource::Bank => {
+            let mut bank = bank::BankPicks::load(&bank::BankPicks::path(dir))?;
+            bank.neighbours = config.bank_k as usize;
+            bank.shape_weight = config.bank_shape;
+            bank.shortlist = config.bank_list as usize;
+            bank.place_from_examples = config.bank_place == BankPlace::Examples;
+            bank.rigid_shape = config.bank_fit == BankFit::Rigid;
+            bank.turn_search = config.bank_turn.is_on();
+            (Box::new(bank) as Box<dyn PickSelector>, None)
+        }
+        PickSource::Rule => (Box::<FlowPickSelector>::default() as Box<dyn PickSelector>, None),
+        PickSource::Auto | PickSource::Net => {
+            let required = config.picks == PickSource::Net;
+            let picks: Box<dyn PickSelector> = match net_picks(&name, dir, required)? {
                 Some(p) => configure(p, net::picknet_paths(dir), !members_of_aligned)?,
                 None => Box::<FlowPickSelector>::default(),
-            },
-        };
-        // The aligned-goal pick nets go with the aligned-goal flow net, and with the pick nets.
-        let aligned_picks = match (&aligned_estimator, spec.pick_nets) {
-            (Some(_), Some(true) | None) => {
-                let base = net::aligned_picknet_paths(dir);
-                match net::NetPicks::load_files(base.clone())? {
-                    Some(p) => Some(configure(p, base, true)?),
-                    None => None,
+            };
+            // The aligned-goal pick nets go with the aligned-goal flow net.
+            let aligned_picks = match &aligned_estimator {
+                Some(_) => {
+                    let base = net::aligned_picknet_paths(dir);
+                    match net::NetPicks::load_files(base.clone())? {
+                        Some(p) => Some(configure(p, base, true)?),
+                        None => None,
+                    }
                 }
-            }
-            _ => None,
-        };
-        (picks, aligned_picks)
+                None => None,
+            };
+            (picks, aligned_picks)
+        }
     };
-    let mut ffan = Ffan::new(spec.name(), estimator, picks, params);
+    let mut ffan = Ffan::new(name, estimator, picks, params);
     ffan.aligned_estimator = aligned_estimator;
     ffan.aligned_picks = aligned_picks;
     Ok(ffan)
@@ -452,13 +192,12 @@ fn net_picks(
 ) -> Result<Option<net::NetPicks>, TaskError> {
     match net::NetPicks::load(dir)? {
         Some(p) => Ok(Some(p)),
-        None if required => Err(TaskError::Policy {
-            policy: name.to_owned(),
-            problem: format!(
-                "no 3DPickNet weights in {}; train them with `clothcorr train picknet` or pass picks=rule",
-                dir.display()
-            ),
-        }),
+        None if required => Err(PolicyError::Missing {
+            what: "3DPickNet weights",
+            path: dir.to_owned(),
+            fix: "train them with `clothcorr train picknet` or pass picks=rule",
+        }
+        .at(name)),
         None => Ok(None),
     }
 }
@@ -727,7 +466,7 @@ impl Ffan {
             let config =
                 RansacConfig { seed: self.params.ransac.seed ^ self.seed, ..self.params.ransac };
             let (t, n) =
-                align_planar(obs, &flow, &config).map_err(|e| self.fail(format!("RANSAC: {e}")))?;
+                align_planar(obs, &flow, &config).map_err(|e| self.fail(PolicyError::Ransac(e)))?;
             let moves = obs.iter().map(|p| (t * p - p).norm()).sum::<f32>() / obs.len() as f32;
             if moves > self.params.snap_m {
                 goal_from_obs = t;
@@ -767,8 +506,8 @@ impl Ffan {
         }
     }
 
-    fn fail(&self, problem: String) -> TaskError {
-        TaskError::Policy { policy: self.name.clone(), problem }
+    fn fail(&self, e: PolicyError) -> TaskError {
+        e.at(self.name.clone())
     }
 }
 
@@ -827,8 +566,25 @@ impl Policy for Ffan {
         self.seed = seed;
     }
 
+    fn privileges(&self) -> Vec<Privilege> {
+        // The clouds are the simulator's particles, labelled alike in observation and goal, and
+        // the networks (and the flow rule's towel size) read the mesh.
+        let mut p = vec![Privilege::FullState, Privilege::MeshGraph];
+        if self.estimator.is_ground_truth() {
+            p.push(Privilege::GroundTruthFlow);
+        }
+        if self.params.lookahead.is_some() {
+            p.push(Privilege::SimulatorLookahead);
+        }
+        p
+    }
+
     fn act(&mut self, obs: &Observation<'_>) -> Result<Decision, TaskError> {
-        let plan = self.plan(&obs.state.positions, &obs.goal.positions, obs.mesh)?;
+        let plan = self.plan(
+            &obs.privileged.state.positions,
+            &obs.privileged.goal.positions,
+            obs.privileged.mesh,
+        )?;
         Ok(match (&plan.action, self.params.lookahead) {
             (Some(_), Some(look)) => Decision::Act(self.look_ahead(obs, &plan, look)?),
             (Some(a), None) => Decision::Act(clamp(a.clone(), obs)),
@@ -845,14 +601,14 @@ impl Ffan {
         plan: &FfanPlan,
         look: lookahead::LookaheadParams,
     ) -> Result<PickPlace, TaskError> {
-        let positions = &obs.state.positions;
+        let positions = &obs.privileged.state.positions;
         let candidates: Vec<PickPlace> = self
             .selector(plan.specialist)
             .candidates(
                 positions,
                 &plan.flow,
                 &plan.aligned_goal,
-                obs.mesh,
+                obs.privileged.mesh,
                 look.firsts,
                 look.seconds,
             )?
@@ -861,13 +617,15 @@ impl Ffan {
             .collect();
         let target: Vec<Point3<f32>> =
             positions.iter().zip(&plan.flow).map(|(p, f)| p + f).collect();
-        let choice =
-            lookahead::best_by_simulation(obs.towel, obs.params, obs.state, &candidates, &target)?;
+        let choice = lookahead::best_by_simulation(
+            obs.privileged.towel,
+            obs.params,
+            obs.privileged.state,
+            &candidates,
+            &target,
+        )?;
         tracing::debug!(candidates = candidates.len(), best = choice.best, "ffan lookahead");
-        candidates
-            .into_iter()
-            .nth(choice.best)
-            .ok_or_else(|| self.fail("lookahead lost its choice".into()))
+        candidates.into_iter().nth(choice.best).ok_or_else(|| self.fail(PolicyError::NoCandidates))
     }
 }
 
@@ -935,70 +693,6 @@ mod tests {
         ) -> Result<Vec<Vector3<f32>>, TaskError> {
             Ok(obs.iter().zip(goal).map(|(o, g)| (g - o) * 0.5).collect())
         }
-    }
-
-    #[test]
-    fn policy_names_parse() {
-        assert_eq!(FfanSpec::parse("ffan").unwrap(), FfanSpec::default());
-        let s = FfanSpec::parse("ffan:flow=gt,iters=3,align=off").unwrap();
-        assert_eq!((s.flow, s.iters, s.align), (FlowSource::Gt, 3, false));
-        assert_eq!(s.name(), "ffan:flow=gt,iters=3,align=off");
-        assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
-        let s = FfanSpec::parse("ffan:sym=mesh,refine=parts,pass2=same").unwrap();
-        assert_eq!(
-            (s.symmetries, s.refine, s.aligned_net),
-            (Some(Symmetries::Mesh), true, Some(false))
-        );
-        assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
-        let s = FfanSpec::parse("ffan:pass2=aligned,second=0.8,snap=15").unwrap();
-        assert_eq!((s.second_arm, s.snap_mm), (Some(0.8), 15.0));
-        assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
-        let s = FfanSpec::parse("ffan:look=3,second-pick=flow").unwrap();
-        assert_eq!((s.look, s.second_by_flow), (Some(3), true));
-        assert_eq!(s.name(), "ffan:look=3,second-pick=flow");
-        assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
-        assert_eq!(FfanSpec::parse("ffan:look=3,look=off").unwrap().look, None);
-        let s = FfanSpec::parse("ffan:sym=mesh,pick-sym=grid").unwrap();
-        assert_eq!(s.pick_symmetries, Some(Symmetries::Grid));
-        assert_eq!(s.name(), "ffan:sym=mesh,pick-sym=grid");
-        assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
-        let s = FfanSpec::parse("ffan:pass2=aligned,picks=bank,bank-k=2,bank-place=flow").unwrap();
-        assert!(s.bank && s.bank_k == Some(2) && s.bank_place == Some(false));
-        assert_eq!(s.name(), "ffan:picks=bank,pass2=aligned,bank-k=2,bank-place=flow");
-        assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
-        let s = FfanSpec::parse(
-            "ffan:picks=bank,bank-shape=0,bank-list=64,bank-turn=on,bank-fit=rigid",
-        )
-        .unwrap();
-        assert_eq!((s.bank_shape, s.bank_list), (Some(0.0), Some(64)));
-        assert_eq!((s.bank_turn, s.bank_rigid), (Some(true), Some(true)));
-        assert_eq!(FfanSpec::parse(&s.name()).unwrap(), s);
-        for bad in [
-            "ffan:bank-k=2",
-            "ffan:picks=bank,bank-k=0",
-            "ffan:picks=bank,bank-shape=-1",
-            "ffan:picks=bank,bank-list=lots",
-            "ffan:picks=bank,bank-place=air",
-            "ffan:picks=bank,bank-turn=maybe",
-            "ffan:bank-turn=on",
-            "ffanx",
-            "ffan:iters=0",
-            "ffan:flow=magic",
-            "ffan:align",
-            "ffan:iters=lots",
-            "ffan:sym=all",
-            "ffan:pass2=other",
-            "ffan:second=-1",
-            "ffan:snap=-3",
-            "ffan:second=NaN",
-            "ffan:look=0",
-            "ffan:look=9",
-            "ffan:second-pick=corner",
-            "ffan:pick-sym=all",
-        ] {
-            assert!(FfanSpec::parse(bad).is_err(), "{bad}");
-        }
-        assert!(make_ffan("ffan:flow=gt").is_ok());
     }
 
     #[test]
@@ -1072,7 +766,6 @@ mod tests {
         ffan.params.snap_m = 0.003;
         let plan = ffan.plan(&obs, &goal, &m).unwrap();
         assert!((plan.goal_from_obs.translation.vector.x - 0.006).abs() < 1e-3);
-        assert!(FfanSpec::parse("ffan:snap=120").is_err());
     }
 
     #[test]

@@ -1,12 +1,13 @@
 //! Where 3DFlowNet's flow error comes from: end-point error on the validation split, split by
 //! particles that stay (ground-truth flow < 1 cm) and particles that move, and by aligned vs
-//! rotated goals, beside zero flow. `cargo run --release -p clothcorr-agents --example
+//! rotated goals, beside zero flow. `cargo run --release -p clothcorr-train --example
 //! flow_diag -- DATA WEIGHTS [SAMPLES]`.
 
 use burn::tensor::{Device, Tensor, TensorData};
-use clothcorr_agents::ffan::refine::{RefineParams, refine_flow};
-use clothcorr_agents::train::{FoldData, load_flownet};
 use clothcorr_nets::models::mesh_graph;
+use clothcorr_policies::ffan::refine::{RefineParams, refine_flow};
+use clothcorr_tasks::FoldData;
+use clothcorr_train::load_flownet;
 use nalgebra::{Point3, Vector3};
 
 fn main() -> anyhow::Result<()> {

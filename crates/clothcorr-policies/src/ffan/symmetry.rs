@@ -135,6 +135,10 @@ impl FlowEstimator for SymmetrizedFlow {
         &self.name
     }
 
+    fn is_ground_truth(&self) -> bool {
+        self.inner.is_ground_truth()
+    }
+
     fn flow(
         &mut self,
         obs: &[Point3<f32>],

@@ -2,25 +2,27 @@
 //! (privileged), places each at pick + flow at the pick, or at the pick's mirror image across
 //! the fold line RANSAC fits to the whole flow (`clothcorr_geom::ransac_fold_line`), for the
 //! ground-truth flow, for a 3DFlowNet's, and for the flow `ffan:pass2=aligned` ends with (after
-//! its first pass and RANSAC; `PIPELINE=POLICY` for another `ffan` variant). `cargo run --release -p clothcorr-agents --example
+//! its first pass and RANSAC; `PIPELINE=POLICY` for another `ffan` variant). `cargo run --release -p clothcorr-train --example
 //! pick_diag -- SUITE [WEIGHTS]` (default `fold-val`, `models/flownet_aligned.safetensors`).
 
 use std::sync::Arc;
 use std::sync::Mutex;
 
-use clothcorr_agents::ffan::net::NetFlow;
-use clothcorr_agents::ffan::{FlowEstimator, GroundTruthFlow};
 use clothcorr_geom::{RansacConfig, ransac_fold_line_from_flow};
+use clothcorr_policies::PolicyError;
+use clothcorr_policies::config::FfanConfig;
+use clothcorr_policies::ffan::net::NetFlow;
+use clothcorr_policies::ffan::{FlowEstimator, GroundTruthFlow};
 use clothcorr_sim::{Arm, PickPlace};
 use clothcorr_tasks::{
-    Decision, EpisodeOptions, Observation, Policy, TaskError, default_suite_root, evaluate,
-    load_or_generate,
+    Decision, EpisodeOptions, Observation, Policy, Privilege, TaskError, default_suite_root,
+    evaluate, load_or_generate,
 };
 use nalgebra::{Point3, Vector3};
 
 /// The flow `ffan:pass2=aligned` ends with (first pass, RANSAC, the aligned-goal net's pass),
 /// from the observation to the aligned goal.
-struct PipelineFlow(clothcorr_agents::ffan::Ffan);
+struct PipelineFlow(clothcorr_policies::ffan::Ffan);
 
 impl FlowEstimator for PipelineFlow {
     fn name(&self) -> &str {
@@ -48,10 +50,17 @@ impl Policy for TruePicks {
         &self.name
     }
     fn reset(&mut self, _seed: u64) {}
+    fn privileges(&self) -> Vec<Privilege> {
+        vec![Privilege::FullState, Privilege::GoalActions]
+    }
+
     fn act(&mut self, obs: &Observation<'_>) -> Result<Decision, TaskError> {
-        let Some(a) = obs.goal_actions.get(obs.history.len()) else { return Ok(Decision::Done) };
-        let cur = &obs.state.positions;
-        let flow: Vec<Vector3<f32>> = self.flow.flow(cur, &obs.goal.positions, obs.mesh)?;
+        let Some(a) = obs.privileged.goal_actions.get(obs.history.len()) else {
+            return Ok(Decision::Done);
+        };
+        let cur = &obs.privileged.state.positions;
+        let flow: Vec<Vector3<f32>> =
+            self.flow.flow(cur, &obs.privileged.goal.positions, obs.privileged.mesh)?;
         let config = RansacConfig { iterations: 200, inlier_threshold: 0.01, seed: 0 };
         let line = if self.fold_line {
             ransac_fold_line_from_flow(cur, &flow, 0.01, &config).ok().map(|f| f.line)
@@ -101,7 +110,11 @@ fn main() -> anyhow::Result<()> {
                 let estimator: Box<dyn FlowEstimator> = match flow {
                     "gt" => Box::new(GroundTruthFlow),
                     "net" => Box::new(NetFlow::load(weights.as_ref())?),
-                    policy => Box::new(PipelineFlow(clothcorr_agents::ffan::make_ffan(policy)?)),
+                    policy => {
+                        let config = FfanConfig::resolve(policy)
+                            .map_err(|e| PolicyError::from(e).at(policy))?;
+                        Box::new(PipelineFlow(clothcorr_policies::ffan::make_ffan(&config)?))
+                    }
                 };
                 Ok(Box::new(TruePicks {
                     name: format!(
@@ -128,7 +141,7 @@ fn main() -> anyhow::Result<()> {
     }
     // How far RANSAC's `goal_from_obs` moves the observed particles on these goals (an aligned
     // goal's right answer is the identity).
-    let mut ffan = clothcorr_agents::ffan::make_ffan(&pipeline)?;
+    let mut ffan = clothcorr_policies::ffan::make_ffan(&FfanConfig::resolve(&pipeline)?)?;
     let mut moved_mm: Vec<f32> = Vec::new();
     for case in &suite.cases {
         let (start, goal) = (&case.start, &case.goal);
@@ -148,10 +161,10 @@ fn main() -> anyhow::Result<()> {
     for case in &suite.cases {
         let (start, goal) = (&case.start.positions, &case.goal.positions);
         let flow = net.flow(start, goal, &suite.mesh)?;
-        let config = clothcorr_agents::ffan::FfanParams::default().ransac;
-        let (t, n) = clothcorr_agents::ffan::align_planar(start, &flow, &config)?;
+        let config = clothcorr_policies::ffan::FfanParams::default().ransac;
+        let (t, n) = clothcorr_policies::ffan::align_planar(start, &flow, &config)?;
         shares.push(n as f32 / start.len() as f32);
-        yaws.push(clothcorr_agents::ffan::yaw_deg(&t).abs());
+        yaws.push(clothcorr_policies::ffan::yaw_deg(&t).abs());
     }
     for (what, v) in [("inlier share", shares), ("|yaw| (deg)", yaws)] {
         println!("{name}: the aligned-goal net's RANSAC on the raw goal, {what}: {}", quantiles(v));

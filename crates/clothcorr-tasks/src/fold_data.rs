@@ -1,14 +1,15 @@
-//! Fold samples read from `clothcorr gen --kind fold` shards (format: `clothcorr_tasks::dataset`).
+//! Fold samples read back from `clothcorr gen --kind fold` shards (written by [`crate::dataset`]):
+//! what FFAN's training loops and its pick bank learn from.
 
 use std::path::{Path, PathBuf};
 
+use crate::dataset::DatasetSpec;
 use clothcorr_sim::ClothMesh;
-use clothcorr_tasks::dataset::DatasetSpec;
 use nalgebra::{Matrix2, Vector2, Vector3};
 use ndarray::{Array1, Array2, Array3};
 use ndarray_npy::NpzReader;
 
-use super::TrainError;
+use crate::TaskError;
 
 /// One (observation, goal, action) sample: full particle clouds of the same towel.
 #[derive(Debug, Clone, PartialEq)]
@@ -98,9 +99,9 @@ pub struct FoldData {
 
 impl FoldData {
     /// Reads `dir/manifest.json` and every `shard_*.npz` in it (at most `limit` samples).
-    pub fn load(dir: &Path, limit: Option<usize>) -> Result<Self, TrainError> {
+    pub fn load(dir: &Path, limit: Option<usize>) -> Result<Self, TaskError> {
         let manifest = dir.join("manifest.json");
-        let text = std::fs::read_to_string(&manifest).map_err(|e| TrainError::Data {
+        let text = std::fs::read_to_string(&manifest).map_err(|e| TaskError::Data {
             path: manifest.clone(),
             problem: format!(
                 "{e}; make the dataset with `clothcorr gen --kind fold --out {}`",
@@ -108,13 +109,13 @@ impl FoldData {
             ),
         })?;
         let spec: DatasetSpec = serde_json::from_str(&text)
-            .map_err(|e| TrainError::Data { path: manifest.clone(), problem: e.to_string() })?;
+            .map_err(|e| TaskError::Data { path: manifest.clone(), problem: e.to_string() })?;
         let mesh = spec
             .towel
             .mesh()
-            .map_err(|e| TrainError::Data { path: manifest.clone(), problem: e.to_string() })?;
+            .map_err(|e| TaskError::Data { path: manifest.clone(), problem: e.to_string() })?;
         let mut shards: Vec<PathBuf> = std::fs::read_dir(dir)
-            .map_err(|e| TrainError::Data { path: dir.to_owned(), problem: e.to_string() })?
+            .map_err(|e| TaskError::Data { path: dir.to_owned(), problem: e.to_string() })?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| {
                 p.file_name()
@@ -133,7 +134,7 @@ impl FoldData {
         }
         samples.truncate(limit);
         if samples.is_empty() {
-            return Err(TrainError::Data {
+            return Err(TaskError::Data {
                 path: dir.to_owned(),
                 problem: "holds no complete shard yet; wait for `clothcorr gen` or point at another folder".into(),
             });
@@ -151,8 +152,8 @@ impl FoldData {
     }
 }
 
-fn read_shard(path: &Path, n: usize, out: &mut Vec<FoldSample>) -> Result<(), TrainError> {
-    let bad = |problem: String| TrainError::Data { path: path.to_owned(), problem };
+fn read_shard(path: &Path, n: usize, out: &mut Vec<FoldSample>) -> Result<(), TaskError> {
+    let bad = |problem: String| TaskError::Data { path: path.to_owned(), problem };
     let file = std::fs::File::open(path).map_err(|e| bad(e.to_string()))?;
     let mut npz = NpzReader::new(file).map_err(|e| bad(e.to_string()))?;
     let obs: Array3<f32> =

@@ -13,6 +13,8 @@
 
 use clothcorr_sim::{ClothSim, ClothState, PickPlace, SimParams, TowelParams};
 use clothcorr_tasks::TaskError;
+
+use crate::PolicyError;
 use nalgebra::Point3;
 use rayon::prelude::*;
 
@@ -52,10 +54,7 @@ pub fn best_by_simulation(
     target: &[Point3<f32>],
 ) -> Result<LookaheadChoice, TaskError> {
     if candidates.is_empty() {
-        return Err(TaskError::Policy {
-            policy: "ffan:look".into(),
-            problem: "no candidate actions to simulate".into(),
-        });
+        return Err(PolicyError::NoCandidates.at("ffan:look"));
     }
     if target.len() != state.positions.len() {
         return Err(TaskError::ParticleCountMismatch {

@@ -3,15 +3,23 @@
 
 use std::path::Path;
 
-use clothcorr_agents::ffan::PickSelector;
-use clothcorr_agents::ffan::net::NetPicks;
-use clothcorr_agents::train::{
-    FlowNet3dConfig, FoldData, PickNet3dConfig, PickOutput, TrainConfig, build_pick_bank,
+use clothcorr_policies::PolicyConfig;
+use clothcorr_policies::config::FfanConfig;
+use clothcorr_policies::ffan::PickSelector;
+use clothcorr_policies::ffan::net::NetPicks;
+use clothcorr_sim::TowelParams;
+use clothcorr_tasks::FoldData;
+use clothcorr_tasks::dataset::{DatasetKind, DatasetSpec, ShardSelection, generate_dataset};
+use clothcorr_train::{
+    FlowNet3dConfig, PickNet3dConfig, PickOutput, TrainConfig, build_pick_bank,
     estimate_pick_flows, estimate_pick_flows_cached, run_files, train_flownet, train_picknet,
 };
-use clothcorr_sim::TowelParams;
-use clothcorr_tasks::dataset::{DatasetKind, DatasetSpec, ShardSelection, generate_dataset};
 use nalgebra::{Point3, Vector3};
+
+/// The `ffan` configuration a preset or label names.
+fn ffan_config(name: &str) -> FfanConfig {
+    FfanConfig::resolve(name).unwrap()
+}
 
 fn tiny_data(dir: &Path) -> FoldData {
     let mut spec = DatasetSpec::new(DatasetKind::Fold, 12, 3);
@@ -49,7 +57,7 @@ fn flownet_and_picknet_train_checkpoint_and_resume_on_tiny_data() {
     // bit.
     let again = tmp.path().join("again");
     let twin = train_flownet(&data, &again, &config, &FlowNet3dConfig::new(), &mut |_| ()).unwrap();
-    let losses = |s: &clothcorr_agents::train::TrainState| -> Vec<[f64; 3]> {
+    let losses = |s: &clothcorr_train::TrainState| -> Vec<[f64; 3]> {
         s.curve.iter().map(|r| [r.train, r.val, r.val_mm]).collect()
     };
     assert_eq!(losses(&twin), losses(&state));
@@ -85,7 +93,7 @@ fn flownet_and_picknet_train_checkpoint_and_resume_on_tiny_data() {
         &mut |_| (),
     )
     .unwrap();
-    let val_mm = |s: &clothcorr_agents::train::TrainState| s.curve.last().unwrap().val_mm;
+    let val_mm = |s: &clothcorr_train::TrainState| s.curve.last().unwrap().val_mm;
     let trained = state.curve[2].val_mm;
     assert!(
         (val_mm(&from_init) - trained).abs() < 1e-3 * trained,
@@ -190,9 +198,9 @@ fn flownet_and_picknet_train_checkpoint_and_resume_on_tiny_data() {
     picks.second_by_flow = true;
     let two = picks.select(&obs, &flow, &goal, &data.mesh).unwrap().unwrap();
     let len: Vec<f32> = flow.iter().map(|f| f.norm()).collect();
-    let far = clothcorr_agents::OracleFlowParams::default().min_pick_separation
-        * clothcorr_agents::ffan::towel_side(&data.mesh);
-    let want = clothcorr_agents::longest_flow_apart(&obs, &len, scores.first, far).unwrap();
+    let far = clothcorr_policies::OracleFlowParams::default().min_pick_separation
+        * clothcorr_policies::ffan::towel_side(&data.mesh);
+    let want = clothcorr_policies::longest_flow_apart(&obs, &len, scores.first, far).unwrap();
     assert_eq!(two.arms.len(), 2);
     assert_eq!(two.arms[1].pick, obs[want]);
     let missing = tmp.path().join("missing.safetensors");
@@ -204,7 +212,7 @@ fn flownet_and_picknet_train_checkpoint_and_resume_on_tiny_data() {
 /// that sample's picks and places (the sample itself is the nearest example).
 #[test]
 fn the_pick_bank_is_built_from_tiny_data_and_finds_its_own_examples() {
-    use clothcorr_agents::ffan::bank::{BankPicks, PickBank};
+    use clothcorr_policies::ffan::bank::{BankPicks, PickBank};
     let tmp = tempfile::tempdir().unwrap();
     let data = tiny_data(&tmp.path().join("data"));
     let bank = build_pick_bank(&data, 6).unwrap();
@@ -258,8 +266,13 @@ fn fold_aligned_vs_random(
     let (suite, _) = load_or_generate(&root.join("data/suites"), "fold-aligned").unwrap();
     let options = EpisodeOptions::default();
     let ours = evaluate(&suite, &|| policy(&models), &options, Some(4)).unwrap();
-    let random =
-        evaluate(&suite, &|| clothcorr_agents::make_policy("random"), &options, Some(4)).unwrap();
+    let random = evaluate(
+        &suite,
+        &|| clothcorr_policies::make_policy(&PolicyConfig::Random(Default::default())),
+        &options,
+        Some(4),
+    )
+    .unwrap();
     (ours.summary.particle_distance_mm.mean, random.summary.particle_distance_mm.mean)
 }
 
@@ -267,7 +280,7 @@ fn fold_aligned_vs_random(
 /// on the first 4 `fold-aligned` cases.
 #[test]
 fn shipped_pick_nets_beat_random() {
-    use clothcorr_agents::ffan::{Ffan, FfanParams, GroundTruthFlow, net};
+    use clothcorr_policies::ffan::{Ffan, FfanParams, GroundTruthFlow, net};
     let (a, b) = fold_aligned_vs_random(|models| {
         let picks =
             net::NetPicks::load(models)?.expect("models/picknet{1,2}.safetensors are shipped");
@@ -286,11 +299,11 @@ fn shipped_pick_nets_beat_random() {
 /// wide margin on the first 4 `fold-aligned` cases.
 #[test]
 fn shipped_ffan_beats_random() {
-    use clothcorr_agents::ffan::{make_ffan_in, net};
+    use clothcorr_policies::ffan::{make_ffan_in, net};
     for name in ["ffan", "ffan:pass2=aligned", "ffan:pass2=aligned,snap=50,picks=bank"] {
         let (a, b) = fold_aligned_vs_random(|models| {
             assert!(net::aligned_flownet_path(models).is_file(), "flownet_aligned is shipped");
-            let ffan = make_ffan_in(name, models)?;
+            let ffan = make_ffan_in(&ffan_config(name), models)?;
             // The bank decides after either pass, in place of the aligned-goal pick nets.
             let aligned_nets = name.contains("aligned") && !name.contains("bank");
             assert_eq!(ffan.aligned_picks.is_some(), aligned_nets);
@@ -303,22 +316,22 @@ fn shipped_ffan_beats_random() {
 /// Missing weights are an error that names the file and the command that makes it.
 #[test]
 fn missing_weights_are_named() {
-    use clothcorr_agents::ffan::make_ffan_in;
+    use clothcorr_policies::ffan::make_ffan_in;
     let tmp = tempfile::tempdir().unwrap();
-    let err = make_ffan_in("ffan", tmp.path()).err().expect("no weights").to_string();
+    let err = make_ffan_in(&ffan_config("ffan"), tmp.path()).err().expect("no weights").to_string();
     assert!(err.contains("flownet.safetensors"), "{err}");
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models");
     std::fs::copy(root.join("flownet.safetensors"), tmp.path().join("flownet.safetensors"))
         .unwrap();
     // The second-pass net is optional unless asked for.
-    assert!(make_ffan_in("ffan:picks=rule", tmp.path()).is_ok());
-    let err = make_ffan_in("ffan:pass2=aligned,picks=rule", tmp.path())
+    assert!(make_ffan_in(&ffan_config("ffan:picks=rule"), tmp.path()).is_ok());
+    let err = make_ffan_in(&ffan_config("ffan:pass2=aligned,picks=rule"), tmp.path())
         .err()
         .expect("no aligned net")
         .to_string();
     assert!(err.contains("flownet_aligned") && err.contains("pass2=same"), "{err}");
-    assert!(make_ffan_in("ffan:pass2=aligned,flow=gt", tmp.path()).is_ok(), "gt needs no nets");
-    let err = make_ffan_in("ffan:flow=gt,picks=bank", tmp.path())
+    assert!(make_ffan_in(&ffan_config("ffan:flow=gt"), tmp.path()).is_ok(), "gt needs no nets");
+    let err = make_ffan_in(&ffan_config("ffan:flow=gt,picks=bank"), tmp.path())
         .err()
         .expect("no pick bank")
         .to_string();

@@ -1,12 +1,12 @@
 //! The pick bank's decision (`ffan:picks=bank`) on a `fold-aligned` goal with the shipped bank:
 //! the descriptor scan of the 65 536 example copies, the shape re-ranking of the shortlist, and
 //! the vote. The flow is the true one here; the flow nets' forward passes are benchmarked in
-//! `clothcorr-nets`. `cargo bench -p clothcorr-agents --bench bank`
+//! `clothcorr-nets`. `cargo bench -p clothcorr-policies --bench bank`
 
 use std::hint::black_box;
 use std::path::Path;
 
-use clothcorr_agents::ffan::bank::BankPicks;
+use clothcorr_policies::ffan::bank::BankPicks;
 use clothcorr_tasks::load_or_generate;
 use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::Vector3;

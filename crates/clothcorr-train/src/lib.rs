@@ -2,9 +2,6 @@
 //! thesis' weighted L2 on the mesh graph, 3DPickNet1/2 with weighted BCE, Adam, a validation
 //! split, atomic safetensors checkpoints, loss curves as CSV and PNG, resumable runs.
 //!
-//! The loops live here rather than in a crate of their own because they need exactly what the
-//! FFAN policy needs (datasets, nets, the pick rule); a separate crate would only re-export it.
-//!
 //! Determinism: the sample of step `s` is drawn from a `ChaCha8Rng` seeded by (seed, s), so a
 //! resumed run sees the samples an uninterrupted run would. What a resume does not restore is
 //! Adam's moment estimates (they restart from zero), so resumed weights are close to, not the
@@ -13,14 +10,12 @@
 //! Privileged information: the networks run on the simulator's mesh graph (its edges), as the
 //! thesis does; a real camera gives no such graph.
 
-mod data;
 mod plot;
 
 pub use clothcorr_nets::layers::BlockKind;
 pub use clothcorr_nets::models::{
     FlowHead, FlowNet3dConfig, GlobalContext, NodeDegree, Octaves, PickNet3dConfig, PickOutput,
 };
-pub use data::{FoldData, FoldSample};
 pub use plot::write_loss_png;
 
 use std::path::{Path, PathBuf};
@@ -35,14 +30,14 @@ use clothcorr_nets::models::{
     FlowNet3d, PickNet3d, mesh_graph, weighted_flow_loss, with_no_pick_logit,
 };
 use clothcorr_nets::weights::{load_model, save_model};
+use clothcorr_policies::ffan::features::{
+    PICK_SIGMA_M, first_pick_channel, goal_layer_channels, pick_features, takes_goal_layers,
+};
 use clothcorr_tasks::metrics::grid_symmetries;
+use clothcorr_tasks::{FoldData, FoldSample};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-
-/// σ of PickNet2's Gaussian channel around the first pick and of the soft pick labels, m
-/// (FabricFlowNet's 5 px at 0.65 m with a 45° view ≈ 1.3 cm).
-pub const PICK_SIGMA_M: f32 = 0.013;
 
 /// Errors of training: each names the file or setting and the fix.
 #[derive(Debug, thiserror::Error)]
@@ -389,8 +384,8 @@ pub fn estimate_pick_flows(
     flow_net: &Path,
     on_sample: &mut dyn FnMut(usize),
 ) -> Result<(), TrainError> {
-    use crate::ffan::net::NetFlow;
-    use crate::ffan::{Ffan, FfanParams, FlowPickSelector};
+    use clothcorr_policies::ffan::net::NetFlow;
+    use clothcorr_policies::ffan::{Ffan, FfanParams, FlowPickSelector};
     let estimator =
         NetFlow::load(flow_net).map_err(|e| TrainError::Config(format!("--flow-net: {e}")))?;
     let mut ffan = Ffan::new(
@@ -469,15 +464,15 @@ pub fn estimate_pick_flows_cached(
     Ok(false)
 }
 
-/// The examples of `data` as a [`crate::ffan::bank::PickBank`] with descriptors on about
+/// The examples of `data` as a [`clothcorr_policies::ffan::bank::PickBank`] with descriptors on about
 /// `grid × grid` particles: each sample's observation, its goal as the policy will see it
 /// (observation + [`FoldSample::pick_flow`] when the flows were estimated, else the true goal)
 /// and its picked particles.
 pub fn build_pick_bank(
     data: &FoldData,
     grid: usize,
-) -> Result<crate::ffan::bank::PickBank, TrainError> {
-    let mut bank = crate::ffan::bank::PickBank::new(&data.mesh, grid);
+) -> Result<clothcorr_policies::ffan::bank::PickBank, TrainError> {
+    let mut bank = clothcorr_policies::ffan::bank::PickBank::new(&data.mesh, grid);
     for (i, s) in data.samples.iter().enumerate() {
         let obs = points(&s.obs);
         let goal = match &s.pick_flow {
@@ -692,64 +687,6 @@ fn soft_labels(points: &[nalgebra::Point3<f32>], picks: &[usize]) -> Vec<f32> {
 
 fn points(flat: &[f32]) -> Vec<nalgebra::Point3<f32>> {
     flat.chunks_exact(3).map(|c| nalgebra::Point3::new(c[0], c[1], c[2])).collect()
-}
-
-/// PickNet2's input channel: the Gaussian of σ = [`PICK_SIGMA_M`] around particle `first`.
-pub fn first_pick_channel(pts: &[nalgebra::Point3<f32>], first: usize) -> Vec<f32> {
-    clothcorr_geom::gaussian_heatmap(pts, &pts[first], PICK_SIGMA_M)
-        .unwrap_or_else(|_| vec![0.0; pts.len()])
-}
-
-/// Two channels per observed particle read off the goal cloud alone, with no flow: how many goal
-/// points lie within 1.5 mesh spacings of it (divided by 7; one flat layer on the grid gives 9) and
-/// the highest of them, cm (0 where none). Why: they map the goal's layers onto the observation
-/// (a fold's flap doubles the layer count, its fold line is where it changes), exactly where the
-/// estimated flow is least accurate, at the flap (`--goal-layers`, session 7).
-pub fn goal_layer_channels(
-    obs: &[nalgebra::Point3<f32>],
-    goal: &[nalgebra::Point3<f32>],
-    spacing: f32,
-) -> Vec<[f32; 2]> {
-    let Ok(q) = clothcorr_geom::ball_query(goal, obs, 1.5 * spacing, 32) else {
-        return vec![[0.0, 0.0]; obs.len()];
-    };
-    (0..obs.len())
-        .map(|i| {
-            let count = q.counts[i];
-            let top =
-                q.neighbours.row(i)[..count].iter().map(|&j| goal[j].z).fold(0.0f32, f32::max);
-            [count as f32 / 7.0, top * 100.0]
-        })
-        .collect()
-}
-
-/// Whether PickNet1 `net` was trained with the goal-layer channels (`[xyz, flow, layers]`: 8
-/// inputs, against 6 without).
-pub fn takes_goal_layers(net: &PickNet3d) -> bool {
-    net.in_channels() == 8
-}
-
-/// Node features `[xyz, flow]` (then the goal-layer channels and the Gaussian channel, when
-/// given), flattened `N × C`.
-pub fn pick_features(
-    obs: &[f32],
-    flow: &[f32],
-    layers: Option<&[[f32; 2]]>,
-    gaussian: Option<&[f32]>,
-) -> Vec<f32> {
-    let n = obs.len() / 3;
-    let mut f = Vec::with_capacity(n * 9);
-    for p in 0..n {
-        f.extend_from_slice(&obs[3 * p..3 * p + 3]);
-        f.extend_from_slice(&flow[3 * p..3 * p + 3]);
-        if let Some(l) = layers {
-            f.extend_from_slice(&l[p]);
-        }
-        if let Some(g) = gaussian {
-            f.push(g[p]);
-        }
-    }
-    f
 }
 
 fn weighted_bce(logits: Tensor<2>, labels: Tensor<2>, weights: Tensor<2>) -> Tensor<1> {

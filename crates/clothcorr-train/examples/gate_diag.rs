@@ -4,12 +4,12 @@
 //! particles with a point of the aligned goal within 6 mm (`ffan::refine::staying_particles`),
 //! and how far the flows of the first net and of the aligned-goal net lie apart on the aligned
 //! goal. Both were tried as gates for `ffan:pass2=aligned` (README). `cargo run --release -p
-//! clothcorr-agents --example gate_diag -- DATA WEIGHTS ALIGNED_WEIGHTS`.
+//! clothcorr-train --example gate_diag -- DATA WEIGHTS ALIGNED_WEIGHTS`.
 
-use clothcorr_agents::ffan::net::NetFlow;
-use clothcorr_agents::ffan::refine::staying_particles;
-use clothcorr_agents::ffan::{FfanParams, FlowEstimator, GroundTruthFlow, align_planar, yaw_deg};
-use clothcorr_agents::train::FoldData;
+use clothcorr_policies::ffan::net::NetFlow;
+use clothcorr_policies::ffan::refine::staying_particles;
+use clothcorr_policies::ffan::{FfanParams, FlowEstimator, GroundTruthFlow, align_planar, yaw_deg};
+use clothcorr_tasks::FoldData;
 use nalgebra::Point3;
 
 fn main() -> anyhow::Result<()> {

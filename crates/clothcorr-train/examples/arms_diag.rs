@@ -3,14 +3,14 @@
 //! nearest true pick, and PickNet2's arm score (its best probability for a sigmoid net, its
 //! particles' mass for a softmax one) for one- and two-arm samples, with the share each
 //! threshold gets right (a second pick closer than `min_separation` to the first counts as a
-//! score of 0: FFAN then uses one arm). `cargo run --release -p clothcorr-agents --example arms_diag -- DATA
+//! score of 0: FFAN then uses one arm). `cargo run --release -p clothcorr-train --example arms_diag -- DATA
 //! PICKNET1 PICKNET2 [SAMPLES]`
 //! (`FLAT=1`: flat observations only; `FLOW=WEIGHTS`: a 3DFlowNet's flow on the raw goal
 //! instead of the ground truth).
 
-use clothcorr_agents::ffan::net::NetPicks;
-use clothcorr_agents::train::FoldData;
 use clothcorr_nets::models::PickOutput;
+use clothcorr_policies::ffan::net::NetPicks;
+use clothcorr_tasks::FoldData;
 use nalgebra::{Point3, Vector3};
 
 fn main() -> anyhow::Result<()> {
@@ -25,7 +25,7 @@ fn main() -> anyhow::Result<()> {
     let mut output = PickOutput::Sigmoid;
     // FLOW=WEIGHTS: a 3DFlowNet's estimate (on the raw goal) instead of the ground truth.
     let mut net = match std::env::var_os("FLOW") {
-        Some(w) => Some(clothcorr_agents::ffan::net::NetFlow::load(w.as_ref())?),
+        Some(w) => Some(clothcorr_policies::ffan::net::NetFlow::load(w.as_ref())?),
         None => None,
     };
     // FLAT=1: only samples whose observation is the flat towel (as every folding suite starts).
@@ -43,7 +43,7 @@ fn main() -> anyhow::Result<()> {
             s.goal.chunks_exact(3).map(|p| Point3::new(p[0], p[1], p[2])).collect();
         let flow: Vec<Vector3<f32>> = match net.as_mut() {
             Some(net) => {
-                use clothcorr_agents::ffan::FlowEstimator;
+                use clothcorr_policies::ffan::FlowEstimator;
                 net.flow(&pts, &goal, &data.mesh)?
             }
             None => s.flow().chunks_exact(3).map(|f| Vector3::new(f[0], f[1], f[2])).collect(),

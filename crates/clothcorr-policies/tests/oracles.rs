@@ -1,7 +1,8 @@
 //! The oracles on a few real fold-aligned cases: replay reaches the goal (the simulator is
 //! deterministic), the flow oracle beats random by a wide margin, random is seeded.
 
-use clothcorr_agents::make_policy;
+use clothcorr_policies::config::resolve;
+use clothcorr_policies::make_policy;
 use clothcorr_sim::{SimParams, TowelParams};
 use clothcorr_tasks::{EpisodeOptions, SuiteSpec, evaluate, generate_suite, suite_spec};
 
@@ -11,7 +12,10 @@ fn oracles_on_fold_aligned() {
     let suite =
         generate_suite(&spec, &TowelParams::default(), &SimParams::default(), None).unwrap();
     let options = EpisodeOptions::default();
-    let run = |name: &str| evaluate(&suite, &|| make_policy(name), &options, None).unwrap();
+    let run = |name: &str| {
+        let config = resolve(name, &[]).unwrap().config;
+        evaluate(&suite, &|| make_policy(&config), &options, None).unwrap()
+    };
 
     let replay = run("oracle-replay");
     for c in &replay.cases {
@@ -33,5 +37,5 @@ fn oracles_on_fold_aligned() {
         assert_eq!(a.action_list, b.action_list);
         assert_eq!(a.particle_distance_mm.to_bits(), b.particle_distance_mm.to_bits());
     }
-    assert!(make_policy("no-such-policy").is_err());
+    assert!(resolve("no-such-policy", &[]).is_err());
 }

@@ -1,5 +1,5 @@
 use clothcorr_sim::{Arm, PickPlace};
-use clothcorr_tasks::{Decision, Observation, Policy, TaskError};
+use clothcorr_tasks::{Decision, Observation, Policy, Privilege, TaskError};
 use nalgebra::Point3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -30,8 +30,13 @@ impl Policy for RandomPolicy {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
     }
 
+    /// It picks a uniformly drawn particle where it lies.
+    fn privileges(&self) -> Vec<Privilege> {
+        vec![Privilege::FullState]
+    }
+
     fn act(&mut self, obs: &Observation<'_>) -> Result<Decision, TaskError> {
-        let n = obs.state.positions.len();
+        let n = obs.privileged.state.positions.len();
         if n == 0 {
             return Err(TaskError::Empty { what: "observed state" });
         }
@@ -39,7 +44,7 @@ impl Policy for RandomPolicy {
         let h = RANDOM_PLACE_HALF_SIDE;
         let arms = (0..arms)
             .map(|_| {
-                let pick = obs.state.positions[self.rng.random_range(0..n)];
+                let pick = obs.privileged.state.positions[self.rng.random_range(0..n)];
                 let place =
                     Point3::new(self.rng.random_range(-h..h), self.rng.random_range(-h..h), 0.0);
                 Arm { pick, place }

@@ -2,13 +2,13 @@
 //! ground-truth flow, on the validation split's moved goals (`--rotate-fraction` samples: under a fifth of the particles stay), for a
 //! few inlier thresholds ε and sample counts m: the mean distance between the two transforms'
 //! images of the observed particles, and their yaw difference. Chooses FFAN's RANSAC settings on
-//! validation data instead of on the test suites. `cargo run --release -p clothcorr-agents
+//! validation data instead of on the test suites. `cargo run --release -p clothcorr-train
 //! --example align_diag -- DATA WEIGHTS`.
 
-use clothcorr_agents::ffan::net::NetFlow;
-use clothcorr_agents::ffan::{FlowEstimator, GroundTruthFlow, align_planar, yaw_deg};
-use clothcorr_agents::train::FoldData;
 use clothcorr_geom::RansacConfig;
+use clothcorr_policies::ffan::net::NetFlow;
+use clothcorr_policies::ffan::{FlowEstimator, GroundTruthFlow, align_planar, yaw_deg};
+use clothcorr_tasks::FoldData;
 use nalgebra::Point3;
 
 fn main() -> anyhow::Result<()> {

@@ -1,5 +1,5 @@
 use clothcorr_sim::{Arm, PickPlace};
-use clothcorr_tasks::{Decision, Observation, Policy, TaskError};
+use clothcorr_tasks::{Decision, Observation, Policy, Privilege, TaskError};
 use nalgebra::{Point3, Vector3};
 
 /// Settings of [`OracleFlow`].
@@ -105,8 +105,12 @@ impl Policy for OracleFlow {
 
     fn reset(&mut self, _seed: u64) {}
 
+    fn privileges(&self) -> Vec<Privilege> {
+        vec![Privilege::FullState, Privilege::GroundTruthFlow]
+    }
+
     fn act(&mut self, obs: &Observation<'_>) -> Result<Decision, TaskError> {
-        let (cur, goal) = (&obs.state.positions, &obs.goal.positions);
+        let (cur, goal) = (&obs.privileged.state.positions, &obs.privileged.goal.positions);
         if cur.len() != goal.len() {
             return Err(TaskError::ParticleCountMismatch {
                 what: "goal state",
@@ -122,7 +126,8 @@ impl Policy for OracleFlow {
         if mean < self.params.done_mean_flow_m {
             return Ok(Decision::Done);
         }
-        let side = (obs.mesh.rows.max(obs.mesh.cols) - 1) as f32 * obs.mesh.spacing;
+        let side = (obs.privileged.mesh.rows.max(obs.privileged.mesh.cols) - 1) as f32
+            * obs.privileged.mesh.spacing;
         Ok(match self.pick_place_from_flow(cur, &flow, side) {
             Some(a) => Decision::Act(clamp(a, obs)),
             None => Decision::Done,
@@ -157,8 +162,12 @@ impl Policy for OracleReplay {
 
     fn reset(&mut self, _seed: u64) {}
 
+    fn privileges(&self) -> Vec<Privilege> {
+        vec![Privilege::GoalActions]
+    }
+
     fn act(&mut self, obs: &Observation<'_>) -> Result<Decision, TaskError> {
-        Ok(match obs.goal_actions.get(obs.history.len()) {
+        Ok(match obs.privileged.goal_actions.get(obs.history.len()) {
             Some(a) => Decision::Act(a.clone()),
             None => Decision::Done,
         })

@@ -23,6 +23,8 @@ use std::time::SystemTime;
 
 use clothcorr_sim::{Arm, ClothMesh, PickPlace};
 use clothcorr_tasks::TaskError;
+
+use crate::PolicyError;
 use nalgebra::{Point3, Vector3};
 use ndarray::{Array1, Array2, Array3};
 use rayon::prelude::*;
@@ -142,7 +144,7 @@ impl PickBank {
         places: &[[f32; 3]],
     ) -> Result<(), TaskError> {
         let n = self.rows * self.cols;
-        let bad = |problem: String| TaskError::Policy { policy: "pick bank".into(), problem };
+        let bad = |problem: String| PolicyError::BankExample { problem }.at("pick bank");
         if picks.is_empty() || picks.len() > 2 || picks.iter().any(|&k| k >= n) {
             return Err(bad(format!("picks {picks:?}: pass one or two particles below {n}")));
         }
@@ -325,10 +327,7 @@ impl SearchBank {
                 .iter()
                 .map(|&k| slot_of.get(&s.perm[k as usize]).copied())
                 .collect::<Option<_>>()
-                .ok_or_else(|| TaskError::Policy {
-                    policy: "ffan:picks=bank".into(),
-                    problem: "the bank's points are not closed under the towel's symmetries; rebuild it with `clothcorr train pickbank`".into(),
-                })?;
+                .ok_or_else(|| PolicyError::BankSymmetry.at("ffan:picks=bank"))?;
             let mut inverse = vec![0u32; s.perm.len()];
             for (k, &p) in s.perm.iter().enumerate() {
                 inverse[p as usize] = k as u32;
@@ -474,13 +473,13 @@ impl BankPicks {
     fn check_towel(&self, mesh: &ClothMesh) -> Result<(), TaskError> {
         let bank = &self.shared.bank;
         if (mesh.rows, mesh.cols) != (bank.rows, bank.cols) {
-            return Err(TaskError::Policy {
-                policy: "ffan:picks=bank".into(),
-                problem: format!(
-                    "the pick bank was built for a {}×{} towel and this one is {}×{}; rebuild it with `clothcorr train pickbank` on data of this towel",
-                    bank.rows, bank.cols, mesh.rows, mesh.cols
-                ),
-            });
+            return Err(PolicyError::BankTowel {
+                bank_rows: bank.rows,
+                bank_cols: bank.cols,
+                rows: mesh.rows,
+                cols: mesh.cols,
+            }
+            .at("ffan:picks=bank"));
         }
         Ok(())
     }

@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use burn::tensor::{Device, Tensor, TensorData};
+use clothcorr_nets::NetsError;
 use clothcorr_nets::layers::GraphEdges;
 use clothcorr_nets::models::{FlowNet3d, PickNet3d, PickOutput, mesh_graph};
 use clothcorr_nets::weights::load_model;
@@ -11,10 +12,10 @@ use clothcorr_sim::{ClothMesh, PickPlace};
 use clothcorr_tasks::TaskError;
 use nalgebra::{Point3, Vector3};
 
+use super::features::{first_pick_channel, goal_layer_channels, pick_features, takes_goal_layers};
 use super::symmetry::{Symmetries, Symmetry, symmetries_of, xy_centre};
 use super::{FlowEstimator, PickSelector, action_from_picks, towel_side};
-use crate::train::{first_pick_channel, goal_layer_channels, pick_features, takes_goal_layers};
-use crate::{OracleFlowParams, longest_flow_apart};
+use crate::{OracleFlowParams, PolicyError, longest_flow_apart};
 
 /// The folder weights are looked up in: `$CLOTHCORR_MODELS`, else `models/`.
 pub fn models_dir() -> PathBuf {
@@ -56,13 +57,23 @@ pub fn member_paths(base: &[PathBuf; 2], k: usize) -> [PathBuf; 2] {
 
 /// One 3DPickNet from its weights file.
 fn load_pick_net(path: &Path) -> Result<PickNet3d, TaskError> {
-    load_model::<PickNet3d>(path, &Device::default())
-        .map(|m| m.0)
-        .map_err(|e| policy_err(format!("{e}; retrain with `clothcorr train picknet`")))
+    load_model::<PickNet3d>(path, &Device::default()).map(|m| m.0).map_err(|source| {
+        PolicyError::Weights {
+            what: "3DPickNet",
+            path: path.to_owned(),
+            source,
+            fix: "retrain with `clothcorr train picknet`",
+        }
+        .at("ffan")
+    })
 }
 
-fn policy_err(problem: String) -> TaskError {
-    TaskError::Policy { policy: "ffan".into(), problem }
+fn net_err(net: &'static str) -> impl Fn(NetsError) -> TaskError {
+    move |source| PolicyError::Net { net, source }.at("ffan")
+}
+
+fn output_err(net: &'static str) -> impl Fn(burn::tensor::DataError) -> TaskError {
+    move |e| PolicyError::Output { net, problem: format!("{e:?}") }.at("ffan")
 }
 
 /// The mesh graph for `mesh`, cached while the mesh stays the same.
@@ -75,11 +86,13 @@ impl GraphCache {
     fn get(&mut self, mesh: &ClothMesh, device: &Device) -> Result<&GraphEdges, TaskError> {
         let key = (mesh.rows, mesh.cols, mesh.edges.len());
         if self.key != Some(key) || self.graph.is_none() {
-            let g = mesh_graph(mesh, device).map_err(|e| policy_err(format!("mesh graph: {e}")))?;
+            let g = mesh_graph(mesh, device).map_err(net_err("the mesh graph"))?;
             self.graph = Some(g);
             self.key = Some(key);
         }
-        self.graph.as_ref().ok_or_else(|| policy_err("mesh graph missing".into()))
+        self.graph.as_ref().ok_or_else(|| {
+            PolicyError::Output { net: "the mesh graph", problem: "not built".into() }.at("ffan")
+        })
     }
 }
 
@@ -88,10 +101,7 @@ fn flat(points: &[Point3<f32>]) -> Vec<f32> {
 }
 
 fn to_host(t: Tensor<3>) -> Result<Vec<f32>, TaskError> {
-    t.into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .map_err(|e| policy_err(format!("network output: {e:?}")))
+    t.into_data().convert::<f32>().try_into_vec::<f32>().map_err(output_err("3DFlowNet"))
 }
 
 /// 3DFlowNet as a flow estimator (one forward pass per call; FFAN iterates).
@@ -105,9 +115,16 @@ impl NetFlow {
     /// Loads the weights at `path`.
     pub fn load(path: &Path) -> Result<Self, TaskError> {
         let device = Device::default();
-        let (model, _) = load_model::<FlowNet3d>(&device_path(path)?, &device).map_err(|e| {
-            policy_err(format!("{e}; train it with `clothcorr train flownet` or pass --flow gt"))
-        })?;
+        let (model, _) =
+            load_model::<FlowNet3d>(&device_path(path)?, &device).map_err(|source| {
+                PolicyError::Weights {
+                    what: "3DFlowNet",
+                    path: path.to_owned(),
+                    source,
+                    fix: "train it with `clothcorr train flownet` or pass flow=gt",
+                }
+                .at("ffan")
+            })?;
         Ok(Self { model, device, graph: GraphCache { key: None, graph: None } })
     }
 }
@@ -116,10 +133,12 @@ fn device_path(path: &Path) -> Result<PathBuf, TaskError> {
     if path.is_file() {
         Ok(path.to_owned())
     } else {
-        Err(policy_err(format!(
-            "no weights at {}; train them with `clothcorr train` (or set CLOTHCORR_MODELS), or pass --flow gt",
-            path.display()
-        )))
+        Err(PolicyError::Missing {
+            what: "3DFlowNet weights",
+            path: path.to_owned(),
+            fix: "train them with `clothcorr train flownet` (or set CLOTHCORR_MODELS), or pass flow=gt",
+        }
+        .at("ffan"))
     }
 }
 
@@ -138,10 +157,8 @@ impl FlowEstimator for NetFlow {
         let n = obs.len();
         let graph = self.graph.get(mesh, &self.device)?;
         let t = |v: Vec<f32>| Tensor::<3>::from_data(TensorData::new(v, [1, n, 3]), &self.device);
-        let out = self
-            .model
-            .forward(t(flat(obs)), t(flat(goal)), graph)
-            .map_err(|e| policy_err(format!("3DFlowNet: {e}")))?;
+        let out =
+            self.model.forward(t(flat(obs)), t(flat(goal)), graph).map_err(net_err("3DFlowNet"))?;
         let v = to_host(out)?;
         Ok(v.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect())
     }
@@ -218,10 +235,12 @@ impl NetPicks {
     pub fn add_member_files(&mut self, [p1, p2]: [PathBuf; 2]) -> Result<(), TaskError> {
         let load = |p: &Path| {
             if !p.is_file() {
-                return Err(policy_err(format!(
-                    "no ensemble member at {}; train one with `clothcorr train picknet` (another --seed) and name it so, or lower members=N",
-                    p.display()
-                )));
+                return Err(PolicyError::Missing {
+                    what: "ensemble member",
+                    path: p.to_owned(),
+                    fix: "train one with `clothcorr train picknet` (another --seed) and name it so, or lower members=N",
+                }
+                .at("ffan"));
             }
             load_pick_net(p)
         };
@@ -230,10 +249,7 @@ impl NetPicks {
             a.in_channels() == b.in_channels() && a.output() == b.output()
         };
         if !(same(&net1, &self.net1) && same(&net2, &self.net2)) {
-            return Err(policy_err(format!(
-                "the ensemble member {} takes other inputs or outputs than the first pick nets; train it with the same --goal-layers and --pick-loss",
-                p1.display()
-            )));
+            return Err(PolicyError::MemberMismatch { path: p1 }.at("ffan"));
         }
         self.members.push((net1, net2));
         Ok(())
@@ -426,11 +442,11 @@ impl NetPicks {
                 );
                 let p = net
                     .probabilities(t, &x.graph)
-                    .map_err(|e| policy_err(format!("3DPickNet: {e}")))?
+                    .map_err(net_err("3DPickNet"))?
                     .into_data()
                     .convert::<f32>()
                     .try_into_vec::<f32>()
-                    .map_err(|e| policy_err(format!("{e:?}")))?;
+                    .map_err(output_err("3DPickNet"))?;
                 for (t, v) in total.iter_mut().zip(p) {
                     *t += v;
                 }
