@@ -60,6 +60,17 @@ pub fn markdown(cli: &Command) -> String {
                 .unwrap_or_default();
             let default =
                 if default.is_empty() { String::new() } else { format!("`{}`", default.join(",")) };
+            let choices: Vec<String> = a
+                .get_possible_values()
+                .iter()
+                .filter(|v| !v.is_hide_set())
+                .map(|v| format!("`{}`", v.get_name()))
+                .collect();
+            let help = match (help.is_empty(), choices.is_empty()) {
+                (_, true) => help,
+                (true, false) => format!("one of {}", choices.join(", ")),
+                (false, false) => format!("{help} (one of {})", choices.join(", ")),
+            };
             let _ = writeln!(out, "| `{name}{value}` | {default} | {help} |");
         }
     }

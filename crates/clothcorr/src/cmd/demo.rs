@@ -23,6 +23,7 @@ pub struct DemoArgs {
     /// Overrides of the policy's keys, `key=value` (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
+    /// Folder for the pictures: a PNG grid and a GIF per suite.
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,
     /// Folder the suites are cached in.

@@ -15,11 +15,13 @@ pub enum Kind {
 
 #[derive(Args)]
 pub struct GenArgs {
+    /// What the samples are: folds of the flat towel, or smoothing of crumpled ones.
     #[arg(long, value_enum)]
     pub kind: Kind,
     /// Number of samples.
     #[arg(long)]
     pub count: usize,
+    /// Seed of the whole dataset (same seed, same bits).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Output folder (manifest.json + shard_KKKKK.npz). Rerunning resumes.

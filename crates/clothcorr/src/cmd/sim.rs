@@ -16,9 +16,12 @@ use serde_json::json;
 pub enum SimCommand {
     /// Build a starting state and write it to an .npz state file.
     Scene {
+        /// What to build.
         kind: SceneKind,
+        /// Particle rows of the towel.
         #[arg(long, default_value_t = 48)]
         rows: usize,
+        /// Particle columns of the towel.
         #[arg(long, default_value_t = 48)]
         cols: usize,
         /// Seed of the crumple and of the fold before a flip.
@@ -27,6 +30,7 @@ pub enum SimCommand {
         /// Rotate the result about the vertical axis through its centre, degrees.
         #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
         rotate: f32,
+        /// State file to write (.npz).
         #[arg(long)]
         out: PathBuf,
     },
@@ -42,6 +46,7 @@ pub enum SimCommand {
         /// Place point X,Y,Z in metres, one per --pick.
         #[arg(long, required = true, allow_hyphen_values = true, value_parser = parse_point)]
         place: Vec<Point3<f32>>,
+        /// State file to write (.npz).
         #[arg(long)]
         out: PathBuf,
     },

@@ -19,15 +19,20 @@ pub enum SuiteCommand {
     },
     /// Show one suite's cases (generating and caching it first if needed).
     Show {
+        /// The suite.
         name: String,
+        /// Folder the suites are cached in.
         #[arg(long, default_value = "data/suites")]
         data: PathBuf,
     },
     /// Render every case of a suite (start | goal) into DIR, and one grid of all goals.
     Render {
+        /// The suite.
         name: String,
+        /// Folder to write the pictures to.
         #[arg(long)]
         out: PathBuf,
+        /// Folder the suites are cached in.
         #[arg(long, default_value = "data/suites")]
         data: PathBuf,
     },

@@ -62,10 +62,13 @@ pub struct TrainArgs {
     /// Output folder (weights, state, loss CSV and PNG). Rerunning resumes.
     #[arg(long, default_value = "models")]
     pub out: PathBuf,
+    /// Optimiser steps in all (a resumed run stops here too).
     #[arg(long, default_value_t = 2000)]
     pub steps: usize,
+    /// Samples per step.
     #[arg(long, default_value_t = 1)]
     pub batch: usize,
+    /// Adam learning rate (the thesis: 1e-3).
     #[arg(long, default_value_t = 1e-3)]
     pub lr: f64,
     /// Learning rate at the last step, reached along a half cosine from --lr (default: constant
@@ -81,8 +84,10 @@ pub struct TrainArgs {
     /// Validation samples scored at each checkpoint.
     #[arg(long, default_value_t = 16)]
     pub val_samples: usize,
+    /// Steps between checkpoints (weights, state, curve) and validations.
     #[arg(long, default_value_t = 100)]
     pub checkpoint_every: usize,
+    /// Seed of the initial weights and of each step's samples.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Use at most this many samples.
@@ -166,8 +171,10 @@ pub enum FlowHeadArg {
 
 #[derive(Args)]
 pub struct FlowErrorArgs {
+    /// Dataset folder from `clothcorr gen --kind fold`.
     #[arg(long)]
     pub data: PathBuf,
+    /// The 3DFlowNet weights to measure.
     #[arg(long, default_value = "models/flownet.safetensors")]
     pub weights: PathBuf,
     /// The values of K.
@@ -176,6 +183,7 @@ pub struct FlowErrorArgs {
     /// Validation samples scored.
     #[arg(long, default_value_t = 32)]
     pub samples: usize,
+    /// Share of samples held out for validation (the last ones).
     #[arg(long, default_value_t = 0.1)]
     pub val_fraction: f32,
     /// Also write the rows as JSON here (`{"rows": [{"k", "mse_m2", "mean_mm"}], ...}`), e.g.
