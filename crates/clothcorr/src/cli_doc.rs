@@ -45,7 +45,7 @@ pub fn markdown(cli: &Command) -> String {
                 (None, None) => a.get_id().to_string().to_uppercase(),
             };
             let value = match a.get_value_names() {
-                Some(names) if a.get_num_args().is_none_or(|n| n.takes_values()) => {
+                Some(names) if a.get_action().takes_values() => {
                     let v: Vec<String> = names.iter().map(|n| n.to_string()).collect();
                     if a.get_long().is_some() { format!(" {}", v.join(" ")) } else { String::new() }
                 }
@@ -60,12 +60,15 @@ pub fn markdown(cli: &Command) -> String {
                 .unwrap_or_default();
             let default =
                 if default.is_empty() { String::new() } else { format!("`{}`", default.join(",")) };
-            let choices: Vec<String> = a
-                .get_possible_values()
-                .iter()
-                .filter(|v| !v.is_hide_set())
-                .map(|v| format!("`{}`", v.get_name()))
-                .collect();
+            let choices: Vec<String> = if !a.get_action().takes_values() {
+                Vec::new()
+            } else {
+                a.get_possible_values()
+                    .iter()
+                    .filter(|v| !v.is_hide_set())
+                    .map(|v| format!("`{}`", v.get_name()))
+                    .collect()
+            };
             let help = match (help.is_empty(), choices.is_empty()) {
                 (_, true) => help,
                 (true, false) => format!("one of {}", choices.join(", ")),
