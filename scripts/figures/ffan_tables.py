@@ -1,63 +1,292 @@
 #!/usr/bin/env python3
-"""The README's FFAN tables (Table 4.1, Fig. 4.7 rows, Table 4.2) from the eval JSONs of
-scripts/ffan_gt_suites.sh and scripts/ffan_net_suites.sh: `python scripts/figures/ffan_tables.py
-[out/ffan]`. Standard library only."""
+"""FFAN's results tables (thesis Table 4.1, Fig. 4.7, Table 4.2 and Fig. 4.10 analogues, the
+validation suites) as Markdown, from the eval JSONs that scripts/ffan_gt_suites.sh and
+scripts/ffan_net_suites.sh write under out/ffan/.
 
+    python3 scripts/figures/ffan_tables.py [DIR]                      # print the tables
+    python3 scripts/figures/ffan_tables.py [DIR] --write docs/results.md
+    python3 scripts/figures/ffan_tables.py [DIR] --timings            # policy_ms per action too
+
+DIR defaults to out/ffan. `--write FILE` replaces the part of FILE between the lines
+`<!-- ffan_tables:begin -->` and `<!-- ffan_tables:end -->` (written atomically) and leaves the
+rest alone. Each row's policy label, preset and privileged column come from the `policy` field of
+its JSON (the name `clothcorr eval` recorded); a file that is not there is "not run", a metric a
+file lacks is "—". Fig. 4.10 is read from DIR/flow_error.json (`clothcorr train flow-error ...
+--json out/ffan/flow_error.json`). Standard library only."""
+
+import argparse
 import json
 import os
 import sys
 
-R = sys.argv[1] if len(sys.argv) > 1 else "out/ffan"
+BEGIN, END = "<!-- ffan_tables:begin -->", "<!-- ffan_tables:end -->"
+
+# `--policy` presets and the compact labels they stand for.
+PRESETS = {
+    "ffan": "ffan",
+    "ffan-best": "ffan:pass2=aligned,snap=50,picks=bank",
+    "ffan-turn": "ffan:picks=bank,bank-turn=on",
+    "ffan-gt": "ffan:flow=gt",
+}
+
+# Each row: the JSON's key (eval_SUITE_KEY.json), the compact label the scripts run (shown when
+# the file is missing), and what the policy does.
+ROWS = {
+    "net": ("ffan", "3DFlowNet flow (K = 1), RANSAC alignment, 3DPickNet1/2 (the default FFAN)"),
+    "net_noalign": ("ffan:align=off", "the default without RANSAC alignment"),
+    "net_k3": ("ffan:iters=3", "the default with the thesis' K = 3 flow iterations"),
+    "net_rule": ("ffan:picks=rule", "the default's flow, flow-rule picks instead of the pick nets"),
+    "net_pass2aligned": ("ffan:pass2=aligned", "aligned-goal flow and pick nets after alignment"),
+    "net_pass2aligned_snap50": ("ffan:pass2=aligned,snap=50", "the same, a goal RANSAC would move by ≤ 50 mm left in place"),
+    "net_pass2aligned_snap50_flowsecond": ("ffan:pass2=aligned,snap=50,second-pick=flow", "the same, a second arm at the longest flow a third of the towel away"),
+    "net_pass2aligned_snap50_look3": ("ffan:pass2=aligned,snap=50,look=3", "the same, the pick nets' candidates simulated, the nearest to the estimated goal taken"),
+    "net_pass2aligned_snap50_tta": ("ffan:pass2=aligned,snap=50,sym=mesh,pick-sym=grid", "the same, flow and pick nets averaged over the towel's symmetries"),
+    "net_pass2aligned_snap50_bank": ("ffan:pass2=aligned,snap=50,picks=bank", "the same flow, picks and places from the pick bank (retrieval)"),
+    "net_pass2aligned_snap50_bank_rigid": ("ffan:pass2=aligned,snap=50,picks=bank,bank-fit=rigid", "the same, each example's shape judged after a planar ICP"),
+    "net_pass2aligned_snap50_bank_turn": ("ffan:pass2=aligned,snap=50,picks=bank,bank-turn=on", "the same, the bank tries every turn of every example"),
+    "net_bank": ("ffan:picks=bank", "the default's flow, picks and places from the pick bank (retrieval)"),
+    "net_bank_turn": ("ffan:picks=bank,bank-turn=on", "the same, the bank tries every turn of every example"),
+    "gt": ("ffan:flow=gt", "ground-truth flow, RANSAC, 3DPickNet1/2"),
+    "gt_noalign": ("ffan:flow=gt,align=off", "ground-truth flow, no alignment, 3DPickNet1/2"),
+    "gt_rule": ("ffan:flow=gt,picks=rule", "ground-truth flow, RANSAC, flow-rule picks"),
+    "gt_look3": ("ffan:flow=gt,look=3", "ground-truth flow, the pick nets' candidates simulated"),
+    "gt_bank": ("ffan:flow=gt,picks=bank", "ground-truth flow, RANSAC, the pick bank (retrieval)"),
+    "gt_noalign_bank": ("ffan:flow=gt,align=off,picks=bank", "ground-truth flow, no alignment, the pick bank (retrieval)"),
+    "gt_bank_turn": ("ffan:flow=gt,picks=bank,bank-turn=on", "ground-truth flow, the bank's turn search"),
+    "oracle": ("oracle-flow", "picks by the flow rule on the ground-truth flow, place = pick + flow"),
+    "replay": ("oracle-replay", "replays the actions that made the goal"),
+    "random": ("random", "a random particle placed at a random point: the floor"),
+}
+
+FOLD_SUITES = ["fold-aligned", "fold-easy", "fold-medium", "fold-hard"]
+PD, AL, SYM = "particle_distance_mm", "particle_distance_aligned_mm", "particle_distance_aligned_sym_mm"
 
 
-def m(suite, key, metric):
-    path = os.path.join(R, f"eval_{suite}_{key}.json")
-    if not os.path.exists(path):
-        return None
-    return json.load(open(path))["summary"][metric]
+def parse(name):
+    """`ffan:a=b,c=d` (or a preset) → ("ffan", {"a": "b", "c": "d"}); other names → (name, {})."""
+    name = PRESETS.get(name, name)
+    base, _, rest = name.partition(":")
+    opts = dict(item.split("=", 1) for item in rest.split(",") if "=" in item)
+    return base, opts
 
 
-def ms(suite, key, metric="particle_distance_mm"):
-    v = m(suite, key, metric)
-    return "not run" if v is None else f"{v['mean']:.2f} ± {v['std']:.2f}"
+def preset(name):
+    """The preset a policy name is, or ""."""
+    if name in PRESETS or name in ("oracle-flow", "oracle-replay", "random"):
+        return name
+    for p, label in PRESETS.items():
+        if parse(label) == parse(name):
+            return p
+    return ""
 
 
-print("Table 4.1 analogue, fold-aligned, particle distance mm (mean ± std, 40 cases):\n")
-print("| policy | ours | thesis |")
-print("| --- | --- | --- |")
-print(f"| `ffan` (estimated flow, K = 1, RANSAC, pick nets) | {ms('fold-aligned', 'net')} | FFAN 5.54 ± 1.71 |")
-print(f"| `ffan:pass2=aligned` (the aligned-goal nets after alignment) | {ms('fold-aligned', 'net_pass2aligned')} | |")
-print(f"| `ffan:pass2=aligned,snap=50` (the same, goals RANSAC would move by at most 50 mm kept in place) | {ms('fold-aligned', 'net_pass2aligned_snap50')} | |")
-print(f"| `ffan:pass2=aligned,snap=50,second-pick=flow` (the same, a second arm at the longest flow) | {ms('fold-aligned', 'net_pass2aligned_snap50_flowsecond')} | |")
-print(f"| `ffan:pass2=aligned,snap=50,look=3` (privileged: the nets' candidates tried in the simulator) | {ms('fold-aligned', 'net_pass2aligned_snap50_look3')} | |")
-print(f"| `ffan:pass2=aligned,snap=50,sym=mesh,pick-sym=grid` (the same, both nets averaged over the towel's symmetries) | {ms('fold-aligned', 'net_pass2aligned_snap50_tta')} | |")
-print(f"| `ffan:pass2=aligned,snap=50,picks=bank` (the same, picks and places from the nearest training examples) | {ms('fold-aligned', 'net_pass2aligned_snap50_bank')} | |")
-print(f"| `ffan:picks=bank` (the default pipeline, picks and places from the pick bank) | {ms('fold-aligned', 'net_bank')} | |")
-print(f"| `ffan:picks=rule` (estimated flow, flow rule picks) | {ms('fold-aligned', 'net_rule')} | |")
-print(f"| `ffan --flow gt` (ground-truth flow, pick nets) | {ms('fold-aligned', 'gt')} | |")
-print(f"| `ffan:look=3 --flow gt` (privileged: ground-truth flow, the nets' candidates tried in the simulator) | {ms('fold-aligned', 'gt_look3')} | |")
-print(f"| `ffan:picks=rule --flow gt` (ground-truth flow, flow rule) | {ms('fold-aligned', 'gt_rule')} | |")
-print(f"| `ffan:picks=bank --flow gt` (ground-truth flow, the pick bank) | {ms('fold-aligned', 'gt_bank')} | |")
-print(f"| `oracle-flow` | {ms('fold-aligned', 'oracle')} | FFN 4.26 ± 2.62 |")
-print(f"| `random` | {ms('fold-aligned', 'random')} | |")
-print("\nFig. 4.7 analogue, aligned particle distance mm:\n")
-cols = [("net", "estimated flow + RANSAC"), ("net_pass2aligned", "estimated flow + RANSAC, pass2=aligned"), ("net_pass2aligned_snap50", "the same, snap=50"), ("net_pass2aligned_snap50_bank", "the same, picks=bank"), ("net_bank", "estimated flow + RANSAC, picks=bank"), ("gt", "GT flow + RANSAC"), ("net_noalign", "estimated flow, no alignment"),
-        ("gt_noalign", "GT flow, no alignment"), ("gt_rule", "GT flow + RANSAC, rule picks"), ("oracle", "oracle-flow"), ("random", "random")]
-print("| suite | " + " | ".join(c[1] for c in cols) + " |")
-print("| --- |" + " --- |" * len(cols))
-for s in ["fold-aligned", "fold-easy", "fold-medium", "fold-hard"]:
-    print(f"| {s} | " + " | ".join(ms(s, c, "particle_distance_aligned_mm") for c, _ in cols) + " |")
-print("\nThe pick bank's turn search (bank-turn=on), aligned / aligned up to symmetry, mm:\n")
-for key, label in [("net_bank_turn", "`ffan:picks=bank,bank-turn=on`"), ("gt_bank_turn", "`ffan:flow=gt,picks=bank,bank-turn=on`")]:
-    print(f"- {label}: " + ", ".join(f"{s} {ms(s, key, 'particle_distance_aligned_mm')} / {ms(s, key, 'particle_distance_aligned_sym_mm')}" for s in ["fold-aligned", "fold-hard"]))
-print("\nTable 4.2 analogue, estimated flow with (K = 3) and without (K = 1) iterative correspondences:\n")
-print("| suite (metric) | K = 3 | K = 1 |")
-print("| --- | --- | --- |")
-print(f"| fold-aligned (particle distance) | {ms('fold-aligned', 'net_k3')} | {ms('fold-aligned', 'net')} |")
-print(f"| fold-hard (aligned distance) | {ms('fold-hard', 'net_k3', 'particle_distance_aligned_mm')} | {ms('fold-hard', 'net', 'particle_distance_aligned_mm')} |")
-print(f"\nfold-val (validation, 200 cases): `ffan` {ms('fold-val', 'net')}, `ffan:pass2=aligned` {ms('fold-val', 'net_pass2aligned')}, `ffan:pass2=aligned,snap=50` {ms('fold-val', 'net_pass2aligned_snap50')}, `second-pick=flow` {ms('fold-val', 'net_pass2aligned_snap50_flowsecond')}, `look=3` {ms('fold-val', 'net_pass2aligned_snap50_look3')}, `sym=mesh,pick-sym=grid` {ms('fold-val', 'net_pass2aligned_snap50_tta')}, `picks=bank` {ms('fold-val', 'net_pass2aligned_snap50_bank')}")
-print("\nInference, policy_ms per action (mean), fold-aligned:")
-for key in ["net", "net_pass2aligned", "net_pass2aligned_snap50", "net_pass2aligned_snap50_flowsecond", "net_pass2aligned_snap50_look3", "net_pass2aligned_snap50_tta", "net_pass2aligned_snap50_bank", "net_bank", "net_k3", "net_noalign", "gt", "gt_look3", "gt_rule"]:
-    v = m("fold-aligned", key, "policy_ms")
-    if v is not None:
-        print(f"- {key}: {v['mean']:.1f} ms")
+def privileged(name):
+    """What privileged information the policy `name` uses, derived from the name alone."""
+    base, opts = parse(name)
+    if base == "ffan":
+        gt = opts.get("flow") == "gt"
+        look = opts.get("look", "off") != "off"
+        # The mesh graph goes into 3DFlowNet, the pick nets, the bank's labelling, refine=parts
+        # and the symmetries; ground-truth flow with flow-rule picks needs none of them.
+        rule_only = gt and opts.get("picks") == "rule" and not look and not any(
+            opts.get(k, "off") != "off" for k in ("sym", "pick-sym", "refine"))
+        what = ["state"] + ([] if rule_only else ["mesh"])
+        what += ["GT flow"] if gt else []
+        what += ["sim lookahead"] if look else []
+        return ", ".join(what)
+    return {"oracle-flow": "state, GT flow", "oracle-replay": "goal's actions", "random": "state"}.get(base, "?")
+
+
+class Results:
+    def __init__(self, root):
+        self.root = root
+
+    def load(self, suite, key):
+        path = os.path.join(self.root, f"eval_{suite}_{key}.json")
+        if not os.path.exists(path):
+            return None
+        with open(path) as f:
+            return json.load(f)
+
+    def cell(self, suite, key, metric):
+        d = self.load(suite, key)
+        if d is None:
+            return "not run"
+        v = d.get("summary", {}).get(metric)
+        if not v or v.get("mean") is None:
+            return "—"
+        if v.get("std") is None:
+            return f"{v['mean']:.2f}"
+        return f"{v['mean']:.2f} ± {v['std']:.2f}"
+
+    def mean(self, suite, key, metric):
+        d = self.load(suite, key)
+        v = d and d.get("summary", {}).get(metric)
+        return v["mean"] if v and v.get("mean") is not None else None
+
+    def policy(self, key, suites):
+        """The policy name recorded in the first of `suites` that has a JSON for `key`."""
+        for s in suites:
+            d = self.load(s, key)
+            if d and d.get("policy"):
+                return d["policy"]
+        return ROWS[key][0]
+
+    def label(self, key, suites):
+        name = self.policy(key, suites)
+        return f"`{name}`", f"`{preset(name)}`" if preset(name) else "", privileged(name)
+
+
+def table(head, rows):
+    out = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def ratio(r, key, a, b):
+    x, y = r.mean(a[0], key, a[1]), r.mean(b[0], key, b[1])
+    return f"{x / y:.2f}×" if x is not None and y else ""
+
+
+def markdown(r, timings=False):
+    out = []
+    say = out.append
+
+    say("### Table 4.1 analogue: `fold-aligned` (test), particle distance\n")
+    say("40 cases, horizon 1, mm, mean ± std.\n")
+    t41 = [
+        ("net", "FFAN 5.54 ± 1.71 (K = 3, no alignment)"), ("net_pass2aligned", ""), ("net_pass2aligned_snap50", ""),
+        ("net_pass2aligned_snap50_flowsecond", ""), ("net_pass2aligned_snap50_look3", ""),
+        ("net_pass2aligned_snap50_tta", ""), ("net_pass2aligned_snap50_bank", ""), ("net_bank", ""),
+        ("net_bank_turn", ""), ("net_rule", ""), ("gt", ""), ("gt_look3", ""), ("gt_rule", ""), ("gt_bank", ""),
+        ("gt_noalign_bank", ""), ("oracle", "HAC-Cloth with GT flow 5.87"), ("replay", ""), ("random", ""),
+    ]
+    rows = []
+    for key, thesis in t41:
+        lab, pre, priv = r.label(key, ["fold-aligned"])
+        rows.append([lab, pre, ROWS[key][1], priv, r.cell("fold-aligned", key, PD), thesis])
+    say(table(["policy", "preset", "what it does", "privileged", "ours, mm", "thesis (FleX)"], rows))
+    say("\nThesis reference method: FabricFlowNet (FFN, depth images) 4.26 ± 2.62 mm on its aligned test set.\n")
+
+    say("### Fig. 4.7 analogue: the four folding test suites, aligned particle distance\n")
+    say("![FFAN on rotated goals](img/fig4_7_alignment.png)\n")
+    say("40 cases per suite, horizon 1, mm (the distance after the best turn about z and shift in xy). "
+        "The thesis gives this figure as a plot only.\n")
+    f47 = ["net", "net_pass2aligned", "net_pass2aligned_snap50", "net_pass2aligned_snap50_bank", "net_bank",
+           "net_noalign", "gt", "gt_noalign", "gt_rule", "oracle", "random"]
+    rows = []
+    for key in f47:
+        lab, pre, priv = r.label(key, FOLD_SUITES)
+        rows.append([lab, pre, priv] + [r.cell(s, key, AL) for s in FOLD_SUITES]
+                    + [ratio(r, key, ("fold-hard", AL), ("fold-aligned", AL))])
+    say(table(["policy", "preset", "privileged", "fold-aligned", "fold-easy (±5°)", "fold-medium (±45°)",
+               "fold-hard (0–360°)", "hard / aligned"], rows))
+
+    say("\n### Up to the towel's symmetry: `fold-aligned` and `fold-hard`\n")
+    say("Aligned distance, and the same minimised over the towel's 8 grid relabellings "
+        "(`particle_distance_aligned_sym_mm`), mm.\n")
+    sym_rows = ["net", "net_k3", "net_pass2aligned_snap50_bank", "net_bank_turn", "gt_noalign", "gt_bank_turn"]
+    rows = []
+    for key in sym_rows:
+        lab, pre, priv = r.label(key, ["fold-aligned", "fold-hard"])
+        rows.append([lab, pre, priv, r.cell("fold-aligned", key, AL), r.cell("fold-aligned", key, SYM),
+                     r.cell("fold-hard", key, AL), r.cell("fold-hard", key, SYM)])
+    say(table(["policy", "preset", "privileged", "fold-aligned aligned", "fold-aligned up to symmetry",
+               "fold-hard aligned", "fold-hard up to symmetry"], rows))
+
+    say("\n### Table 4.2 analogue: iterative correspondences (K = 3) against one pass (K = 1)\n")
+    say("Estimated flow (`ffan:iters=3` against `ffan`), 40 cases, mm.\n")
+    say(table(["suite (metric)", "K = 3", "K = 1", "thesis K = 3", "thesis K = 1"], [
+        ["fold-aligned (particle distance)", r.cell("fold-aligned", "net_k3", PD), r.cell("fold-aligned", "net", PD),
+         "5.54", "10.59"],
+        ["fold-hard (aligned distance)", r.cell("fold-hard", "net_k3", AL), r.cell("fold-hard", "net", AL), "", ""],
+    ]))
+
+    say("\n### Fig. 4.10 analogue: flow error against K\n")
+    fe = os.path.join(r.root, "flow_error.json")
+    if os.path.exists(fe):
+        with open(fe) as f:
+            d = json.load(f)
+        rows = d["rows"]
+        say("![flow error against K](img/fig4_10_flow_error.png)\n")
+        say("3DFlowNet's mean end-point error on validation samples of its training data, moved by K passes "
+            "(`clothcorr train flow-error --data data/ffan-fold-1024 --weights models/flownet.safetensors "
+            "--ks 1,2,3,4 --json out/ffan/flow_error.json`). The thesis' curve (a plot only) is lowest at K = 3.\n")
+        say(table(["K"] + [str(x["k"]) for x in rows], [["flow error, mm"] + [f"{x['mean_mm']:.2f}" for x in rows]]))
+    else:
+        say(f"not run (no {fe}: `clothcorr train flow-error ... --json {fe}`)")
+
+    say("\n### Validation suites\n")
+    say("`fold-val`: 200 goals made like `fold-aligned`'s from another seed, particle distance, mm.\n")
+    val = ["net", "net_pass2aligned", "net_pass2aligned_snap50", "net_pass2aligned_snap50_flowsecond",
+           "net_pass2aligned_snap50_look3", "net_pass2aligned_snap50_tta", "net_pass2aligned_snap50_bank"]
+    rows = []
+    for key in val:
+        lab, pre, priv = r.label(key, ["fold-val"])
+        rows.append([lab, pre, priv, r.cell("fold-val", key, PD)])
+    say(table(["policy", "preset", "privileged", "fold-val"], rows))
+    say("\n`fold-val-medium`: `fold-val`'s goals turned by U(−45, 45)°, 200 cases, aligned distance, mm.\n")
+    rows = []
+    for key in ["net", "net_pass2aligned_snap50", "net_pass2aligned_snap50_bank", "net_pass2aligned_snap50_bank_rigid"]:
+        lab, pre, priv = r.label(key, ["fold-val-medium"])
+        rows.append([lab, pre, priv, r.cell("fold-val-medium", key, AL)])
+    say(table(["policy", "preset", "privileged", "fold-val-medium"], rows))
+    say("\n`fold-val-hard`: `fold-val`'s goals turned by U(0, 360)°, its first 40 cases (`--cases 40`), mm.\n")
+    rows = []
+    for key in ["net", "net_bank_turn", "net_pass2aligned_snap50_bank_turn"]:
+        lab, pre, priv = r.label(key, ["fold-val-hard"])
+        rows.append([lab, pre, priv, r.cell("fold-val-hard", key, AL), r.cell("fold-val-hard", key, SYM)])
+    say(table(["policy", "preset", "privileged", "aligned", "aligned up to symmetry"], rows))
+
+    say("\nprivileged: *state* = the simulator's positions of every particle (hidden ones included) of the "
+        "observation and the goal, which FFAN uses as its point clouds; *mesh* = the simulator's mesh graph, "
+        "which the networks run on; *GT flow* = the ground-truth flow goal − observation per particle; "
+        "*sim lookahead* = candidate actions simulated from the true state; *goal's actions* = the actions "
+        "that made the goal. The pick bank (`picks=bank`) is a retrieval component: it looks the picks and "
+        "places up among 8192 training folds.")
+
+    if timings:
+        say("\n### Inference per action, `fold-aligned`\n")
+        say("Mean `policy_ms` of each JSON: load-dependent, compare only within one run of the scripts.\n")
+        rows = []
+        for key in t41:
+            v = r.mean("fold-aligned", key[0], "policy_ms")
+            if v is not None:
+                rows.append([r.label(key[0], ["fold-aligned"])[0], f"{v:.1f}"])
+        say(table(["policy", "ms per action"], rows) if rows else "no `policy_ms` in the JSONs")
+    return "\n".join(out) + "\n"
+
+
+def write_section(path, text):
+    with open(path) as f:
+        doc = f.read()
+    if BEGIN not in doc or END not in doc:
+        sys.exit(f"{path} has no `{BEGIN}` ... `{END}` section to replace")
+    head, rest = doc.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    new = f"{head}{BEGIN}\n\n{text}\n{END}{tail}"
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        f.write(new)
+    os.replace(tmp, path)
+    print("wrote", path)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("dir", nargs="?", default="out/ffan", help="folder of the eval JSONs (default out/ffan)")
+    ap.add_argument("--write", metavar="FILE", help="replace FILE's ffan_tables section instead of printing")
+    ap.add_argument("--timings", action="store_true", help="add policy_ms per action on fold-aligned")
+    ap.add_argument("--markdown", action="store_true", help="accepted for clarity; the output is always Markdown")
+    a = ap.parse_args()
+    if not os.path.isdir(a.dir):
+        sys.exit(f"no {a.dir}: run scripts/ffan_gt_suites.sh and scripts/ffan_net_suites.sh first")
+    text = markdown(Results(a.dir), a.timings)
+    if a.write:
+        write_section(a.write, text)
+    else:
+        sys.stdout.write(text)
+
+
+if __name__ == "__main__":
+    main()
