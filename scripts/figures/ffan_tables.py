@@ -159,7 +159,7 @@ def markdown(r, timings=False):
         ("net_pass2aligned_snap50_flowsecond", ""), ("net_pass2aligned_snap50_look3", ""),
         ("net_pass2aligned_snap50_tta", ""), ("net_pass2aligned_snap50_bank", ""), ("net_bank", ""),
         ("net_bank_turn", ""), ("net_rule", ""), ("gt", ""), ("gt_look3", ""), ("gt_rule", ""), ("gt_bank", ""),
-        ("gt_noalign_bank", ""), ("oracle", "HAC-Cloth with GT flow 5.87"), ("replay", ""), ("random", ""),
+        ("gt_noalign_bank", ""), ("oracle", "HAC-Cloth, GT flow, horizon 5: 5.87 (Table 5.1)"), ("replay", ""), ("random", ""),
     ]
     rows = []
     for key, thesis in t41:
@@ -171,7 +171,8 @@ def markdown(r, timings=False):
     say("### Fig. 4.7 analogue: the four folding test suites, aligned particle distance\n")
     say("![FFAN on rotated goals](img/fig4_7_alignment.png)\n")
     say("40 cases per suite, horizon 1, mm (the distance after the best turn about z and shift in xy). "
-        "The thesis gives this figure as a plot only.\n")
+        "The thesis gives this figure as a plot only: there, FFAN with estimated correspondences beats FFN on "
+        "medium and hard, and with ground-truth correspondences in RANSAC it beats FFN on all four.\n")
     f47 = ["net", "net_pass2aligned", "net_pass2aligned_snap50", "net_pass2aligned_snap50_bank", "net_bank",
            "net_noalign", "gt", "gt_noalign", "gt_rule", "oracle", "random"]
     rows = []
