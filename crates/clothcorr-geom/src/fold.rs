@@ -59,9 +59,11 @@ impl FoldLine {
 /// A fold line found by [`ransac_fold_line`] and the points that agree with it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FoldFit {
+    /// The refitted fold line.
     pub line: FoldLine,
     /// `inliers[i]`: `‖line.apply(source[i]) − target[i]‖_xy < inlier_threshold`.
     pub inliers: Vec<bool>,
+    /// The number of `true` entries in `inliers`.
     pub inlier_count: usize,
     /// How many inliers lie on the folded side (the flap that supports the line).
     pub folded_inliers: usize,

@@ -45,18 +45,26 @@ pub enum DatasetKind {
 /// The settings of a dataset; stored in `manifest.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DatasetSpec {
+    /// What the observations are.
     pub kind: DatasetKind,
+    /// The number of samples, at least 1.
     pub count: usize,
+    /// The seed every sample is derived from (with its index).
     pub seed: u64,
+    /// Samples per shard file, at least 1 (the last shard may hold fewer).
     pub shard_size: usize,
     /// Share of samples whose goal is turned about z by U(0°, 360°) and moved by U(±0.05 m) in
     /// x and y after the action (unaligned pairs for the flow network).
     pub rotate_fraction: f32,
+    /// The towel the samples are made with.
     pub towel: TowelParams,
+    /// The simulator settings the samples are made with.
     pub params: SimParams,
 }
 
 impl DatasetSpec {
+    /// `count` samples of `kind` from `seed`, in shards of 256, no goals turned, the default
+    /// towel and simulator settings.
     pub fn new(kind: DatasetKind, count: usize, seed: u64) -> Self {
         Self {
             kind,
@@ -100,14 +108,24 @@ impl DatasetSpec {
 /// One (observation, goal, action) sample.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Sample {
+    /// The observed state (full, hidden particles too).
     pub obs: ClothState,
+    /// Per particle, whether the FabricFlowNet camera sees it in `obs`.
     pub obs_visible: Vec<bool>,
+    /// The state the action led to (turned and moved if the sample is rotated).
     pub goal: ClothState,
+    /// Per particle, whether the FabricFlowNet camera sees it in `goal`.
     pub goal_visible: Vec<bool>,
+    /// The picked particle of each arm, −1 for an unused arm.
     pub pick_index: [i32; 2],
+    /// Each arm's pick point, metres (zeros for an unused arm).
     pub pick_positions: [[f32; 3]; 2],
+    /// Each arm's place point, metres (zeros for an unused arm).
     pub place_positions: [[f32; 3]; 2],
+    /// Arms used, 1 or 2.
     pub arms: i32,
+    /// How far the goal was turned about z after the action, degrees in [0, 360) (0: not
+    /// turned).
     pub goal_rotation_deg: f32,
 }
 
@@ -235,13 +253,16 @@ pub struct GenReport {
     pub shards_skipped: usize,
     /// Samples made by this run.
     pub samples_made: usize,
+    /// Wall-clock time of the run, seconds.
     pub seconds: f64,
 }
 
 /// Which shards this process makes: `index` of `of` (shard k is ours when k % of == index).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ShardSelection {
+    /// This process's index, `0 <= index < of`.
     pub index: usize,
+    /// The number of processes sharing the dataset, at least 1.
     pub of: usize,
 }
 

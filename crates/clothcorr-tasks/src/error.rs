@@ -3,55 +3,121 @@ use std::path::PathBuf;
 /// Errors of goals, suites, metrics, episodes and datasets. Each names the problem and the fix.
 #[derive(Debug, thiserror::Error)]
 pub enum TaskError {
+    /// A simulator error: an invalid towel, state or action, or a state file that cannot be read.
     #[error(transparent)]
     Sim(#[from] clothcorr_sim::SimError),
+    /// A camera, rendering or point-cloud error.
     #[error(transparent)]
     Vision(#[from] clothcorr_vision::VisionError),
+    /// A geometry error (alignment, neighbour search).
     #[error(transparent)]
     Geom(#[from] clothcorr_geom::GeomError),
+    /// Two states (or a state and a per-particle array) whose particle counts differ, so they are
+    /// not of the same towel.
     #[error(
         "{what}: got {got} particles but expected {expected}; compare states of the same towel"
     )]
-    ParticleCountMismatch { what: &'static str, expected: usize, got: usize },
+    ParticleCountMismatch {
+        /// What was compared (a state, a goal, a cloud).
+        what: &'static str,
+        /// The particle count of the towel.
+        expected: usize,
+        /// The count found.
+        got: usize,
+    },
+    /// A state, cloud or goal with no particles (or no points) where at least one is needed.
     #[error("{what} holds no particles; pass a state of the suite's towel")]
-    Empty { what: &'static str },
+    Empty {
+        /// What was empty.
+        what: &'static str,
+    },
+    /// A state, cloud or flow with a NaN or infinite coordinate.
     #[error(
         "{what} holds a non-finite coordinate at particle {index}; check the simulation that made it"
     )]
-    NotFinite { what: &'static str, index: usize },
+    NotFinite {
+        /// What held it.
+        what: &'static str,
+        /// The first particle (or point) with a non-finite coordinate.
+        index: usize,
+    },
+    /// A suite name that is not one of the built-in suites.
     #[error("unknown suite `{name}`; run `clothcorr suite list` for the names ({known})")]
-    UnknownSuite { name: String, known: String },
+    UnknownSuite {
+        /// The name asked for.
+        name: String,
+        /// The known names, comma-separated.
+        known: String,
+    },
+    /// A file that cannot be read or written.
     #[error("cannot {action} {path}: {source}")]
     Io {
+        /// What was attempted (`read` or `write`).
         action: &'static str,
+        /// The file.
         path: PathBuf,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },
+    /// A suite cache, dataset manifest or pick-bank file that cannot be parsed or disagrees with
+    /// itself.
     #[error("malformed {path}: {problem}; delete it and it is regenerated")]
-    Malformed { path: PathBuf, problem: String },
+    Malformed {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        problem: String,
+    },
+    /// A policy that failed to plan (its own error, boxed).
     #[error("policy `{policy}` failed: {source}")]
     Policy {
+        /// The policy's label.
         policy: String,
+        /// The policy's error.
         #[source]
         source: Box<dyn std::error::Error + Send + Sync>,
     },
+    /// A pick-and-place action from a policy that the simulator refused (a pick off the cloth, a
+    /// non-finite place).
     #[error("policy `{policy}`'s action {step} on case {case} was rejected: {source}")]
     ActionRejected {
+        /// The policy's label.
         policy: String,
+        /// The action's index in the episode, from 0.
         step: usize,
+        /// The case's id.
         case: String,
+        /// The simulator's reason.
         #[source]
         source: clothcorr_sim::SimError,
     },
+    /// A fold-sample training folder whose manifest or sample files are missing, malformed or
+    /// inconsistent.
     #[error("training data {path}: {problem}")]
-    Data { path: PathBuf, problem: String },
+    Data {
+        /// The file or folder.
+        path: PathBuf,
+        /// What is wrong with it.
+        problem: String,
+    },
+    /// A dataset request that cannot make a dataset (no samples, a zero shard size, a rotate fraction
+    /// outside 0 to 1, a shard index not below the shard count).
     #[error("invalid dataset request: {problem}")]
-    InvalidDataset { problem: String },
+    InvalidDataset {
+        /// What is wrong with the request.
+        problem: String,
+    },
+    /// An output folder holding a dataset generated with other settings than the ones asked for.
     #[error(
         "{dir} holds a dataset made with different settings ({problem}); use another --out or delete it"
     )]
-    DatasetMismatch { dir: PathBuf, problem: String },
+    DatasetMismatch {
+        /// The output folder.
+        dir: PathBuf,
+        /// Which settings differ.
+        problem: String,
+    },
 }
 
 impl TaskError {

@@ -91,9 +91,13 @@ impl FoldSample {
 /// A dataset folder in memory: its spec, the towel's mesh and every sample, in index order.
 #[derive(Debug, Clone)]
 pub struct FoldData {
+    /// The dataset folder it was read from.
     pub dir: PathBuf,
+    /// The settings in its `manifest.json`.
     pub spec: DatasetSpec,
+    /// The towel's mesh.
     pub mesh: ClothMesh,
+    /// The samples read, in index order (at least one).
     pub samples: Vec<FoldSample>,
 }
 

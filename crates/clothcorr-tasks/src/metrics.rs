@@ -179,10 +179,13 @@ pub enum JudgedOn {
 /// Every metric of one episode's end state.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeMetrics {
+    /// [`particle_distance_mm`], mm.
     pub particle_distance_mm: f32,
+    /// [`particle_distance_sym_mm`], mm.
     pub particle_distance_sym_mm: f32,
+    /// [`particle_distance_aligned_mm`], mm.
     pub particle_distance_aligned_mm: f32,
-    /// [`particle_distance_aligned_sym_mm`].
+    /// [`particle_distance_aligned_sym_mm`], mm.
     pub particle_distance_aligned_sym_mm: f32,
     /// SoftGym's covered area of the achieved state, m².
     pub covered_area_m2: f32,
@@ -234,8 +237,11 @@ impl EpisodeMetrics {
 /// Mean, standard deviation (population) and median of a sample.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Stats {
+    /// The mean.
     pub mean: f64,
+    /// The population standard deviation.
     pub std: f64,
+    /// The median (the mean of the middle two for an even count).
     pub median: f64,
 }
 

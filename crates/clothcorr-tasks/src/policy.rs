@@ -137,6 +137,7 @@ impl<'a> Observation<'a> {
 /// What a policy decides.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Decision {
+    /// Take this pick-and-place action.
     Act(PickPlace),
     /// The policy considers the goal reached; the episode ends.
     Done,
@@ -163,6 +164,7 @@ pub struct EpisodeOptions {
     pub horizon: Option<usize>,
     /// Base seed; case k's policy is reset with a seed derived from (seed, k).
     pub seed: u64,
+    /// The depth camera the policies observe through (default: FabricFlowNet's).
     pub camera: PinholeCamera,
     /// Keep the state after every action (for pictures and GIFs).
     pub keep_states: bool,
@@ -177,12 +179,15 @@ impl Default for EpisodeOptions {
 /// One finished episode.
 #[derive(Debug, Clone)]
 pub struct Episode {
+    /// The end state measured against the goal.
     pub metrics: EpisodeMetrics,
+    /// The actions taken, in order.
     pub actions: Vec<PickPlace>,
     /// Time spent in the policy, ms.
     pub policy_ms: f64,
     /// Time spent simulating, ms.
     pub sim_ms: f64,
+    /// The state after the last action.
     pub achieved: ClothState,
     /// The start and the state after each action, if [`EpisodeOptions::keep_states`].
     pub states: Vec<ClothState>,
@@ -245,19 +250,30 @@ pub fn run_episode(
 /// One case's row of an evaluation (the JSON contract of `clothcorr eval --json`).
 #[derive(Debug, Clone, Serialize)]
 pub struct CaseResult {
+    /// The case's id.
     pub id: String,
+    /// Mean particle distance to the goal, mm (`metrics::particle_distance_mm`).
     pub particle_distance_mm: f32,
+    /// Its minimum over the towel's symmetries, mm (`metrics::particle_distance_sym_mm`).
     pub particle_distance_sym_mm: f32,
+    /// The distance after the best rigid motion in the table plane, mm
+    /// (`metrics::particle_distance_aligned_mm`).
     pub particle_distance_aligned_mm: f32,
     /// The aligned distance up to the towel's symmetry (`metrics::particle_distance_aligned_sym_mm`).
     pub particle_distance_aligned_sym_mm: f32,
+    /// Normalized improvement of the covered area, ≤ 1.
     pub ni: f32,
+    /// Normalized coverage, ≤ 1.
     pub coverage: f32,
     /// Number of actions taken.
     pub actions: usize,
+    /// Time spent in the policy, ms.
     pub policy_ms: f64,
+    /// Time spent simulating, ms.
     pub sim_ms: f64,
+    /// SoftGym's covered area of the achieved state, m².
     pub covered_area_m2: f32,
+    /// How far the case's goal was turned about z, degrees (0: not turned).
     pub goal_rotation_deg: f32,
     /// The actions themselves.
     pub action_list: Vec<PickPlace>,
@@ -266,30 +282,45 @@ pub struct CaseResult {
 /// Success rates on the suite's judged distance.
 #[derive(Debug, Clone, Serialize)]
 pub struct SuccessRates {
+    /// The distance success is judged on.
     pub judged_on: JudgedOn,
+    /// Share of cases (0 to 1) within 5 mm.
     pub at_5mm: f64,
+    /// Share of cases (0 to 1) within 10 mm.
     pub at_10mm: f64,
+    /// Share of cases (0 to 1) within 20 mm.
     pub at_20mm: f64,
 }
 
 /// Mean, std and median of each metric over the cases.
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
+    /// Of [`CaseResult::particle_distance_mm`], mm.
     pub particle_distance_mm: Stats,
+    /// Of [`CaseResult::particle_distance_sym_mm`], mm.
     pub particle_distance_sym_mm: Stats,
+    /// Of [`CaseResult::particle_distance_aligned_mm`], mm.
     pub particle_distance_aligned_mm: Stats,
+    /// Of [`CaseResult::particle_distance_aligned_sym_mm`], mm.
     pub particle_distance_aligned_sym_mm: Stats,
+    /// Of [`CaseResult::ni`].
     pub ni: Stats,
+    /// Of [`CaseResult::coverage`].
     pub coverage: Stats,
+    /// Of [`CaseResult::actions`].
     pub actions: Stats,
+    /// Of [`CaseResult::policy_ms`], ms.
     pub policy_ms: Stats,
+    /// Of [`CaseResult::sim_ms`], ms.
     pub sim_ms: Stats,
+    /// Success rates on the suite's judged distance.
     pub success: SuccessRates,
 }
 
 /// A policy's results on a suite (what `clothcorr eval --json` writes).
 #[derive(Debug, Clone, Serialize)]
 pub struct Evaluation {
+    /// The suite's name.
     pub suite: String,
     /// The policy's compact label.
     pub policy: String,
@@ -300,11 +331,15 @@ pub struct Evaluation {
     /// The policy's whole configuration, where the caller gives it.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub policy_config: Option<serde_json::Value>,
+    /// The most actions per episode it was run with.
     pub horizon: usize,
+    /// One row per case, in the suite's order.
     pub cases: Vec<CaseResult>,
+    /// The statistics over `cases`.
     pub summary: Summary,
     /// Wall-clock time of the whole evaluation, s.
     pub wall_s: f64,
+    /// The episodes themselves, in the order of `cases` (not written to JSON).
     #[serde(skip)]
     pub episodes: Vec<Episode>,
 }

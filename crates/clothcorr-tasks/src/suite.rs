@@ -32,9 +32,19 @@ pub enum SuiteKind {
     /// Single-step goals from the flat towel: one random corner-biased pick-and-place.
     FoldAligned,
     /// `fold-aligned`'s goals rotated about z by U(`min_deg`, `max_deg`) (seeded); flat start.
-    FoldRotated { min_deg: f32, max_deg: f32 },
+    FoldRotated {
+        /// The smallest rotation, degrees.
+        min_deg: f32,
+        /// The largest rotation (exclusive), degrees.
+        max_deg: f32,
+    },
     /// `fold-val`'s goals rotated the same way: validation for the turned suites.
-    ValRotated { min_deg: f32, max_deg: f32 },
+    ValRotated {
+        /// The smallest rotation, degrees.
+        min_deg: f32,
+        /// The largest rotation (exclusive), degrees.
+        max_deg: f32,
+    },
     /// The named multi-step goals ([`NAMED_MULTISTEP`]), 2–4 actions each.
     FoldMultistep,
     /// VCD's crumpled starts; goal: the flat towel at the centre.
@@ -49,12 +59,19 @@ pub enum SuiteKind {
 /// by default and the distance it is judged on.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct SuiteSpec {
+    /// The name `--suite` takes, e.g. `fold-aligned`.
     pub name: &'static str,
+    /// What its cases are.
     pub kind: SuiteKind,
+    /// The number of cases.
     pub count: usize,
+    /// The seed its cases are generated from.
     pub seed: u64,
+    /// The most actions per episode when `eval` is given no `--horizon`.
     pub horizon: usize,
+    /// The particle distance its success rates are judged on.
     pub judged_on: JudgedOn,
+    /// One line on what it holds, for `clothcorr suite list`.
     pub description: &'static str,
 }
 
@@ -172,8 +189,12 @@ pub fn suite_spec(name: &str) -> Result<&'static SuiteSpec, TaskError> {
 /// One benchmark case: start, goal, and for folding goals the actions that made the goal.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Case {
+    /// The case's id within its suite: its index as three digits (`007`), or the goal's name in
+    /// `fold-multistep`.
     pub id: String,
+    /// The state the episode starts from.
     pub start: ClothState,
+    /// The state to reach.
     pub goal: ClothState,
     /// The pick-and-place actions that made the goal from the start (before any goal rotation);
     /// empty for smoothing cases.
@@ -185,10 +206,15 @@ pub struct Case {
 /// A generated (or loaded) suite.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Suite {
+    /// Which suite it is.
     pub spec: SuiteSpec,
+    /// The towel its cases were made with.
     pub towel: TowelParams,
+    /// The simulator settings its cases were made with (and are run with).
     pub params: SimParams,
+    /// The towel's mesh.
     pub mesh: ClothMesh,
+    /// The cases, in order.
     pub cases: Vec<Case>,
 }
 
@@ -456,7 +482,9 @@ pub fn load_suite(
 /// Whether [`load_or_generate`] found the suite on disk.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum CacheStatus {
+    /// A current copy was read from disk.
     Loaded,
+    /// No current copy was there; the suite was generated and written.
     Generated,
 }
 

@@ -77,7 +77,9 @@ impl CameraPreset {
 /// A camera as stored in a JSON file (`--camera file.json`): row-major matrices.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CameraFile {
+    /// Image width, pixels (1 to 8192).
     pub width: usize,
+    /// Image height, pixels (1 to 8192).
     pub height: usize,
     /// `K`, row-major, pixels.
     pub intrinsics: [[f32; 3]; 3],

@@ -45,10 +45,12 @@ impl DepthImage {
         }
     }
 
+    /// Image width, pixels.
     pub fn width(&self) -> usize {
         self.width
     }
 
+    /// Image height, pixels.
     pub fn height(&self) -> usize {
         self.height
     }
@@ -83,6 +85,7 @@ pub struct DepthRenderer {
 }
 
 impl DepthRenderer {
+    /// A renderer with empty scratch buffers.
     pub fn new() -> Self {
         Self::default()
     }

@@ -25,6 +25,7 @@ pub enum CloudSource {
 /// How to observe a state.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ObserveOptions {
+    /// Where the points of the visible cloud come from (default: depth pixels).
     pub source: CloudSource,
     /// Resample the cloud to exactly this many points (`None`: keep all).
     pub n: Option<usize>,
@@ -48,9 +49,12 @@ impl Default for ObserveOptions {
 /// What the camera gives of one state.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CameraView {
+    /// The rendered depth image.
     pub depth: DepthImage,
     /// Visibility mask over particles.
     pub visible: Vec<bool>,
+    /// The visible point cloud (world coordinates, metres), resampled if
+    /// [`ObserveOptions::n`] says so.
     pub cloud: VisiblePointCloud,
 }
 

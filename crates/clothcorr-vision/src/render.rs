@@ -84,7 +84,9 @@ pub fn render_rgb(
 /// yellow line between them (world coordinates).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PickPlaceMark {
+    /// Where the arm picks, world coordinates, metres.
     pub pick: Point3<f32>,
+    /// Where the arm places, world coordinates, metres.
     pub place: Point3<f32>,
 }
 
@@ -105,9 +107,13 @@ pub fn draw_pick_place(img: &mut RgbImage, camera: &PinholeCamera, marks: &[Pick
 /// One row of a report: observation | goal | achieved, the actions marked on the observation.
 #[derive(Debug, Clone, Copy)]
 pub struct ReportRow<'a> {
+    /// The state the actions were taken from (left).
     pub observation: &'a ClothState,
+    /// The goal (middle).
     pub goal: &'a ClothState,
+    /// The state the actions reached (right).
     pub achieved: &'a ClothState,
+    /// The arms to mark on the observation.
     pub actions: &'a [PickPlaceMark],
 }
 

@@ -17,11 +17,17 @@ pub enum VisibilityRule {
     /// SoftGym's: the particle's depth agrees with the depth image within `tolerance` metres.
     /// A layer lying less than `tolerance` under another counts as visible: in this simulator
     /// folded layers rest 5 mm apart, so after a fold this rule sees every particle.
-    Depth { tolerance: f32 },
+    Depth {
+        /// The depth tolerance, metres (finite, ≥ 0).
+        tolerance: f32,
+    },
     /// SoftGym's depth test, and the surface seen there must be one of the particle's own
     /// triangles, so that a layer under another is hidden however close it lies (the default,
     /// with SoftGym's 0.01 m).
-    OwnSurface { tolerance: f32 },
+    OwnSurface {
+        /// The depth tolerance, metres (finite, ≥ 0).
+        tolerance: f32,
+    },
 }
 
 impl Default for VisibilityRule {
@@ -163,6 +169,7 @@ impl VisiblePointCloud {
         self.points.len()
     }
 
+    /// Whether the cloud has no points.
     pub fn is_empty(&self) -> bool {
         self.points.is_empty()
     }
