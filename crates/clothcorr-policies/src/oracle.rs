@@ -35,10 +35,12 @@ impl Default for OracleFlowParams {
 /// mean flow is small.
 #[derive(Debug, Clone, Default)]
 pub struct OracleFlow {
+    /// Its settings.
     pub params: OracleFlowParams,
 }
 
 impl OracleFlow {
+    /// The oracle with `params`.
     pub fn new(params: OracleFlowParams) -> Self {
         Self { params }
     }

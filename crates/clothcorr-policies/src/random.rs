@@ -16,6 +16,7 @@ pub struct RandomPolicy {
 }
 
 impl RandomPolicy {
+    /// A policy whose first episode draws from `seed` (each [`Policy::reset`] reseeds it).
     pub fn new(seed: u64) -> Self {
         Self { rng: ChaCha8Rng::seed_from_u64(seed) }
     }

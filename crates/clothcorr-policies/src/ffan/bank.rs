@@ -1,15 +1,15 @@
 //! Picks retrieved from the nearest training examples (`ffan:picks=bank`, beyond the thesis).
 //!
-//! 3DPickNet1/2 must learn, from one flow vector per particle, which particle a fold was made
-//! with; on estimated flow they plateau near 7 mm on `fold-val` while the goal's own picks,
-//! placed by the same flow, reach 4.7 (README, Sessions 7–9). A training set of 8192 folds
-//! (and its copies under the towel's symmetries) covers the space of single folds densely, so
-//! this selector looks the answer up instead: it compares the observation and the estimated
-//! goal (observation + flow) with every example's observation and goal on a coarse grid of
-//! particles, takes the `k` nearest, and uses the pick particles most of them agree on. The
-//! places are the flow's (pick + flow), as for the nets: the examples say *which* particle,
-//! the flow says *where*. It is a non-parametric inverse model learned from the same data the
-//! nets train on, with no test data in it (the suites use other seeds).
+//! 3DPickNet1/2 must learn, from one flow vector per particle, which particle a fold was made with;
+//! on estimated flow they plateau near 7 mm on `fold-val` while the goal's own picks, placed by the
+//! same flow, reach 4.7 (docs/findings.md, "The pick bank"). A training set of 8192 folds (and its
+//! copies under the towel's symmetries) covers the space of single folds densely, so this selector
+//! looks the answer up instead: it compares the observation and the estimated goal (observation +
+//! flow) with every example's observation and goal on a coarse grid of particles, takes the `k`
+//! nearest, and uses the pick particles most of them agree on. The places are the flow's (pick +
+//! flow), as for the nets: the examples say *which* particle, the flow says *where*. It is a
+//! non-parametric inverse model learned from the same data the nets train on, with no test data in
+//! it (the suites use other seeds).
 //!
 //! The bank is a `.npz` (`clothcorr train pickbank`, [`PickBank::save`]): `rows`, `cols` (the
 //! towel), `points` (`[m]` int32, the particles the descriptors sample, closed under the grid's
@@ -39,9 +39,11 @@ pub type Descriptor = Vec<[f32; 3]>;
 /// each, centred) and the picked particles.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BankExample {
+    /// The observation's descriptor.
     pub start: Descriptor,
+    /// The goal's descriptor, centred on the observation's centroid.
     pub goal: Descriptor,
-    /// The first arm's particle, and the second's when there is one.
+    /// The first arm's particle, and the second's when there is one (−1 when there is not).
     pub picks: [i32; 2],
     /// Where each arm placed, m, centred as the descriptors are (zeros for no second arm).
     pub places: [[f32; 3]; 2],
@@ -50,10 +52,14 @@ pub struct BankExample {
 /// Training examples keyed by coarse descriptors of (observation, goal) (module docs).
 #[derive(Debug, Clone, PartialEq)]
 pub struct PickBank {
+    /// The towel's particle rows.
     pub rows: usize,
+    /// The towel's particle columns.
     pub cols: usize,
     /// The particles the descriptors sample.
     pub points: Vec<u32>,
+    /// The examples as stored (their copies under the towel's symmetries are made when a
+    /// selector is built over the bank).
     pub examples: Vec<BankExample>,
 }
 
@@ -427,8 +433,9 @@ impl BankPicks {
         dir.join("pick_bank.npz")
     }
 
-    /// A selector over `bank` with the settings chosen on `fold-val` (README, Session 10): the
-    /// 4 nearest of a shortlist of 4096 re-ranked with shape weight 30, placing where they did.
+    /// A selector over `bank` with the settings chosen on `fold-val` (docs/findings.md, "The pick
+    /// bank"): the 4 nearest of a shortlist of 4096 re-ranked with shape weight 30, placing where
+    /// they did.
     pub fn new(bank: PickBank) -> Result<Self, TaskError> {
         Ok(Self::over(Arc::new(LoadedBank::new(bank)?)))
     }

@@ -7,7 +7,7 @@
 //! *estimated* goal, observation + estimated flow, so the correspondences stay FFAN's own.
 //!
 //! Why: with the goal's own picks, the estimated flow places them within 4.24 mm on
-//! `fold-aligned`, while the nets' picks reach 8–12 mm (README, Session 7): which particle to
+//! `fold-aligned`, while the nets' picks reach 8–12 mm (docs/findings.md): which particle to
 //! pick, and with one arm or two, is a question of dynamics that the goal cloud answers only
 //! weakly.
 
@@ -38,6 +38,7 @@ impl LookaheadParams {
 /// What the lookahead found: the index of the chosen candidate and every candidate's score.
 #[derive(Debug, Clone)]
 pub struct LookaheadChoice {
+    /// The index in the candidates of the lowest score (the first of equal ones).
     pub best: usize,
     /// Mean distance of each candidate's simulated result from the target, m.
     pub scores: Vec<f32>,

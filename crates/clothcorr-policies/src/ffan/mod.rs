@@ -305,6 +305,7 @@ pub trait PickSelector: Send {
 /// place = pick + flow.
 #[derive(Debug, Clone, Default)]
 pub struct FlowPickSelector {
+    /// The oracle whose rule (and settings) picks and places.
     pub rule: OracleFlow,
 }
 
@@ -418,13 +419,17 @@ pub struct FfanPlan {
 /// The FFAN policy (`ffan`): flow estimator + iterations + RANSAC alignment + pick selection.
 pub struct Ffan {
     name: String,
+    /// The flow estimator of the first pass (and of the pass after alignment, when there is no
+    /// [`Ffan::aligned_estimator`]).
     pub estimator: Box<dyn FlowEstimator>,
     /// The estimator of the pass after alignment, when it is another one (`pass2=aligned`).
     pub aligned_estimator: Option<Box<dyn FlowEstimator>>,
     /// The pick selector that goes with [`Ffan::aligned_estimator`] (pick nets trained on
     /// aligned goals), when there is one.
     pub aligned_picks: Option<Box<dyn PickSelector>>,
+    /// The pick selector, for every flow not made by [`Ffan::aligned_estimator`].
     pub picks: Box<dyn PickSelector>,
+    /// Iterations, alignment, refinement, lookahead and the stopping rule.
     pub params: FfanParams,
     seed: u64,
 }

@@ -321,9 +321,11 @@ impl PickSelector for NetPicks {
 pub struct PickScores {
     /// PickNet1's probability per particle, and its argmax.
     pub first_probabilities: Vec<f32>,
+    /// The argmax of `first_probabilities`: the first pick's particle.
     pub first: usize,
     /// PickNet2's probability per particle (given `first`), and its argmax.
     pub second_probabilities: Vec<f32>,
+    /// The argmax of `second_probabilities`: the second pick's particle, if a second arm is used.
     pub second: usize,
     /// How PickNet2's output is read.
     pub output: PickOutput,
