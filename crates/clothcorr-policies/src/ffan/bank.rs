@@ -6,16 +6,18 @@
 //! copies under the towel's symmetries) covers the space of single folds densely, so this selector
 //! looks the answer up instead: it compares the observation and the estimated goal (observation +
 //! flow) with every example's observation and goal on a coarse grid of particles, takes the `k`
-//! nearest, and uses the pick particles most of them agree on. The places are the flow's (pick +
-//! flow), as for the nets: the examples say *which* particle, the flow says *where*. It is a
-//! non-parametric inverse model learned from the same data the nets train on, with no test data in
-//! it (the suites use other seeds).
+//! nearest, and uses the pick particles most of them agree on. The places are the examples'
+//! places, averaged (`bank-place=examples`, the default), or pick + flow as for the nets
+//! (`bank-place=flow`). It is a retrieval method over the same data the nets train on, with no
+//! test data in it (the suites use other seeds), so it does well where the test goals resemble
+//! the training folds (docs/results.md).
 //!
 //! The bank is a `.npz` (`clothcorr train pickbank`, [`PickBank::save`]): `rows`, `cols` (the
 //! towel), `points` (`[m]` int32, the particles the descriptors sample, closed under the grid's
 //! symmetries), `starts` and `goals` (`[n, m, 3]` f32, metres, each example moved so that its
 //! observation's xy centroid over `points` is the origin), `picks` (`[n, 2]` int32, −1 for no
-//! second arm). The symmetric copies are made when it is loaded.
+//! second arm), `places` (`[n, 2, 3]` f32, metres, in the same frame). The symmetric copies are
+//! made when it is loaded ([docs/formats.md](../../../../docs/formats.md)).
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};

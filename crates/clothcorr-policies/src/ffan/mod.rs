@@ -8,7 +8,7 @@
 //! [`FlowPickSelector`] (the longest flow and a far second, the rule `oracle-flow` uses).
 //!
 //! The particles' positions are the clouds, as in the thesis (SoftGym particles, and the mesh
-//! graph the networks run on is the simulator's: privileged information, see the README).
+//! graph the networks run on is the simulator's: privileged information, see docs/policies.md).
 
 pub mod bank;
 pub mod features;
@@ -363,8 +363,8 @@ pub fn action_from_picks(
 pub struct FfanParams {
     /// Passes of iterative flow estimation K. The thesis chose K = 3 by the flow error on its
     /// validation set (its Fig. 4.10); the same measurement on the shipped 3DFlowNet
-    /// (`clothcorr train flow-error`, README) gives K = 1 the lowest error (48.2 mm, rising to
-    /// 61.4 at K = 4), so 1 is the default here and `--iters 3` the thesis' setting.
+    /// (`clothcorr train flow-error`, docs/findings.md) gives K = 1 the lowest error (42.4 mm, rising to
+    /// 55.0 at K = 4), so 1 is the default here and `iters=3` the thesis' setting.
     pub iters: usize,
     /// Align the goal by RANSAC on the flow before choosing the action.
     pub align: bool,

@@ -30,7 +30,7 @@ pub fn flownet_path(dir: &Path) -> PathBuf {
 }
 
 /// The weights of the 3DFlowNet FFAN's second pass uses (on the goal aligned by RANSAC) in
-/// `dir`, when there: the net fine-tuned on aligned goals only (README).
+/// `dir`, when there: the net fine-tuned on aligned goals only (docs/ffan.md).
 pub fn aligned_flownet_path(dir: &Path) -> PathBuf {
     dir.join("flownet_aligned.safetensors")
 }
@@ -41,7 +41,7 @@ pub fn picknet_paths(dir: &Path) -> [PathBuf; 2] {
 }
 
 /// The pick nets trained on aligned goals only, which FFAN uses beside `flownet_aligned` when
-/// the goal needed no turning (README).
+/// the goal needed no turning (docs/ffan.md).
 pub fn aligned_picknet_paths(dir: &Path) -> [PathBuf; 2] {
     [dir.join("picknet1_aligned.safetensors"), dir.join("picknet2_aligned.safetensors")]
 }

@@ -1,7 +1,7 @@
 //! Sharpening an estimated flow against the goal cloud (`ffan:refine=parts`, beyond the thesis).
 //!
 //! 3DFlowNet's flow is smooth and blurred: particles that stay get centimetres of flow and a
-//! folded corner's flow misses its landing place by about 4 cm (README, `flow_diag`). The goal
+//! folded corner's flow misses its landing place by about 4 cm (docs/findings.md, `flow_diag`). The goal
 //! cloud itself says more than the net reads from it. A particle with a goal particle where it
 //! lies has (almost surely) stayed; the rest of the towel moved, and a cloth's parts land folded
 //! over, i.e. moved rigidly, which is what the pick-and-place primitive does to a flap. So the
@@ -38,7 +38,7 @@ pub struct RefineParams {
 impl Default for RefineParams {
     /// Staying within 6 mm, goal points within 3.5 mm of a staying particle explained by it
     /// (below the 5 mm layer thickness), parts of 4+ particles, the default ICP: the best of
-    /// the settings tried with `flow_diag` (README).
+    /// the settings tried with `flow_diag` (docs/findings.md).
     fn default() -> Self {
         Self {
             stay_distance: 0.006,
