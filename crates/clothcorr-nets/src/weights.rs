@@ -61,7 +61,7 @@ pub fn save_model<M: SavedModel>(model: &M, config: &M::Config, path: &Path) -> 
     };
     model.save_into(&mut store).map_err(|e| write_err(e.to_string()))?;
     let bytes = store.get_bytes().map_err(|e| write_err(e.to_string()))?;
-    clothcorr_sim::io::write_atomic(path, |file| file.write_all(&bytes))
+    clothcorr_io::write_atomic(path, |file| file.write_all(&bytes))
         .map_err(|source| NetsError::WeightsWrite { path: path.to_owned(), source })
 }
 

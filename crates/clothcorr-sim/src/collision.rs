@@ -8,7 +8,7 @@ use nalgebra::Point3;
 use wide::f32x4;
 
 use crate::ClothMesh;
-use crate::isa::dispatched;
+use clothcorr_io::dispatched;
 
 /// Whether particles `a` and `b` of a grid with `cols` columns are rest-pose grid neighbours
 /// (the 8-neighbourhood, which includes every mesh edge).
@@ -456,12 +456,12 @@ fn pairs_within(grid: &CellGrid, r2: f32, visit: impl FnMut(u32, u32, f32)) {
         fn avx2(grid: &CellGrid, r2: f32, visit: impl FnMut(u32, u32, f32)) {
             grid.pairs_within_body::<8>(r2, visit)
         }
-        match crate::isa::isa() {
+        match clothcorr_io::isa::isa() {
             // SAFETY: `isa` chooses AVX-512 only where the CPU has these features.
-            crate::isa::Isa::Avx512 => return unsafe { avx512(grid, r2, visit) },
+            clothcorr_io::isa::Isa::Avx512 => return unsafe { avx512(grid, r2, visit) },
             // SAFETY: `isa` chooses AVX2 only where the CPU has AVX2, FMA and BMI.
-            crate::isa::Isa::Avx2 => return unsafe { avx2(grid, r2, visit) },
-            crate::isa::Isa::Baseline => {}
+            clothcorr_io::isa::Isa::Avx2 => return unsafe { avx2(grid, r2, visit) },
+            clothcorr_io::isa::Isa::Baseline => {}
         }
     }
     baseline(grid, r2, visit)

@@ -16,8 +16,6 @@
 //! ```
 
 mod collision;
-pub mod io;
-mod isa;
 mod mesh;
 mod npz;
 mod params;

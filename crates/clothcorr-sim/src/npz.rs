@@ -23,7 +23,7 @@ pub fn save_state_npz(path: &Path, mesh: &ClothMesh, state: &ClothState) -> Resu
     let faces = Array2::from_shape_fn((mesh.faces.len(), 3), |(f, a)| mesh.faces[f][a] as i32);
     let rows = Array0::from_elem((), mesh.rows as i32);
     let cols = Array0::from_elem((), mesh.cols as i32);
-    crate::io::write_npz_atomic(path, |npz| {
+    clothcorr_io::write_npz_atomic(path, |npz| {
         npz.add("positions", &positions)?;
         npz.add("velocities", &velocities)?;
         npz.add("faces", &faces)?;

@@ -8,8 +8,8 @@ use nalgebra::{Point3, Vector3};
 use wide::f32x4;
 
 use crate::collision::CellGrid;
-use crate::isa::dispatched;
 use crate::{ClothMesh, ClothState, PARTICLE_RADIUS, SimError, SimParams, TowelParams};
+use clothcorr_io::dispatched;
 
 /// Number of pickers (robot arms) a simulation has.
 pub const MAX_PICKERS: usize = 2;
@@ -876,7 +876,7 @@ fn max_norm_sq(n: usize, vector: impl Fn(usize) -> f32x4) -> f32 {
 #[inline(always)]
 fn avx512_here() -> bool {
     #[cfg(target_arch = "x86_64")]
-    return crate::isa::isa() == crate::isa::Isa::Avx512;
+    return clothcorr_io::isa::isa() == clothcorr_io::isa::Isa::Avx512;
     #[cfg(not(target_arch = "x86_64"))]
     false
 }
@@ -1189,19 +1189,19 @@ mod tests {
             Point3::new(0.045, 0.045, 0.0),
         );
         let run = |isa| {
-            crate::isa::force(isa);
+            assert!(clothcorr_io::isa::force(isa));
             let mut sim = ClothSim::flat(&towel, SimParams::default()).unwrap();
             sim.pick_place(&fold).unwrap();
             let bits = |v: &[[f32; 4]]| v.iter().flatten().map(|c| c.to_bits()).collect::<Vec<_>>();
             (bits(&sim.x), bits(&sim.v), sim.counters())
         };
-        let isas = crate::isa::supported();
-        let want = run(crate::isa::Isa::Baseline);
+        let isas = clothcorr_io::isa::supported();
+        let want = run(clothcorr_io::isa::Isa::Baseline);
         assert!(want.2.pair_list_rebuilds > 0, "the fold should exercise the pair list");
         for &isa in &isas[1..] {
             assert!(run(isa) == want, "{isa:?} differs from the baseline");
         }
-        crate::isa::force(*isas.last().unwrap());
+        assert!(clothcorr_io::isa::force(*isas.last().unwrap()));
     }
 
     #[test]

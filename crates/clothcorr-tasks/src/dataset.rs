@@ -200,7 +200,7 @@ fn write_shard(
     let rot: Array1<f32> = samples.iter().map(|s| s.goal_rotation_deg).collect();
     let index: Array1<i64> = (first..first + b).map(|i| i as i64).collect();
     let edges = Array2::from_shape_fn((mesh.edges.len(), 2), |(e, a)| mesh.edges[e][a] as i32);
-    clothcorr_sim::io::write_npz_atomic(path, |npz| {
+    clothcorr_io::write_npz_atomic(path, |npz| {
         npz.add("obs_positions", &obs)?;
         npz.add("obs_visible", &obs_visible)?;
         npz.add("goal_positions", &goal)?;
@@ -287,7 +287,7 @@ pub fn generate_dataset(
             }
         }
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            clothcorr_sim::io::write_atomic(&manifest, |f| {
+            clothcorr_io::write_atomic(&manifest, |f| {
                 std::io::Write::write_all(f, text.as_bytes())
             })
             .map_err(|e| TaskError::io("write", &manifest, e))?;

@@ -403,7 +403,7 @@ pub fn save_suite(dir: &Path, suite: &Suite) -> Result<(), TaskError> {
     let path = dir.join("index.json");
     let text = serde_json::to_string_pretty(&index)
         .map_err(|e| TaskError::Malformed { path: path.clone(), problem: e.to_string() })?;
-    clothcorr_sim::io::write_atomic(&path, |f| std::io::Write::write_all(f, text.as_bytes()))
+    clothcorr_io::write_atomic(&path, |f| std::io::Write::write_all(f, text.as_bytes()))
         .map_err(|e| TaskError::io("write", &path, e))
 }
 

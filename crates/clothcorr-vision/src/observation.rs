@@ -99,7 +99,7 @@ pub fn save_observation_npz(
     let t = camera.world_from_camera_matrix();
     let intrinsics = Array2::from_shape_fn((3, 3), |(r, c)| k[(r, c)]);
     let world_from_camera = Array2::from_shape_fn((4, 4), |(r, c)| t[(r, c)]);
-    clothcorr_sim::io::write_npz_atomic(path, |npz| {
+    clothcorr_io::write_npz_atomic(path, |npz| {
         npz.add("depth", &depth)?;
         npz.add("visible", &visible)?;
         npz.add("points", &points)?;

@@ -165,7 +165,7 @@ pub fn save_png(path: &Path, img: &RgbImage) -> Result<(), VisionError> {
     let mut bytes = Vec::new();
     img.write_to(&mut std::io::Cursor::new(&mut bytes), ImageFormat::Png)
         .map_err(|e| VisionError::Image(e.to_string()))?;
-    clothcorr_sim::io::write_atomic(path, |file| file.write_all(&bytes))
+    clothcorr_io::write_atomic(path, |file| file.write_all(&bytes))
         .map_err(|source| VisionError::Io { path: path.display().to_string(), source })
 }
 
@@ -194,7 +194,7 @@ pub fn save_gif(path: &Path, frames: &[RgbImage], frame_ms: u32) -> Result<(), V
             camera: (first.width() as usize, first.height() as usize),
         });
     }
-    clothcorr_sim::io::write_atomic(path, |file| {
+    clothcorr_io::write_atomic(path, |file| {
         let mut enc = GifEncoder::new_with_speed(BufWriter::new(file), 10);
         enc.set_repeat(Repeat::Infinite).map_err(std::io::Error::other)?;
         for f in frames {

@@ -182,7 +182,7 @@ impl PickBank {
         )
         .map_err(shape)?;
         let points = Array1::from_vec(self.points.iter().map(|&k| k as i32).collect());
-        clothcorr_sim::io::write_npz_atomic(path, |npz| {
+        clothcorr_io::write_npz_atomic(path, |npz| {
             npz.add("rows", &ndarray::arr0(self.rows as i32))?;
             npz.add("cols", &ndarray::arr0(self.cols as i32))?;
             npz.add("points", &points)?;

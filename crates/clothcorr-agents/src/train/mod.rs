@@ -321,7 +321,7 @@ fn record_checkpoint(
 fn save_state(path: &Path, state: &TrainState) -> Result<(), TrainError> {
     let text =
         serde_json::to_string_pretty(state).map_err(|e| TrainError::Config(e.to_string()))?;
-    clothcorr_sim::io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
+    clothcorr_io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
         .map_err(write_err(path))
 }
 
@@ -343,7 +343,7 @@ fn write_csv(path: &Path, curve: &[LossRow]) -> Result<(), TrainError> {
             r.step, r.train, r.val, r.val_mm, r.seconds
         ));
     }
-    clothcorr_sim::io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
+    clothcorr_io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
         .map_err(write_err(path))
 }
 
@@ -461,7 +461,7 @@ pub fn estimate_pick_flows_cached(
     let flat = data.samples.iter().flat_map(|s| s.pick_flow.iter().flatten().copied()).collect();
     let flow = Array3::from_shape_vec((count, n, 3), flat)
         .map_err(|e| TrainError::Config(format!("estimated flows: {e}")))?;
-    clothcorr_sim::io::write_npz_atomic(cache, |npz| {
+    clothcorr_io::write_npz_atomic(cache, |npz| {
         npz.add("key", &Array1::from_vec(key.to_vec()))?;
         npz.add("flow", &flow)
     })

@@ -15,7 +15,7 @@ const MARGIN: u32 = 30;
 /// Writes the curve to `path` atomically.
 pub fn write_loss_png(path: &Path, curve: &[LossRow]) -> std::io::Result<()> {
     let img = draw(curve);
-    clothcorr_sim::io::write_atomic(path, |f| {
+    clothcorr_io::write_atomic(path, |f| {
         img.write_to(f, image::ImageFormat::Png).map_err(std::io::Error::other)
     })
 }

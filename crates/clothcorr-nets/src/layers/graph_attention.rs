@@ -33,8 +33,6 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Backend, DType, Dispatch, Flex, TensorMetadata, backend_extension};
 use burn::tensor::{Tensor, TensorData};
 
-use super::simd::dispatched;
-
 /// A graph's edges grouped by target node (CSR), each target's in the edge list's order: what
 /// the fused op walks. Built once with [`super::GraphEdges`].
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -378,14 +376,14 @@ impl<T: Real> EdgeSoftmax<T> {
     }
 }
 
-dispatched!(
+clothcorr_io::dispatched!(
     /// [`forward_kernel`] in f32, vectorised for the CPU's widest instruction set.
-    forward_f32(op: &Operands<'_, f32>) -> Vec<f32> => forward_kernel
+    fn forward_f32(op: &Operands<'_, f32>) -> Vec<f32> => forward_kernel
 );
 
-dispatched!(
+clothcorr_io::dispatched!(
     /// [`backward_kernel`] in f32, vectorised for the CPU's widest instruction set.
-    backward_f32(op: &Operands<'_, f32>, grad: &[f32]) -> [Vec<f32>; 3] => backward_kernel
+    fn backward_f32(op: &Operands<'_, f32>, grad: &[f32]) -> [Vec<f32>; 3] => backward_kernel
 );
 
 /// `out` `[N, H·C]` from `x` `[N, H·C]`, `a_src`, `a_dst` `[N, H]` (`H` = `a_src.len() / N`).

@@ -8,11 +8,11 @@
 //! [`attention_backward`]).
 //!
 //! The code is plain loops over fixed-size arrays, which LLVM vectorises; each kernel is
-//! compiled three times (AVX-512F + FMA, AVX2 + FMA, the baseline) and picked at run time. The
-//! arithmetic is the same IEEE operations in the same order in every version: products are
-//! accumulated by `mul_add`, which is one correctly rounded fused operation everywhere (an FMA
-//! instruction, or libm's `fmaf` on the baseline, slow but exact), and the reductions run over a
-//! fixed number of lanes; so all three give the same bits.
+//! compiled three times (`clothcorr_io::dispatched!`: AVX-512, AVX2 + FMA, the baseline) and
+//! picked at run time. The arithmetic is the same IEEE operations in the same order in every
+//! version: products are accumulated by `mul_add`, which is one correctly rounded fused
+//! operation everywhere (an FMA instruction, or libm's `fmaf` on the baseline, slow but exact),
+//! and the reductions run over a fixed number of lanes; so all three give the same bits.
 
 /// Independent lanes of the softmax reductions: four AVX-512 registers, so that the additions
 /// of the row sum do not wait on each other.
@@ -388,48 +388,18 @@ fn rank4_rows(x: &[f32], w: &[f32], t: &mut [f32]) {
     }
 }
 
-/// Defines `$name`, which runs `$body` compiled for the best instruction set found at run time.
-/// (The crate is built for baseline x86-64, where LLVM vectorises these loops 4 lanes wide at
-/// most; `$body` must be `#[inline(always)]` so that it is compiled inside each version.)
-macro_rules! dispatched {
-    ($(#[$doc:meta])* $name:ident($($arg:ident: $ty:ty),*) $(-> $ret:ty)? => $body:ident) => {
-        $(#[$doc])*
-        pub(crate) fn $name($($arg: $ty),*) $(-> $ret)? {
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx512f,fma")]
-                fn avx512($($arg: $ty),*) $(-> $ret)? {
-                    $body($($arg),*)
-                }
-                #[target_feature(enable = "avx2,fma")]
-                fn avx2($($arg: $ty),*) $(-> $ret)? {
-                    $body($($arg),*)
-                }
-                let fma = std::arch::is_x86_feature_detected!("fma");
-                if fma && std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU has AVX-512F and FMA, checked just above.
-                    return unsafe { avx512($($arg),*) };
-                }
-                if fma && std::arch::is_x86_feature_detected!("avx2") {
-                    // SAFETY: the CPU has AVX2 and FMA, checked just above.
-                    return unsafe { avx2($($arg),*) };
-                }
-            }
-            $body($($arg),*)
-        }
-    };
-}
-pub(crate) use dispatched;
+// Compiled once per instruction set (the crate is built for baseline x86-64, where LLVM
+// vectorises these loops 4 lanes wide at most), the bodies inlined into each version.
 
-dispatched!(
+clothcorr_io::dispatched!(
     /// One head's forward, see [`attention_forward_body`].
-    attention_forward(q: &[f32], k_t: &[f32], v: &[f32], out: &mut [f32], p: &mut [f32])
+    pub(crate) fn attention_forward(q: &[f32], k_t: &[f32], v: &[f32], out: &mut [f32], p: &mut [f32])
         => attention_forward_body
 );
 
-dispatched!(
+clothcorr_io::dispatched!(
     /// One head's backward, see [`attention_backward_body`].
-    attention_backward(
+    pub(crate) fn attention_backward(
         h: &HeadBackward<'_>,
         dq: &mut [f32],
         dk_t: &mut [f32],

@@ -184,7 +184,7 @@ pub fn print_table(eval: &Evaluation, verbose: bool) {
 /// Writes `eval` as pretty JSON, atomically.
 pub fn write_json(path: &Path, eval: &Evaluation) -> anyhow::Result<()> {
     let text = serde_json::to_string_pretty(eval)?;
-    clothcorr_sim::io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
+    clothcorr_io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
         .with_context(|| format!("writing {}", path.display()))
 }
 

@@ -357,7 +357,7 @@ fn run_flow_error(args: FlowErrorArgs) -> anyhow::Result<()> {
             "rows": rows,
         });
         let text = serde_json::to_string_pretty(&doc)?;
-        clothcorr_sim::io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
+        clothcorr_io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
             .with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {}", path.display());
     }

@@ -32,36 +32,6 @@ pub fn write_atomic<T>(
     Ok(value)
 }
 
-/// The arrays of an `.npz` being written by [`write_npz_atomic`].
-pub struct NpzArrays<'a> {
-    npz: ndarray_npy::NpzWriter<&'a mut File>,
-}
-
-impl NpzArrays<'_> {
-    /// Adds `array` as `name` (`name.npy` in the archive).
-    pub fn add<S, D>(&mut self, name: &str, array: &ndarray::ArrayBase<S, D>) -> io::Result<()>
-    where
-        S: ndarray::Data,
-        S::Elem: ndarray_npy::WritableElement,
-        D: ndarray::Dimension,
-    {
-        self.npz.add_array(name, array).map_err(io::Error::other)
-    }
-}
-
-/// Writes the `.npz` at `path` atomically ([`write_atomic`]): `add` puts its arrays in, then
-/// the archive is finished. Every `.npz` clothcorr writes goes through here.
-pub fn write_npz_atomic(
-    path: &Path,
-    add: impl FnOnce(&mut NpzArrays<'_>) -> io::Result<()>,
-) -> io::Result<()> {
-    write_atomic(path, |file| {
-        let mut arrays = NpzArrays { npz: ndarray_npy::NpzWriter::new(file) };
-        add(&mut arrays)?;
-        arrays.npz.finish().map(|_| ()).map_err(io::Error::other)
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
