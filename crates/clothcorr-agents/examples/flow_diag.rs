@@ -16,7 +16,7 @@ fn main() -> anyhow::Result<()> {
     let model = load_flownet(args[2].as_ref())?;
     let count: usize = args.get(3).map_or(Ok(48), |s| s.parse())?;
     let device = Device::default();
-    let graph = mesh_graph(&data.mesh, &device)?;
+    let graph = mesh_graph(data.mesh.len(), &data.mesh.edges, &device)?;
     let n = data.mesh.len();
     let (_, val) = data.split(0.1);
     // CLOTHCORR_REFINE=1: sharpen the net's flow against the goal cloud

@@ -21,6 +21,9 @@ use clothcorr_nets::models::{
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+#[path = "../tests/common/mod.rs"]
+mod common;
+
 fn reps() -> usize {
     std::env::var("BENCH_REPS").ok().and_then(|s| s.parse().ok()).unwrap_or(5)
 }
@@ -91,12 +94,12 @@ fn bench_picknet(filter: &str, side: usize, batch: usize) {
     if !name.contains(filter) {
         return;
     }
-    let mesh = clothcorr_sim::ClothMesh::grid(side, side, 0.00625).unwrap();
+    let edges = common::grid_edges(side, side);
     let n = side * side;
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     for train in [false, true] {
         let device = if train { Device::default().autodiff() } else { Device::default() };
-        let graph = mesh_graph(&mesh, &device).unwrap().repeat(batch).unwrap();
+        let graph = mesh_graph(n, &edges, &device).unwrap().repeat(batch).unwrap();
         let x = random_tensor(&mut rng, [batch, n, 6], 0.1, &device);
         let model: PickNet3d = PickNet3dConfig::picknet1().init_seeded(&device, 1).unwrap();
         if train {
@@ -135,12 +138,12 @@ fn bench_flownet(filter: &str, side: usize, batch: usize, kind: BlockKind) {
     if !wanted(&name, filter, false) && !wanted(&name, filter, true) {
         return;
     }
-    let mesh = clothcorr_sim::ClothMesh::grid(side, side, 0.00625).unwrap();
+    let edges = common::grid_edges(side, side);
     let n = side * side;
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     for train in [false, true] {
         let device = if train { Device::default().autodiff() } else { Device::default() };
-        let graph = mesh_graph(&mesh, &device).unwrap().repeat(batch).unwrap();
+        let graph = mesh_graph(n, &edges, &device).unwrap().repeat(batch).unwrap();
         let obs = random_tensor(&mut rng, [batch, n, 3], 0.15, &device);
         let goal = random_tensor(&mut rng, [batch, n, 3], 0.15, &device);
         // After drawing the inputs, so that either half alone times the same inputs.

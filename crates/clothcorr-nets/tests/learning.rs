@@ -14,6 +14,8 @@ use clothcorr_nets::models::{
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+mod common;
+
 fn device() -> Device {
     Device::default().autodiff()
 }
@@ -66,8 +68,8 @@ fn picknet_overfits_pick_labels() {
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let (rows, cols, batch) = (8, 8, 2);
     let n = rows * cols;
-    let mesh = clothcorr_sim::ClothMesh::grid(rows, cols, 0.00625).unwrap();
-    let graph: GraphEdges = mesh_graph(&mesh, &device).unwrap().repeat(batch).unwrap();
+    let edges = common::grid_edges(rows, cols);
+    let graph: GraphEdges = mesh_graph(n, &edges, &device).unwrap().repeat(batch).unwrap();
     let mut features = Vec::new();
     for _ in 0..batch {
         let xyz = towel_xyz(rows, cols, &mut rng);
@@ -102,8 +104,8 @@ fn flownet_overfits_fold_flows() {
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let (rows, cols, batch) = (8, 8, 2);
     let n = rows * cols;
-    let mesh = clothcorr_sim::ClothMesh::grid(rows, cols, 0.00625).unwrap();
-    let graph = mesh_graph(&mesh, &device).unwrap().repeat(batch).unwrap();
+    let graph =
+        mesh_graph(n, &common::grid_edges(rows, cols), &device).unwrap().repeat(batch).unwrap();
     // Goal = the observation folded along a line (x > x_fold mirrored over it, lifted 5 mm):
     // a smooth, learnable flow field, different for the two samples.
     let mut obs = Vec::new();

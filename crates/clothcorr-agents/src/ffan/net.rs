@@ -75,7 +75,8 @@ impl GraphCache {
     fn get(&mut self, mesh: &ClothMesh, device: &Device) -> Result<&GraphEdges, TaskError> {
         let key = (mesh.rows, mesh.cols, mesh.edges.len());
         if self.key != Some(key) || self.graph.is_none() {
-            let g = mesh_graph(mesh, device).map_err(|e| policy_err(format!("mesh graph: {e}")))?;
+            let g = mesh_graph(mesh.len(), &mesh.edges, device)
+                .map_err(|e| policy_err(format!("mesh graph: {e}")))?;
             self.graph = Some(g);
             self.key = Some(key);
         }

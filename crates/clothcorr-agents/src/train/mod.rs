@@ -546,10 +546,10 @@ pub fn train_flownet_as(
         model_config.init_seeded(&device, config.seed)?
     };
     let n = data.mesh.len();
-    let graph = mesh_graph(&data.mesh, &device)?
+    let graph = mesh_graph(data.mesh.len(), &data.mesh.edges, &device)?
         .repeat(config.batch)
         .map_err(|e| TrainError::Config(e.to_string()))?;
-    let val_graph = mesh_graph(&data.mesh, &Device::default())?;
+    let val_graph = mesh_graph(data.mesh.len(), &data.mesh.edges, &Device::default())?;
     let val_idx: Vec<usize> = val.clone().take(config.val_samples).collect();
     let mut optim = AdamConfig::new().init();
     let started = Instant::now();
@@ -838,10 +838,10 @@ pub fn train_picknet(
     };
     let n = data.mesh.len();
     let b = config.batch;
-    let graph = mesh_graph(&data.mesh, &device)?
+    let graph = mesh_graph(data.mesh.len(), &data.mesh.edges, &device)?
         .repeat(b)
         .map_err(|e| TrainError::Config(e.to_string()))?;
-    let val_graph = mesh_graph(&data.mesh, &Device::default())?;
+    let val_graph = mesh_graph(data.mesh.len(), &data.mesh.edges, &Device::default())?;
     let val_idx: Vec<usize> = val.clone().take(config.val_samples).collect();
     let (mut opt1, mut opt2) = (AdamConfig::new().init(), AdamConfig::new().init());
     let started = Instant::now();
@@ -970,7 +970,7 @@ pub fn flow_error_vs_k(
     idx: &[usize],
     ks: &[usize],
 ) -> Result<Vec<(usize, f64, f64)>, TrainError> {
-    let graph = mesh_graph(&data.mesh, &Device::default())?;
+    let graph = mesh_graph(data.mesh.len(), &data.mesh.edges, &Device::default())?;
     ks.iter().map(|&k| flow_error(model, data, idx, &graph, k).map(|(m, e)| (k, m, e))).collect()
 }
 

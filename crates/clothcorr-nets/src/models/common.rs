@@ -58,12 +58,12 @@ pub(crate) fn centre(xyz: Tensor<3>) -> (Tensor<3>, Tensor<3>) {
     (xyz - mean.clone(), mean)
 }
 
-/// The towel's mesh graph (both directions of every mesh edge, one self-loop per node), for one
-/// sample; [`GraphEdges::repeat`] makes the batched one.
-pub fn mesh_graph(mesh: &clothcorr_sim::ClothMesh, device: &Device) -> Result<GraphEdges> {
-    let edges: Vec<[usize; 2]> =
-        mesh.edges.iter().map(|&[a, b]| [a as usize, b as usize]).collect();
-    Ok(GraphEdges::undirected_with_self_loops(mesh.rows * mesh.cols, &edges, device)?)
+/// The towel's mesh graph over `num_nodes` particles from its undirected mesh `edges` (both
+/// directions of every edge, one self-loop per node), for one sample; [`GraphEdges::repeat`]
+/// makes the batched one. A `ClothMesh` gives `mesh_graph(mesh.len(), &mesh.edges, device)`.
+pub fn mesh_graph(num_nodes: usize, edges: &[[u32; 2]], device: &Device) -> Result<GraphEdges> {
+    let edges: Vec<[usize; 2]> = edges.iter().map(|&[a, b]| [a as usize, b as usize]).collect();
+    Ok(GraphEdges::undirected_with_self_loops(num_nodes, &edges, device)?)
 }
 
 /// Serialises seeded initialisations: burn's backends keep one random generator per backend,

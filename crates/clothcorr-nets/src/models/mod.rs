@@ -20,6 +20,10 @@ pub use hac::{
 pub use picknet::{GlobalContext, PickNet3d, PickNet3dConfig, PickOutput, with_no_pick_logit};
 
 #[cfg(test)]
+#[path = "../../tests/common/mod.rs"]
+mod test_grid;
+
+#[cfg(test)]
 mod tests {
     use super::*;
     use crate::NetsError;
@@ -28,8 +32,7 @@ mod tests {
     use burn::tensor::{Device, Tensor, TensorData};
 
     fn small_towel(device: &Device) -> (Tensor<3>, Tensor<3>, crate::layers::GraphEdges) {
-        let mesh = clothcorr_sim::ClothMesh::grid(4, 4, 0.00625).unwrap();
-        let graph = mesh_graph(&mesh, device).unwrap();
+        let graph = mesh_graph(4 * 4, &super::test_grid::grid_edges(4, 4), device).unwrap();
         let obs: Vec<f32> = (0..48).map(|i| (i as f32 * 0.37).sin() * 0.05).collect();
         let goal: Vec<f32> = obs.iter().map(|v| v + 0.01).collect();
         let t = |v: Vec<f32>| Tensor::<3>::from_data(TensorData::new(v, [1, 16, 3]), device);
@@ -112,8 +115,7 @@ mod tests {
         assert_eq!(serde_json::from_str::<FlowNet3dConfig>(&text).unwrap(), with_degree);
         let degree_model = with_degree.init_seeded(&device, 2).unwrap();
         assert_eq!(degree_model.gat1.lin.weight.dims()[0], 4);
-        let mesh = clothcorr_sim::ClothMesh::grid(5, 5, 0.01).unwrap();
-        let graph = mesh_graph(&mesh, &device).unwrap();
+        let graph = mesh_graph(5 * 5, &super::test_grid::grid_edges(5, 5), &device).unwrap();
         let degrees = graph.in_degrees();
         assert_eq!(degrees.len(), 25);
         assert!(degrees[0] < degrees[12], "a corner has fewer neighbours than the centre");
@@ -143,13 +145,11 @@ mod tests {
         // observation gets (almost) no flow, where an attention spread over the towel would
         // send every particle towards the centroid (here up to 31 mm).
         let device = Device::default();
-        let mesh = clothcorr_sim::ClothMesh::grid(8, 8, 0.00625).unwrap();
-        let graph = mesh_graph(&mesh, &device).unwrap();
-        let obs: Vec<f32> = clothcorr_sim::ClothState::flat(&mesh, 0.0)
-            .positions
-            .iter()
-            .flat_map(|p| [p.x, p.y, p.z])
-            .collect();
+        let graph = mesh_graph(8 * 8, &super::test_grid::grid_edges(8, 8), &device).unwrap();
+        // The flat towel, centred, as `ClothState::flat` lays it out.
+        let (spacing, half) = (0.00625f32, 0.5 * (7.0 * 0.00625f32));
+        let at = |k: usize| k as f32 * spacing - half;
+        let obs: Vec<f32> = (0..64).flat_map(|k| [at(k % 8), at(k / 8), 0.0]).collect();
         let t =
             |v: &Vec<f32>| Tensor::<3>::from_data(TensorData::new(v.clone(), [1, 64, 3]), &device);
         let soft = FlowNet3dConfig::new()
@@ -192,8 +192,7 @@ mod tests {
         let old: PickNet3dConfig = serde_json::from_str(old).unwrap();
         assert_eq!(old.output, PickOutput::Sigmoid);
         let device = Device::default();
-        let mesh = clothcorr_sim::ClothMesh::grid(6, 6, 0.01).unwrap();
-        let graph = mesh_graph(&mesh, &device).unwrap();
+        let graph = mesh_graph(6 * 6, &super::test_grid::grid_edges(6, 6), &device).unwrap();
         let features: Vec<f32> = (0..36 * 6).map(|i| (i as f32 * 0.61).cos() * 0.05).collect();
         let x = Tensor::<3>::from_data(TensorData::new(features, [1, 36, 6]), &device);
         let net = PickNet3dConfig::picknet1()
@@ -221,8 +220,7 @@ mod tests {
         // On an 8 × 8 towel particle 63 is seven graph hops from particle 0: beyond three GAT
         // layers, so only the pooled context carries a change of its flow to particle 0.
         let device = Device::default();
-        let mesh = clothcorr_sim::ClothMesh::grid(8, 8, 0.00625).unwrap();
-        let graph = mesh_graph(&mesh, &device).unwrap();
+        let graph = mesh_graph(8 * 8, &super::test_grid::grid_edges(8, 8), &device).unwrap();
         let mut features: Vec<f32> = (0..64 * 6).map(|i| (i as f32 * 0.37).sin() * 0.05).collect();
         let score_of_first = |config: &PickNet3dConfig, f: &[f32]| -> f32 {
             let net = config.init_seeded(&device, 4).unwrap();
