@@ -5,9 +5,11 @@
 //! collision distance apart.
 
 use nalgebra::Point3;
-use wide::f32x4;
 
 use crate::ClothMesh;
+use crate::simd::{Lanes4, SearchLanes};
+#[cfg(target_arch = "x86_64")]
+use crate::simd::{Lanes8, Lanes16};
 use clothcorr_io::dispatched;
 
 /// Whether particles `a` and `b` of a grid with `cols` columns are rest-pose grid neighbours
@@ -35,7 +37,7 @@ pub(crate) struct CellGrid {
     cell_start: Vec<u32>,
     sorted: Vec<u32>,
     /// x, y and z of the particles in `sorted` order (padded by `PAD` lanes), so the pair
-    /// search tests four candidates with contiguous loads.
+    /// search tests its candidates with contiguous loads.
     sorted_x: Vec<f32>,
     sorted_y: Vec<f32>,
     sorted_z: Vec<f32>,
@@ -72,6 +74,7 @@ impl Geometry {
 /// Lanes of the padding after the sorted coordinates: a four-lane load may start at the last
 /// particle.
 const PAD: usize = 4;
+const _: () = assert!(PAD >= Lanes4::OVERREAD);
 
 impl CellGrid {
     /// Sorts `positions` into cells of at least `cell` metres (larger when the bounding box would
@@ -170,188 +173,84 @@ impl CellGrid {
         Geometry { origin: self.origin, inv_cell: self.inv_cell, dims: self.dims, px, py }
     }
 
-    /// Calls `visit` for each particle in `sorted[lo..hi]` closer than `sqrt(r2)` to particle
-    /// `id` at `(ax, ay, az)` (splatted), in order, four candidates at a time. The squared
-    /// distance is summed as [`dist2`] sums it (`dx² + dy² + dz²` of `a − b`, in that order),
-    /// so it has the same bits as the scalar sum.
+    /// Calls `visit(id, j, d²)` for each particle `j` closer than `sqrt(r2)` to particle `a`
+    /// (`sorted[a]` = `id`) in its five ranges (`a + 1..next_end`, then `rows`), in order,
+    /// [`L::N`](SearchLanes::N) candidates at a time: the same calls in the same order
+    /// whatever the width.
     #[inline(always)]
-    fn visit_range(
+    #[allow(clippy::too_many_arguments)]
+    fn visit_ranges<L: SearchLanes>(
         &self,
+        lanes: L,
         id: u32,
-        (ax, ay, az): (f32x4, f32x4, f32x4),
-        (lo, hi): (usize, usize),
-        r2: f32x4,
+        a: usize,
+        next_end: usize,
+        rows: &[(usize, usize); 4],
+        r2: f32,
         visit: &mut impl FnMut(u32, u32, f32),
     ) {
-        // One bounds check per range, not per load: the padding covers the last chunk.
-        let len = hi.saturating_sub(lo);
-        let m = (len + 3) & !3;
-        let (xs, _) = self.sorted_x[lo..lo + m].as_chunks::<4>();
-        let (ys, _) = self.sorted_y[lo..lo + m].as_chunks::<4>();
-        let (zs, _) = self.sorted_z[lo..lo + m].as_chunks::<4>();
-        for (k, ((&cx, &cy), &cz)) in xs.iter().zip(ys).zip(zs).enumerate() {
-            let dx = ax - f32x4::from(cx);
-            let dy = ay - f32x4::from(cy);
-            let dz = az - f32x4::from(cz);
+        let at = (
+            lanes.splat(self.sorted_x[a]),
+            lanes.splat(self.sorted_y[a]),
+            lanes.splat(self.sorted_z[a]),
+        );
+        let r2 = lanes.splat(r2);
+        // Not a closure: one would stay out of line, compiled without the version's
+        // instruction set, and call every intrinsic.
+        self.visit_range(lanes, id, at, r2, (a + 1, next_end), visit);
+        for &r in rows {
+            self.visit_range(lanes, id, at, r2, r, visit);
+        }
+    }
+
+    /// [`visit_ranges`](Self::visit_ranges) for the particles `sorted[lo..hi]`, `at` being
+    /// particle `id`'s coordinates in every lane. The squared distance is `dx² + dy² + dz²` of
+    /// `a − b` in that order: the bits of the scalar sum.
+    #[inline(always)]
+    fn visit_range<L: SearchLanes>(
+        &self,
+        lanes: L,
+        id: u32,
+        (ax, ay, az): (L::V, L::V, L::V),
+        r2: L::V,
+        (lo, hi): (usize, usize),
+        visit: &mut impl FnMut(u32, u32, f32),
+    ) {
+        if lo >= hi {
+            return;
+        }
+        // One bounds check per range; the loads stay inside these slices (the padding covers
+        // what whole-vector loads read past `hi`).
+        let end = hi + L::OVERREAD;
+        let (xs, ys, zs) =
+            (&self.sorted_x[lo..end], &self.sorted_y[lo..end], &self.sorted_z[lo..end]);
+        let ids = &self.sorted[lo..hi];
+        let len = hi - lo;
+        let mut b = 0;
+        while b < len {
+            let rest = len - b;
+            // SAFETY: b < len, and each slice holds len + OVERREAD floats, so the
+            // min(N, rest + OVERREAD) floats from b are inside it.
+            let (cx, cy, cz) = unsafe {
+                (
+                    lanes.load(xs.as_ptr().add(b), rest),
+                    lanes.load(ys.as_ptr().add(b), rest),
+                    lanes.load(zs.as_ptr().add(b), rest),
+                )
+            };
+            let (dx, dy, dz) = (ax - cx, ay - cy, az - cz);
             let d2 = dx * dx + dy * dy + dz * dz;
-            let mut hits = d2.simd_lt(r2).to_bitmask();
+            let mut hits = lanes.lt_bits(d2, r2, rest);
             if hits != 0 {
-                let b = 4 * k;
-                // Lanes past `hi` (the last chunk's) are not candidates.
-                if len - b < 4 {
-                    hits &= (1u32 << (len - b)) - 1;
-                }
-                let d2 = d2.to_array();
+                let d2s = lanes.floats(d2);
+                let d2s = d2s.as_ref();
                 while hits != 0 {
                     let l = hits.trailing_zeros() as usize;
-                    visit(id, self.sorted[lo + b + l], d2[l]);
+                    visit(id, ids[b + l], d2s[l]);
                     hits &= hits - 1;
                 }
             }
-        }
-    }
-
-    /// [`visit_range`](Self::visit_range) for particle `a`'s five ranges (`a + 1..next_end`,
-    /// then `rows`), sixteen candidates at a time: masked loads read only the range (no
-    /// padding needed, nothing past it touched), so a range of up to sixteen particles takes
-    /// one test where four lanes took up to four. The same sums in the same order (no FMA),
-    /// the same comparison and the same visit order as the four-lane search: the same calls.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
-    #[inline]
-    fn visit_ranges16(
-        &self,
-        id: u32,
-        a: usize,
-        next_end: usize,
-        rows: &[(usize, usize); 4],
-        r2: f32,
-        visit: &mut impl FnMut(u32, u32, f32),
-    ) {
-        use std::arch::x86_64::*;
-        let (ax, ay, az) = (
-            _mm512_set1_ps(self.sorted_x[a]),
-            _mm512_set1_ps(self.sorted_y[a]),
-            _mm512_set1_ps(self.sorted_z[a]),
-        );
-        let r2 = _mm512_set1_ps(r2);
-        let mut range = |(lo, hi): (usize, usize)| {
-            if lo >= hi {
-                return;
-            }
-            // One bounds check per range; the loads stay inside these slices.
-            let (xs, ys, zs) =
-                (&self.sorted_x[lo..hi], &self.sorted_y[lo..hi], &self.sorted_z[lo..hi]);
-            let ids = &self.sorted[lo..hi];
-            let len = hi - lo;
-            let mut b = 0;
-            while b < len {
-                let mask: __mmask16 = if len - b >= 16 { !0 } else { (1 << (len - b)) - 1 };
-                // SAFETY: the mask's lanes are `b..min(b + 16, len)`, inside the slices;
-                // masked-off lanes are not read (AVX-512 suppresses their faults).
-                let (cx, cy, cz) = unsafe {
-                    (
-                        _mm512_maskz_loadu_ps(mask, xs.as_ptr().add(b)),
-                        _mm512_maskz_loadu_ps(mask, ys.as_ptr().add(b)),
-                        _mm512_maskz_loadu_ps(mask, zs.as_ptr().add(b)),
-                    )
-                };
-                let (dx, dy, dz) =
-                    (_mm512_sub_ps(ax, cx), _mm512_sub_ps(ay, cy), _mm512_sub_ps(az, cz));
-                let d2 = _mm512_add_ps(
-                    _mm512_add_ps(_mm512_mul_ps(dx, dx), _mm512_mul_ps(dy, dy)),
-                    _mm512_mul_ps(dz, dz),
-                );
-                // `_CMP_LT_OS`: the predicate of SSE's `cmpltps`, which the four lanes use.
-                let mut hits = _mm512_mask_cmp_ps_mask::<_CMP_LT_OS>(mask, d2, r2) as u32;
-                if hits != 0 {
-                    let mut d2s = [0f32; 16];
-                    // SAFETY: `d2s` holds sixteen f32s.
-                    unsafe { _mm512_storeu_ps(d2s.as_mut_ptr(), d2) };
-                    while hits != 0 {
-                        let l = hits.trailing_zeros() as usize;
-                        visit(id, ids[b + l], d2s[l]);
-                        hits &= hits - 1;
-                    }
-                }
-                b += 16;
-            }
-        };
-        range((a + 1, next_end));
-        for &r in rows {
-            range(r);
-        }
-    }
-
-    /// [`visit_ranges16`](Self::visit_ranges16) eight candidates at a time with AVX2.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    #[inline]
-    fn visit_ranges8(
-        &self,
-        id: u32,
-        a: usize,
-        next_end: usize,
-        rows: &[(usize, usize); 4],
-        r2: f32,
-        visit: &mut impl FnMut(u32, u32, f32),
-    ) {
-        use std::arch::x86_64::*;
-        let (ax, ay, az) = (
-            _mm256_set1_ps(self.sorted_x[a]),
-            _mm256_set1_ps(self.sorted_y[a]),
-            _mm256_set1_ps(self.sorted_z[a]),
-        );
-        let r2 = _mm256_set1_ps(r2);
-        let lane_index = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
-        let mut range = |(lo, hi): (usize, usize)| {
-            if lo >= hi {
-                return;
-            }
-            // One bounds check per range; the loads stay inside these slices.
-            let (xs, ys, zs) =
-                (&self.sorted_x[lo..hi], &self.sorted_y[lo..hi], &self.sorted_z[lo..hi]);
-            let ids = &self.sorted[lo..hi];
-            let len = hi - lo;
-            let mut b = 0;
-            while b < len {
-                let rest = (len - b).min(8);
-                // Lanes below `rest` (sign bit set) are loaded.
-                let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(rest as i32), lane_index);
-                // SAFETY: the mask's lanes are `b..b + rest`, inside the slices; masked-off
-                // lanes are not read (`vmaskmovps` suppresses their faults).
-                let (cx, cy, cz) = unsafe {
-                    (
-                        _mm256_maskload_ps(xs.as_ptr().add(b), mask),
-                        _mm256_maskload_ps(ys.as_ptr().add(b), mask),
-                        _mm256_maskload_ps(zs.as_ptr().add(b), mask),
-                    )
-                };
-                let (dx, dy, dz) =
-                    (_mm256_sub_ps(ax, cx), _mm256_sub_ps(ay, cy), _mm256_sub_ps(az, cz));
-                let d2 = _mm256_add_ps(
-                    _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)),
-                    _mm256_mul_ps(dz, dz),
-                );
-                // `_CMP_LT_OS`: the predicate of SSE's `cmpltps`, which the four lanes use.
-                let lt = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OS>(d2, r2)) as u32;
-                let mut hits = lt & ((1 << rest) - 1);
-                if hits != 0 {
-                    let mut d2s = [0f32; 8];
-                    // SAFETY: `d2s` holds eight f32s.
-                    unsafe { _mm256_storeu_ps(d2s.as_mut_ptr(), d2) };
-                    while hits != 0 {
-                        let l = hits.trailing_zeros() as usize;
-                        visit(id, ids[b + l], d2s[l]);
-                        hits &= hits - 1;
-                    }
-                }
-                b += 8;
-            }
-        };
-        range((a + 1, next_end));
-        for &r in rows {
-            range(r);
+            b += L::N;
         }
     }
 
@@ -362,14 +261,14 @@ impl CellGrid {
         pairs_within(self, r2, visit);
     }
 
-    /// [`for_each_pair_within`](Self::for_each_pair_within)'s body.
+    /// [`for_each_pair_within`](Self::for_each_pair_within)'s body, `L::N` candidates at a
+    /// time: 4 (SSE), 8 (AVX2) or 16 (AVX-512), each in the version for its set.
     #[inline(always)]
-    /// `LANES` candidates at a time: 4 (SSE), 8 (AVX2, [`visit_ranges8`]; only in the AVX2 and
-    /// AVX-512 versions) or 16 (AVX-512, [`visit_ranges16`]; only in the AVX-512 version).
-    ///
-    /// [`visit_ranges8`]: Self::visit_ranges8
-    /// [`visit_ranges16`]: Self::visit_ranges16
-    fn pairs_within_body<const LANES: usize>(&self, r2: f32, mut visit: impl FnMut(u32, u32, f32)) {
+    fn pairs_within_body<L: SearchLanes>(&self, r2: f32, mut visit: impl FnMut(u32, u32, f32)) {
+        let Some(lanes) = L::here() else {
+            // Not reached: `pairs_within` runs this instance only where `isa` chose its set.
+            return self.pairs_within_body::<Lanes4>(r2, visit);
+        };
         let [px, py, _] = self.stored_dims();
         let (px, py) = (px as isize, py as isize);
         // The 13 neighbours that come later in (z, y, x) order are the +x cell, which follows
@@ -378,7 +277,6 @@ impl CellGrid {
         // particles with the +x cell, and the four rows. The order is particle-major.
         let rows = [(1isize, 0isize), (-1, 1), (0, 1), (1, 1)].map(|(y, z)| (z * py + y) * px);
         let [nx, ny, nz] = self.dims;
-        let r2v = f32x4::splat(r2);
         for cz in 0..nz {
             for cy in 0..ny {
                 let row = ((cz as isize * py + cy as isize + 1) * px + 1) as usize;
@@ -396,29 +294,7 @@ impl CellGrid {
                     let ranges = [range(rows[0]), range(rows[1]), range(rows[2]), range(rows[3])];
                     for a in s0..s1 {
                         let id = self.sorted[a];
-                        #[cfg(target_arch = "x86_64")]
-                        if LANES == 16 {
-                            // SAFETY: 16 lanes only in `pairs_within`'s AVX-512 version.
-                            unsafe {
-                                self.visit_ranges16(id, a, next_end, &ranges, r2, &mut visit)
-                            };
-                            continue;
-                        } else if LANES == 8 {
-                            // SAFETY: 8 lanes only in its AVX2 version.
-                            unsafe { self.visit_ranges8(id, a, next_end, &ranges, r2, &mut visit) };
-                            continue;
-                        }
-                        let at = (
-                            f32x4::splat(self.sorted_x[a]),
-                            f32x4::splat(self.sorted_y[a]),
-                            f32x4::splat(self.sorted_z[a]),
-                        );
-                        self.visit_range(id, at, (a + 1, next_end), r2v, &mut visit);
-                        for r in ranges {
-                            if r.0 < r.1 {
-                                self.visit_range(id, at, r, r2v, &mut visit);
-                            }
-                        }
+                        self.visit_ranges(lanes, id, a, next_end, &ranges, r2, &mut visit);
                     }
                 }
             }
@@ -434,38 +310,12 @@ dispatched!(
         => CellGrid::build_body
 );
 
-/// [`CellGrid::for_each_pair_within`]: written out rather than `dispatched!`, since its AVX-512
-/// and AVX2 versions test sixteen and eight candidates at a time, not four.
-#[inline]
-fn pairs_within(grid: &CellGrid, r2: f32, visit: impl FnMut(u32, u32, f32)) {
-    #[inline(never)]
-    fn baseline(grid: &CellGrid, r2: f32, visit: impl FnMut(u32, u32, f32)) {
-        grid.pairs_within_body::<4>(r2, visit)
-    }
-    #[cfg(target_arch = "x86_64")]
-    {
-        #[target_feature(
-            enable = "avx512f,avx512vl,avx512bw,avx512dq,avx2,fma,bmi1,bmi2,lzcnt,popcnt"
-        )]
-        #[inline(never)]
-        fn avx512(grid: &CellGrid, r2: f32, visit: impl FnMut(u32, u32, f32)) {
-            grid.pairs_within_body::<16>(r2, visit)
-        }
-        #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
-        #[inline(never)]
-        fn avx2(grid: &CellGrid, r2: f32, visit: impl FnMut(u32, u32, f32)) {
-            grid.pairs_within_body::<8>(r2, visit)
-        }
-        match clothcorr_io::isa::isa() {
-            // SAFETY: `isa` chooses AVX-512 only where the CPU has these features.
-            clothcorr_io::isa::Isa::Avx512 => return unsafe { avx512(grid, r2, visit) },
-            // SAFETY: `isa` chooses AVX2 only where the CPU has AVX2, FMA and BMI.
-            clothcorr_io::isa::Isa::Avx2 => return unsafe { avx2(grid, r2, visit) },
-            clothcorr_io::isa::Isa::Baseline => {}
-        }
-    }
-    baseline(grid, r2, visit)
-}
+dispatched!(
+    /// [`CellGrid::for_each_pair_within`], as wide as the instruction set (the wide lanes
+    /// exist on x86-64 only, as do the versions that use them).
+    fn pairs_within(grid: &CellGrid, r2: f32, visit: impl FnMut(u32, u32, f32))
+        => CellGrid::pairs_within_body::<Lanes4 | Lanes8 | Lanes16>
+);
 
 /// The smallest distance between two particles that are not rest-pose grid neighbours (the 8
 /// around each particle, which include all mesh edges), with the pair; `None` when no such pair

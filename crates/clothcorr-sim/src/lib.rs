@@ -21,6 +21,7 @@ mod npz;
 mod params;
 mod pick_place;
 pub mod scene;
+mod simd;
 mod solver;
 mod state;
 #[cfg(target_arch = "x86_64")]
