@@ -196,11 +196,13 @@ impl CellGrid {
         );
         let r2 = lanes.splat(r2);
         // Not a closure: one would stay out of line, compiled without the version's
-        // instruction set, and call every intrinsic.
+        // instruction set, and call every intrinsic. Unrolled: as a loop over `rows` its range
+        // checks cost 10 % more instructions (AVX2, callgrind).
         self.visit_range(lanes, id, at, r2, (a + 1, next_end), visit);
-        for &r in rows {
-            self.visit_range(lanes, id, at, r2, r, visit);
-        }
+        self.visit_range(lanes, id, at, r2, rows[0], visit);
+        self.visit_range(lanes, id, at, r2, rows[1], visit);
+        self.visit_range(lanes, id, at, r2, rows[2], visit);
+        self.visit_range(lanes, id, at, r2, rows[3], visit);
     }
 
     /// [`visit_ranges`](Self::visit_ranges) for the particles `sorted[lo..hi]`, `at` being
@@ -266,8 +268,9 @@ impl CellGrid {
     #[inline(always)]
     fn pairs_within_body<L: SearchLanes>(&self, r2: f32, mut visit: impl FnMut(u32, u32, f32)) {
         let Some(lanes) = L::here() else {
-            // Not reached: `pairs_within` runs this instance only where `isa` chose its set.
-            return self.pairs_within_body::<Lanes4>(r2, visit);
+            // Only if another thread forced a lower set since `pairs_within` chose this
+            // version: it chooses again (an instance inlined here would double the code).
+            return pairs_within(self, r2, visit);
         };
         let [px, py, _] = self.stored_dims();
         let (px, py) = (px as isize, py as isize);
