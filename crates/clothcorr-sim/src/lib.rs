@@ -24,8 +24,6 @@ pub mod scene;
 mod simd;
 mod solver;
 mod state;
-#[cfg(target_arch = "x86_64")]
-mod wide16;
 
 pub use collision::min_distance_between_non_neighbours;
 pub use mesh::ClothMesh;

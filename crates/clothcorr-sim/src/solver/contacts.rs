@@ -5,6 +5,7 @@
 use wide::f32x4;
 
 use super::{ClothSim, max_norm_sq, norm_sq4};
+use crate::simd::ParticleLanes;
 use clothcorr_io::dispatched;
 
 /// Pairs this much farther apart than the collision distance in a substep's first collision
@@ -292,23 +293,32 @@ pub(super) fn apply_contact_velocities(v: &mut [[f32; 4]], contacts: &[Contact],
     }
 }
 
-/// Keeps a free particle at or above `z0`, with static and dynamic friction on the contact
-/// (`pi`: its position at the start of the substep).
+/// Keeps the free particles of `xv` at or above `z0`, with static and dynamic friction on the
+/// contact (`pv`: their positions at the start of the substep); `None` when none of them
+/// touches the table (no division or square root then).
 #[inline(always)]
-pub(super) fn table_contact(xi: &mut [f32; 4], pi: &[f32; 4], z0: f32, mu_s: f32, mu_k: f32) {
-    if xi[3] == 0.0 || xi[2] >= z0 {
-        return;
+pub(super) fn table_contact<L: ParticleLanes>(
+    lanes: L,
+    xv: L::V,
+    pv: L::V,
+    (z0, mu_s, mu_k): (L::S, L::S, L::S),
+) -> Option<L::V> {
+    let z = lanes.lane::<2>(xv);
+    // Kinematic (w = 0) or above the table: untouched (NaN counts as touching, as `!(z >= z0)`).
+    let active = !lanes.eq(lanes.lane::<3>(xv), lanes.splat(0.0)) & !lanes.ge(z, z0);
+    if !lanes.any(active) {
+        return None;
     }
-    let pen = z0 - xi[2];
-    xi[2] = z0;
-    let (dx, dy) = (xi[0] - pi[0], xi[1] - pi[1]);
-    let lt = (dx * dx + dy * dy).sqrt();
-    if lt <= mu_s * pen {
-        xi[0] = pi[0];
-        xi[1] = pi[1];
-    } else {
-        let f = (mu_k * pen / lt).min(1.0);
-        xi[0] -= dx * f;
-        xi[1] -= dy * f;
+    let pen = z0 - z;
+    let d = xv - pv;
+    let sq = d * d;
+    let lt = lanes.sqrt(lanes.lane::<0>(sq) + lanes.lane::<1>(sq));
+    let stick = lanes.le(lt, mu_s * pen);
+    let slide = active & !stick;
+    let mut nx = lanes.select_xy(active & stick, pv, xv);
+    if !lanes.skips(slide) {
+        let f = lanes.min_one(mu_k * pen / lt);
+        nx = lanes.select_xy(slide, xv - lanes.scale(d, f), nx);
     }
+    Some(lanes.select_z(active, z0, nx))
 }

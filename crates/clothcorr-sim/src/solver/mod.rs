@@ -21,6 +21,9 @@ use self::constraints::{ConstraintSet, grid_constraints};
 use self::contacts::{Contact, apply_contact_velocities, maintain_pairs};
 use self::pickers::Picker;
 use crate::collision::CellGrid;
+#[cfg(target_arch = "x86_64")]
+use crate::simd::Particles4;
+use crate::simd::{ParticleLanes, Particles1};
 use crate::{ClothMesh, ClothState, PARTICLE_RADIUS, SimError, SimParams, TowelParams};
 use clothcorr_io::dispatched;
 
@@ -197,9 +200,9 @@ impl ClothSim {
         self.counters.steps += 1;
     }
 
-    /// [`substep`]'s body.
+    /// [`substep`]'s body, `W::P` particles at a time in the per-particle loops.
     #[inline(always)]
-    fn substep_body(
+    fn substep_body<W: ParticleLanes>(
         &mut self,
         h: f32,
         pickers_now: &[Point3<f32>; MAX_PICKERS],
@@ -207,7 +210,7 @@ impl ClothSim {
     ) {
         let self_collision = self.params.self_collision;
         let check = self_collision && self.pairs_valid;
-        let (mut lo, mut hi) = self.predict(h, check);
+        let (mut lo, mut hi) = self.predict::<W>(h, check);
         self.place_grasped(pickers_now, check, &mut lo, &mut hi);
         if self_collision {
             maintain_pairs(self, lo, hi);
@@ -216,7 +219,7 @@ impl ClothSim {
         if self_collision {
             self.solve_collisions();
         }
-        self.update_velocities(h);
+        self.update_velocities::<W>(h);
         if self_collision {
             let p = &self.params;
             apply_contact_velocities(&mut self.v, &self.contacts, p.self_friction, h);
@@ -232,7 +235,7 @@ dispatched!(
         h: f32,
         pickers_now: &[Point3<f32>; MAX_PICKERS],
         bend_h: Option<f32>
-    ) => ClothSim::substep_body
+    ) => ClothSim::substep_body::<Particles1 | Particles1 | Particles4>
 );
 
 /// `|v|²`, summed x, y, z in that order.
@@ -276,7 +279,7 @@ mod tests {
     fn every_instruction_set_gives_the_same_bits() {
         // A corner fold of a small towel with self-collision, run with each version of the
         // dispatched functions (see `isa`), must give the baseline's bits. 15 x 17 = 255
-        // particles: `wide16`'s loops leave three to the four-lane ones.
+        // particles: the four-particle loops leave three to the one-particle ones.
         for (rows, cols) in [(16, 16), (15, 17)] {
             fold_under_each_isa(TowelParams { rows, cols, ..TowelParams::default() });
         }
