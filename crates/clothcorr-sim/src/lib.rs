@@ -15,18 +15,18 @@
 //! assert!(report.steps_simulated > 0);
 //! ```
 
+// SIMD kernels: the unsafe blocks load lanes and call target-feature intrinsics, each with a SAFETY note.
+#[allow(unsafe_code)]
 mod collision;
-pub mod io;
-mod isa;
 mod mesh;
 mod npz;
 mod params;
 mod pick_place;
 pub mod scene;
+#[allow(unsafe_code)]
+mod simd;
 mod solver;
 mod state;
-#[cfg(target_arch = "x86_64")]
-mod wide16;
 
 pub use collision::min_distance_between_non_neighbours;
 pub use mesh::ClothMesh;

@@ -316,7 +316,7 @@ fn record_checkpoint(
 fn save_state(path: &Path, state: &TrainState) -> Result<(), TrainError> {
     let text =
         serde_json::to_string_pretty(state).map_err(|e| TrainError::Config(e.to_string()))?;
-    clothcorr_sim::io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
+    clothcorr_io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
         .map_err(write_err(path))
 }
 
@@ -338,7 +338,7 @@ fn write_csv(path: &Path, curve: &[LossRow]) -> Result<(), TrainError> {
             r.step, r.train, r.val, r.val_mm, r.seconds
         ));
     }
-    clothcorr_sim::io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
+    clothcorr_io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
         .map_err(write_err(path))
 }
 
@@ -456,7 +456,7 @@ pub fn estimate_pick_flows_cached(
     let flat = data.samples.iter().flat_map(|s| s.pick_flow.iter().flatten().copied()).collect();
     let flow = Array3::from_shape_vec((count, n, 3), flat)
         .map_err(|e| TrainError::Config(format!("estimated flows: {e}")))?;
-    clothcorr_sim::io::write_npz_atomic(cache, |npz| {
+    clothcorr_io::write_npz_atomic(cache, |npz| {
         npz.add("key", &Array1::from_vec(key.to_vec()))?;
         npz.add("flow", &flow)
     })
@@ -541,10 +541,10 @@ pub fn train_flownet_as(
         model_config.init_seeded(&device, config.seed)?
     };
     let n = data.mesh.len();
-    let graph = mesh_graph(&data.mesh, &device)?
+    let graph = mesh_graph(data.mesh.len(), &data.mesh.edges, &device)?
         .repeat(config.batch)
         .map_err(|e| TrainError::Config(e.to_string()))?;
-    let val_graph = mesh_graph(&data.mesh, &Device::default())?;
+    let val_graph = mesh_graph(data.mesh.len(), &data.mesh.edges, &Device::default())?;
     let val_idx: Vec<usize> = val.clone().take(config.val_samples).collect();
     let mut optim = AdamConfig::new().init();
     let started = Instant::now();
@@ -775,10 +775,10 @@ pub fn train_picknet(
     };
     let n = data.mesh.len();
     let b = config.batch;
-    let graph = mesh_graph(&data.mesh, &device)?
+    let graph = mesh_graph(data.mesh.len(), &data.mesh.edges, &device)?
         .repeat(b)
         .map_err(|e| TrainError::Config(e.to_string()))?;
-    let val_graph = mesh_graph(&data.mesh, &Device::default())?;
+    let val_graph = mesh_graph(data.mesh.len(), &data.mesh.edges, &Device::default())?;
     let val_idx: Vec<usize> = val.clone().take(config.val_samples).collect();
     let (mut opt1, mut opt2) = (AdamConfig::new().init(), AdamConfig::new().init());
     let started = Instant::now();
@@ -907,7 +907,7 @@ pub fn flow_error_vs_k(
     idx: &[usize],
     ks: &[usize],
 ) -> Result<Vec<(usize, f64, f64)>, TrainError> {
-    let graph = mesh_graph(&data.mesh, &Device::default())?;
+    let graph = mesh_graph(data.mesh.len(), &data.mesh.edges, &Device::default())?;
     ks.iter().map(|&k| flow_error(model, data, idx, &graph, k).map(|(m, e)| (k, m, e))).collect()
 }
 
