@@ -1,0 +1,127 @@
+//! A run's files: weights, the state a resume starts from, the loss curve as CSV and PNG.
+
+use std::path::{Path, PathBuf};
+
+use clothcorr_tasks::FoldData;
+use serde::{Deserialize, Serialize};
+
+use crate::{TrainConfig, TrainError, write_err, write_loss_png};
+
+/// One row of a loss curve.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LossRow {
+    pub step: usize,
+    /// Mean training loss over the steps since the previous row.
+    pub train: f64,
+    /// Validation loss (the same loss, unweighted for the flow net).
+    pub val: f64,
+    /// Validation score in words of the task: mean flow end-point error, mm (flow net), or
+    /// mean distance of the predicted first pick to the nearest true pick, mm (pick nets).
+    pub val_mm: f64,
+    /// Seconds of training so far.
+    pub seconds: f64,
+}
+
+/// The state a checkpoint records next to its weights.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainState {
+    pub step: usize,
+    pub config: TrainConfig,
+    pub data: PathBuf,
+    pub train_samples: usize,
+    pub val_samples: usize,
+    pub curve: Vec<LossRow>,
+    pub seconds: f64,
+}
+
+/// The paths of a run's files in `out`: weights, state, CSV, PNG.
+pub fn run_files(out: &Path, name: &str) -> [PathBuf; 4] {
+    [
+        out.join(format!("{name}.safetensors")),
+        out.join(format!("{name}_state.json")),
+        out.join(format!("{name}_loss.csv")),
+        out.join(format!("{name}_loss.png")),
+    ]
+}
+
+/// Logs a checkpoint's row (`RUST_LOG=info`), adds it to the curve and rewrites the run's state,
+/// CSV and PNG beside the weights (which the caller has just saved), so a resumed run and a
+/// reader see the same curve.
+pub(crate) fn record_checkpoint(
+    run: &str,
+    state: &mut TrainState,
+    row: LossRow,
+    state_path: &Path,
+    csv_path: &Path,
+    png_path: &Path,
+) -> Result<(), TrainError> {
+    tracing::info!(step = row.step, train = row.train, val = row.val, val_mm = row.val_mm, run);
+    state.curve.push(row);
+    state.seconds = row.seconds;
+    save_state(state_path, state)?;
+    write_csv(csv_path, &state.curve)?;
+    write_loss_png(png_path, &state.curve).map_err(write_err(png_path))
+}
+
+fn save_state(path: &Path, state: &TrainState) -> Result<(), TrainError> {
+    let text =
+        serde_json::to_string_pretty(state).map_err(|e| TrainError::Config(e.to_string()))?;
+    clothcorr_sim::io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
+        .map_err(write_err(path))
+}
+
+fn load_state(path: &Path) -> Result<Option<TrainState>, TrainError> {
+    match std::fs::read_to_string(path) {
+        Ok(t) => serde_json::from_str(&t)
+            .map(Some)
+            .map_err(|e| TrainError::Checkpoint { path: path.to_owned(), problem: e.to_string() }),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(TrainError::Checkpoint { path: path.to_owned(), problem: e.to_string() }),
+    }
+}
+
+fn write_csv(path: &Path, curve: &[LossRow]) -> Result<(), TrainError> {
+    let mut text = String::from("step,train_loss,val_loss,val_mm,seconds\n");
+    for r in curve {
+        text.push_str(&format!(
+            "{},{:.6e},{:.6e},{:.4},{:.1}\n",
+            r.step, r.train, r.val, r.val_mm, r.seconds
+        ));
+    }
+    clothcorr_sim::io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
+        .map_err(write_err(path))
+}
+
+/// Resumes `state` from `state_path` if there is one made with the same data and settings
+/// (other than `steps`); else a fresh state.
+pub(crate) fn resume_or_start(
+    state_path: &Path,
+    config: &TrainConfig,
+    data: &FoldData,
+    train: usize,
+    val: usize,
+) -> Result<TrainState, TrainError> {
+    if let Some(old) = load_state(state_path)? {
+        let same = TrainConfig { steps: config.steps, ..old.config.clone() } == *config;
+        if !same || old.data != data.dir {
+            return Err(TrainError::Checkpoint {
+                path: state_path.to_owned(),
+                problem: format!(
+                    "made with other settings or data ({:?} on {}); use another --out",
+                    old.config,
+                    old.data.display()
+                ),
+            });
+        }
+        return Ok(TrainState { config: config.clone(), ..old });
+    }
+    Ok(TrainState {
+        step: 0,
+        config: config.clone(),
+        data: data.dir.clone(),
+        train_samples: train,
+        val_samples: val,
+        curve: Vec::new(),
+        seconds: 0.0,
+    })
+}
