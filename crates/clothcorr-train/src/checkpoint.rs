@@ -2,7 +2,6 @@
 
 use std::path::{Path, PathBuf};
 
-use clothcorr_tasks::FoldData;
 use serde::{Deserialize, Serialize};
 
 use crate::{TrainConfig, TrainError, write_err, write_loss_png};
@@ -97,13 +96,13 @@ fn write_csv(path: &Path, curve: &[LossRow]) -> Result<(), TrainError> {
 pub(crate) fn resume_or_start(
     state_path: &Path,
     config: &TrainConfig,
-    data: &FoldData,
+    data: &Path,
     train: usize,
     val: usize,
 ) -> Result<TrainState, TrainError> {
     if let Some(old) = load_state(state_path)? {
         let same = TrainConfig { steps: config.steps, ..old.config.clone() } == *config;
-        if !same || old.data != data.dir {
+        if !same || old.data != data {
             return Err(TrainError::Checkpoint {
                 path: state_path.to_owned(),
                 problem: format!(
@@ -118,7 +117,7 @@ pub(crate) fn resume_or_start(
     Ok(TrainState {
         step: 0,
         config: config.clone(),
-        data: data.dir.clone(),
+        data: data.to_owned(),
         train_samples: train,
         val_samples: val,
         curve: Vec::new(),

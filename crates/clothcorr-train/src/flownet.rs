@@ -1,11 +1,10 @@
 //! 3DFlowNet's trainer: the thesis' weighted L2 to the ground-truth flow (or, with
 //! `symmetric_flow`, to its relabelling nearest the prediction), validated by the end-point error.
 
-use std::path::Path;
-use std::time::Instant;
+use std::path::{Path, PathBuf};
 
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
 use clothcorr_nets::layers::GraphEdges;
 use clothcorr_nets::models::{FlowNet3d, FlowNet3dConfig, mesh_graph, weighted_flow_loss};
@@ -13,10 +12,9 @@ use clothcorr_nets::weights::{load_model, save_model};
 use clothcorr_tasks::metrics::grid_symmetries;
 use clothcorr_tasks::{FoldData, FoldSample};
 
-use crate::checkpoint::{LossRow, TrainState, record_checkpoint, resume_or_start, run_files};
-use crate::supervised::{Progress, step_samples};
+use crate::supervised::{SupervisedRun, SupervisedTask, TaskStart, train_supervised};
 use crate::tensors::{host, tensor2, tensor3};
-use crate::{TrainConfig, TrainError, write_err};
+use crate::{Progress, TrainConfig, TrainError, TrainState, run_files};
 
 /// How far (m) the particle that a grid symmetry puts in another's place may lie from that
 /// particle's image under the symmetry's map of the plane for the observation to count as
@@ -93,127 +91,146 @@ pub fn train_flownet_as(
     model_config: &FlowNet3dConfig,
     on_step: &mut dyn FnMut(&Progress),
 ) -> Result<TrainState, TrainError> {
-    config.validate()?;
-    if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
-        return Err(TrainError::Config(format!(
-            "run name `{name}`: use letters, digits, `_` and `-` only (it names the files)"
-        )));
-    }
-    std::fs::create_dir_all(out).map_err(write_err(out))?;
-    let [weights_path, state_path, csv_path, png_path] = run_files(out, name);
-    let (train, val) = data.split(config.val_fraction);
-    let mut state = resume_or_start(&state_path, config, data, train.len(), val.len())?;
-    let device = Device::default().autodiff();
-    let mut model: FlowNet3d = if state.step > 0 {
-        load_model::<FlowNet3d>(&weights_path, &device)?.0
-    } else if let Some(init) = &config.init {
-        let (model, init_config) = load_model::<FlowNet3d>(init, &device)?;
-        if init_config != *model_config {
-            return Err(TrainError::Config(format!(
-                "--init {} is a FlowNet3d of {init_config:?}, not the {model_config:?} these \
-                 flags ask for; give the architecture flags it was trained with",
-                init.display()
-            )));
-        }
-        model
-    } else {
-        // Seeded, so that the same command gives the same weights.
-        model_config.init_seeded(&device, config.seed)?
-    };
-    let n = data.mesh.len();
-    let graph = mesh_graph(&data.mesh, &device)?
-        .repeat(config.batch)
-        .map_err(|e| TrainError::Config(e.to_string()))?;
-    let val_graph = mesh_graph(&data.mesh, &Device::default())?;
-    let val_idx: Vec<usize> = val.clone().take(config.val_samples).collect();
-    let mut optim = AdamConfig::new().init();
-    let started = Instant::now();
-    let base_seconds = state.seconds;
-    let (mut sum, mut count) = (0.0f64, 0usize);
-    let symmetries = config.symmetric_flow.then(|| grid_symmetries(&data.mesh));
-    // Each training observation's symmetries, found once (an observation never changes).
-    let candidates: Vec<Vec<usize>> = match &symmetries {
-        Some(symmetries) => {
-            let found: Vec<Vec<usize>> = data
+    let run = SupervisedRun::fold(data, out, name, config);
+    let [weights, ..] = run_files(out, name);
+    train_supervised(
+        &run,
+        |start| FlowTrainer::start(data, config, model_config, weights, start),
+        on_step,
+    )
+}
+
+/// 3DFlowNet as the supervised loop trains it.
+struct FlowTrainer<'a> {
+    data: &'a FoldData,
+    pick_weight: f32,
+    model_config: &'a FlowNet3dConfig,
+    weights: PathBuf,
+    device: Device,
+    model: FlowNet3d,
+    optim: ModuleOptimizer,
+    /// The mesh graph repeated for a batch.
+    graph: GraphEdges,
+    /// The mesh graph once, on the inner backend the validated model runs on.
+    val_graph: GraphEdges,
+    val: Vec<usize>,
+    /// With `symmetric_flow`.
+    symmetries: Option<Symmetries>,
+}
+
+/// What the symmetric flow targets choose among: the towel's grid symmetries and, per sample,
+/// those under which its observation is itself (found once: an observation never changes;
+/// training samples only).
+struct Symmetries {
+    all: Vec<Vec<u32>>,
+    of_obs: Vec<Vec<usize>>,
+}
+
+impl<'a> FlowTrainer<'a> {
+    fn start(
+        data: &'a FoldData,
+        config: &TrainConfig,
+        model_config: &'a FlowNet3dConfig,
+        weights: PathBuf,
+        start: &TaskStart,
+    ) -> Result<Self, TrainError> {
+        let device = Device::default().autodiff();
+        let model: FlowNet3d = if start.resumed {
+            load_model::<FlowNet3d>(&weights, &device)?.0
+        } else if let Some(init) = &config.init {
+            let (model, init_config) = load_model::<FlowNet3d>(init, &device)?;
+            if init_config != *model_config {
+                return Err(TrainError::Config(format!(
+                    "--init {} is a FlowNet3d of {init_config:?}, not the {model_config:?} these \
+                     flags ask for; give the architecture flags it was trained with",
+                    init.display()
+                )));
+            }
+            model
+        } else {
+            // Seeded, so that the same command gives the same weights.
+            model_config.init_seeded(&device, config.seed)?
+        };
+        let graph = mesh_graph(&data.mesh, &device)?
+            .repeat(config.batch)
+            .map_err(|e| TrainError::Config(e.to_string()))?;
+        let val_graph = mesh_graph(&data.mesh, &Device::default())?;
+        let symmetries = config.symmetric_flow.then(|| {
+            let all = grid_symmetries(&data.mesh);
+            let of_obs: Vec<Vec<usize>> = data
                 .samples
                 .iter()
                 .enumerate()
                 .map(|(k, s)| {
-                    if train.contains(&k) {
-                        s.symmetries_of_obs(symmetries, SYMMETRY_TOLERANCE_M)
+                    if start.train.contains(&k) {
+                        s.symmetries_of_obs(&all, SYMMETRY_TOLERANCE_M)
                     } else {
                         Vec::new()
                     }
                 })
                 .collect();
-            let symmetric = found.iter().filter(|c| c.len() > 1).count();
+            let symmetric = of_obs.iter().filter(|c| c.len() > 1).count();
             tracing::info!(
                 "symmetric flow targets: {symmetric} of {} training observations are symmetric",
-                train.len()
+                start.train.len()
             );
-            found
-        }
-        None => Vec::new(),
-    };
-    while state.step < config.steps {
-        let picks = step_samples(config.seed, state.step, config.batch, &train);
+            Symmetries { all, of_obs }
+        });
+        Ok(Self {
+            data,
+            pick_weight: config.pick_weight,
+            model_config,
+            weights,
+            device,
+            model,
+            optim: AdamConfig::new().init(),
+            graph,
+            val_graph,
+            val: start.val.clone(),
+            symmetries,
+        })
+    }
+}
+
+impl SupervisedTask for FlowTrainer<'_> {
+    fn step(&mut self, batch: &[usize], learning_rate: f64) -> Result<f64, TrainError> {
+        let (n, b, device) = (self.data.mesh.len(), batch.len(), &self.device);
         let (mut obs, mut goal) = (Vec::new(), Vec::new());
-        for &k in &picks {
-            obs.extend_from_slice(&data.samples[k].obs);
-            goal.extend_from_slice(&data.samples[k].goal);
+        for &k in batch {
+            obs.extend_from_slice(&self.data.samples[k].obs);
+            goal.extend_from_slice(&self.data.samples[k].goal);
         }
-        let b = config.batch;
-        let pred = model.forward(
-            tensor3(obs, [b, n, 3], &device),
-            tensor3(goal, [b, n, 3], &device),
-            &graph,
+        let pred = self.model.forward(
+            tensor3(obs, [b, n, 3], device),
+            tensor3(goal, [b, n, 3], device),
+            &self.graph,
         )?;
         // The prediction picks the target among the symmetric ones, so it is read first.
-        let pred_host = if symmetries.is_some() { host(pred.clone()) } else { Vec::new() };
+        let pred_host = if self.symmetries.is_some() { host(pred.clone()) } else { Vec::new() };
         let (mut flow, mut w) = (Vec::new(), Vec::new());
-        for (i, &k) in picks.iter().enumerate() {
+        for (i, &k) in batch.iter().enumerate() {
             let p = pred_host.get(3 * n * i..3 * n * (i + 1)).unwrap_or(&[]);
-            let sym = symmetries.as_deref().map(|all| (all, candidates[k].as_slice()));
-            let (f, wt) = flow_target(&data.samples[k], p, sym, config.pick_weight);
+            let sym = self.symmetries.as_ref().map(|s| (s.all.as_slice(), s.of_obs[k].as_slice()));
+            let (f, wt) = flow_target(&self.data.samples[k], p, sym, self.pick_weight);
             flow.extend(f);
             w.extend(wt);
         }
-        let loss = weighted_flow_loss(
-            pred,
-            tensor3(flow, [b, n, 3], &device),
-            tensor2(w, [b, n], &device),
-        )?;
+        let loss =
+            weighted_flow_loss(pred, tensor3(flow, [b, n, 3], device), tensor2(w, [b, n], device))?;
         let value = f64::from(loss.clone().into_scalar::<f32>());
-        if !value.is_finite() {
-            return Err(TrainError::Config(format!(
-                "the loss became {value} at step {}; lower --lr",
-                state.step
-            )));
-        }
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
-        model = optim.step(config.learning_rate(state.step), model, grads);
-        state.step += 1;
-        sum += value;
-        count += 1;
-        let mut last = None;
-        if state.step % config.checkpoint_every == 0 || state.step == config.steps {
-            let valid = model.valid();
-            let (val_loss, val_mm) = flow_error(&valid, data, &val_idx, &val_graph, 1)?;
-            let row = LossRow {
-                step: state.step,
-                train: sum / count.max(1) as f64,
-                val: val_loss,
-                val_mm,
-                seconds: base_seconds + started.elapsed().as_secs_f64(),
-            };
-            (sum, count) = (0.0, 0);
-            save_model(&valid, model_config, &weights_path)?;
-            record_checkpoint(name, &mut state, row, &state_path, &csv_path, &png_path)?;
-            last = Some(row);
-        }
-        on_step(&Progress { step: state.step, steps: config.steps, loss: value, last });
+        let grads = GradientsParams::from_grads(loss.backward(), &self.model);
+        // The optimiser takes the module by value; the clone shares its parameters.
+        self.model = self.optim.step(learning_rate, self.model.clone(), grads);
+        Ok(value)
     }
-    Ok(state)
+
+    fn validate(&mut self) -> Result<(f64, f64), TrainError> {
+        flow_error(&self.model.valid(), self.data, &self.val, &self.val_graph, 1)
+    }
+
+    fn save(&self) -> Result<(), TrainError> {
+        Ok(save_model(&self.model.valid(), self.model_config, &self.weights)?)
+    }
 }
 
 /// Mean squared flow error per coordinate (the thesis' unweighted Eq. 4.1 divided by 3N) and

@@ -34,7 +34,7 @@ pub use pick_flows::{estimate_pick_flows, estimate_pick_flows_cached};
 pub use pickbank::build_pick_bank;
 pub use picknet::{pick_error, train_picknet};
 pub use plot::write_loss_png;
-pub use supervised::Progress;
+pub use supervised::{Progress, SupervisedRun, SupervisedTask, TaskStart, train_supervised};
 
 use std::path::{Path, PathBuf};
 

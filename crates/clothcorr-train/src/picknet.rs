@@ -2,11 +2,10 @@
 //! entry) to soft pick labels, PickNet2 fed PickNet1's current first pick, validated by the
 //! distance of the first pick to the nearest true pick.
 
-use std::path::Path;
-use std::time::Instant;
+use std::path::{Path, PathBuf};
 
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
 use clothcorr_nets::layers::GraphEdges;
 use clothcorr_nets::models::{
@@ -18,10 +17,9 @@ use clothcorr_policies::ffan::features::{
 };
 use clothcorr_tasks::FoldData;
 
-use crate::checkpoint::{LossRow, TrainState, record_checkpoint, resume_or_start, run_files};
-use crate::supervised::{Progress, step_samples};
+use crate::supervised::{SupervisedRun, SupervisedTask, TaskStart, train_supervised};
 use crate::tensors::{host2, points, tensor2, tensor3};
-use crate::{TrainConfig, TrainError, write_err};
+use crate::{Progress, TrainConfig, TrainError, TrainState, run_files};
 
 /// The soft pick labels of `picks` on `points`: the largest Gaussian (σ = [`PICK_SIGMA_M`]/2)
 /// of the distance to a pick.
@@ -97,42 +95,87 @@ pub fn train_picknet(
     model_config: &PickNet3dConfig,
     on_step: &mut dyn FnMut(&Progress),
 ) -> Result<TrainState, TrainError> {
-    config.validate()?;
-    std::fs::create_dir_all(out).map_err(write_err(out))?;
-    let [_, state_path, csv_path, png_path] = run_files(out, "picknet");
-    let [w1_path, ..] = run_files(out, "picknet1");
-    let [w2_path, ..] = run_files(out, "picknet2");
-    // PickNet1 takes `model_config` as given; PickNet2 the same with the Gaussian channel.
-    let extra = if config.goal_layers { 2 } else { 0 };
-    let (c1, c2) = (
-        model_config.clone().with_in_channels(6 + extra),
-        model_config.clone().with_in_channels(7 + extra),
-    );
-    let (train, val) = data.split(config.val_fraction);
-    let mut state = resume_or_start(&state_path, config, data, train.len(), val.len())?;
-    let device = Device::default().autodiff();
-    let (mut net1, mut net2): (PickNet3d, PickNet3d) = if state.step > 0 {
-        (
-            load_model::<PickNet3d>(&w1_path, &device)?.0,
-            load_model::<PickNet3d>(&w2_path, &device)?.0,
-        )
-    } else {
-        (c1.init_seeded(&device, config.seed)?, c2.init_seeded(&device, config.seed ^ 1)?)
-    };
-    let n = data.mesh.len();
-    let b = config.batch;
-    let graph = mesh_graph(&data.mesh, &device)?
-        .repeat(b)
-        .map_err(|e| TrainError::Config(e.to_string()))?;
-    let val_graph = mesh_graph(&data.mesh, &Device::default())?;
-    let val_idx: Vec<usize> = val.clone().take(config.val_samples).collect();
-    let (mut opt1, mut opt2) = (AdamConfig::new().init(), AdamConfig::new().init());
-    let started = Instant::now();
-    let base_seconds = state.seconds;
-    let (mut sum, mut count) = (0.0f64, 0usize);
-    let bump = config.pick_weight - 1.0;
-    while state.step < config.steps {
-        let batch = step_samples(config.seed, state.step, b, &train);
+    let run = SupervisedRun::fold(data, out, "picknet", config);
+    let [w1, ..] = run_files(out, "picknet1");
+    let [w2, ..] = run_files(out, "picknet2");
+    train_supervised(
+        &run,
+        |start| PickTrainer::start(data, config, model_config, [w1, w2], start),
+        on_step,
+    )
+}
+
+/// 3DPickNet1 and 3DPickNet2 as the supervised loop trains them: one step is a step of each,
+/// its loss their sum.
+struct PickTrainer<'a> {
+    data: &'a FoldData,
+    goal_layers: bool,
+    pick_weight: f32,
+    c1: PickNet3dConfig,
+    c2: PickNet3dConfig,
+    w1: PathBuf,
+    w2: PathBuf,
+    device: Device,
+    net1: PickNet3d,
+    net2: PickNet3d,
+    opt1: ModuleOptimizer,
+    opt2: ModuleOptimizer,
+    /// The mesh graph repeated for a batch.
+    graph: GraphEdges,
+    /// The mesh graph once, on the inner backend the validated nets run on.
+    val_graph: GraphEdges,
+    val: Vec<usize>,
+}
+
+impl<'a> PickTrainer<'a> {
+    fn start(
+        data: &'a FoldData,
+        config: &TrainConfig,
+        model_config: &PickNet3dConfig,
+        [w1, w2]: [PathBuf; 2],
+        start: &TaskStart,
+    ) -> Result<Self, TrainError> {
+        // PickNet1 takes `model_config` as given; PickNet2 the same with the Gaussian channel.
+        let extra = if config.goal_layers { 2 } else { 0 };
+        let (c1, c2) = (
+            model_config.clone().with_in_channels(6 + extra),
+            model_config.clone().with_in_channels(7 + extra),
+        );
+        let device = Device::default().autodiff();
+        let (net1, net2): (PickNet3d, PickNet3d) = if start.resumed {
+            (load_model::<PickNet3d>(&w1, &device)?.0, load_model::<PickNet3d>(&w2, &device)?.0)
+        } else {
+            (c1.init_seeded(&device, config.seed)?, c2.init_seeded(&device, config.seed ^ 1)?)
+        };
+        let graph = mesh_graph(&data.mesh, &device)?
+            .repeat(config.batch)
+            .map_err(|e| TrainError::Config(e.to_string()))?;
+        let val_graph = mesh_graph(&data.mesh, &Device::default())?;
+        Ok(Self {
+            data,
+            goal_layers: config.goal_layers,
+            pick_weight: config.pick_weight,
+            c1,
+            c2,
+            w1,
+            w2,
+            device,
+            net1,
+            net2,
+            opt1: AdamConfig::new().init(),
+            opt2: AdamConfig::new().init(),
+            graph,
+            val_graph,
+            val: start.val.clone(),
+        })
+    }
+}
+
+impl SupervisedTask for PickTrainer<'_> {
+    fn step(&mut self, batch: &[usize], learning_rate: f64) -> Result<f64, TrainError> {
+        let (data, device) = (self.data, &self.device);
+        let (n, b) = (data.mesh.len(), batch.len());
+        let bump = self.pick_weight - 1.0;
         let (mut x1, mut y1) = (Vec::new(), Vec::new());
         // Each sample's particles, input flow and goal-layer channels, for both nets.
         let inputs: Vec<PickInput> = batch
@@ -140,7 +183,7 @@ pub fn train_picknet(
             .map(|&k| {
                 let s = &data.samples[k];
                 let pts = points(&s.obs);
-                let layers = config
+                let layers = self
                     .goal_layers
                     .then(|| goal_layer_channels(&pts, &points(&s.goal), data.mesh.spacing));
                 (pts, s.pick_input_flow(), layers)
@@ -151,9 +194,10 @@ pub fn train_picknet(
             y1.extend(soft_labels(pts, &s.picks));
             x1.extend(pick_features(&s.obs, flow, layers.as_deref(), None));
         }
-        let logits1 = net1.forward(tensor3(x1, [b, n, c1.in_channels], &device), &graph)?;
+        let logits1 =
+            self.net1.forward(tensor3(x1, [b, n, self.c1.in_channels], device), &self.graph)?;
         let scores1 = host2(logits1.clone().detach());
-        let loss1 = pick_loss(c1.output, logits1, y1, bump, &device);
+        let loss1 = pick_loss(self.c1.output, logits1, y1, bump, device);
         let (mut x2, mut y2) = (Vec::new(), Vec::new());
         for (i, (&k, (pts, flow, layers))) in batch.iter().zip(&inputs).enumerate() {
             let s = &data.samples[k];
@@ -169,44 +213,28 @@ pub fn train_picknet(
             let g = first_pick_channel(pts, first);
             x2.extend(pick_features(&s.obs, flow, layers.as_deref(), Some(&g)));
         }
-        let logits2 = net2.forward(tensor3(x2, [b, n, c2.in_channels], &device), &graph)?;
-        let loss2 = pick_loss(c2.output, logits2, y2, bump, &device);
+        let logits2 =
+            self.net2.forward(tensor3(x2, [b, n, self.c2.in_channels], device), &self.graph)?;
+        let loss2 = pick_loss(self.c2.output, logits2, y2, bump, device);
         let value =
             f64::from(loss1.clone().into_scalar::<f32>() + loss2.clone().into_scalar::<f32>());
-        if !value.is_finite() {
-            return Err(TrainError::Config(format!(
-                "the loss became {value} at step {}; lower --lr",
-                state.step
-            )));
-        }
-        let g1 = GradientsParams::from_grads(loss1.backward(), &net1);
-        net1 = opt1.step(config.learning_rate(state.step), net1, g1);
-        let g2 = GradientsParams::from_grads(loss2.backward(), &net2);
-        net2 = opt2.step(config.learning_rate(state.step), net2, g2);
-        state.step += 1;
-        sum += value;
-        count += 1;
-        let mut last = None;
-        if state.step % config.checkpoint_every == 0 || state.step == config.steps {
-            let (v1, v2) = (net1.valid(), net2.valid());
-            let (val_loss, val_mm) =
-                pick_error(&v1, &v2, data, &val_idx, &val_graph, config.pick_weight)?;
-            let row = LossRow {
-                step: state.step,
-                train: sum / count.max(1) as f64,
-                val: val_loss,
-                val_mm,
-                seconds: base_seconds + started.elapsed().as_secs_f64(),
-            };
-            (sum, count) = (0.0, 0);
-            save_model(&v1, &c1, &w1_path)?;
-            save_model(&v2, &c2, &w2_path)?;
-            record_checkpoint("picknet", &mut state, row, &state_path, &csv_path, &png_path)?;
-            last = Some(row);
-        }
-        on_step(&Progress { step: state.step, steps: config.steps, loss: value, last });
+        // The optimisers take the modules by value; the clones share their parameters.
+        let g1 = GradientsParams::from_grads(loss1.backward(), &self.net1);
+        self.net1 = self.opt1.step(learning_rate, self.net1.clone(), g1);
+        let g2 = GradientsParams::from_grads(loss2.backward(), &self.net2);
+        self.net2 = self.opt2.step(learning_rate, self.net2.clone(), g2);
+        Ok(value)
     }
-    Ok(state)
+
+    fn validate(&mut self) -> Result<(f64, f64), TrainError> {
+        let (v1, v2) = (self.net1.valid(), self.net2.valid());
+        pick_error(&v1, &v2, self.data, &self.val, &self.val_graph, self.pick_weight)
+    }
+
+    fn save(&self) -> Result<(), TrainError> {
+        save_model(&self.net1.valid(), &self.c1, &self.w1)?;
+        Ok(save_model(&self.net2.valid(), &self.c2, &self.w2)?)
+    }
 }
 
 /// PickNet1's validation loss (its training loss: BCE or cross-entropy) and the mean distance,
