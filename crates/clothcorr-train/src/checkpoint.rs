@@ -9,6 +9,7 @@ use crate::{TrainConfig, TrainError, write_err, write_loss_png};
 /// One row of a loss curve.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct LossRow {
+    /// Steps done when the row was written.
     pub step: usize,
     /// Mean training loss over the steps since the previous row.
     pub train: f64,
@@ -24,12 +25,20 @@ pub struct LossRow {
 /// The state a checkpoint records next to its weights.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct TrainState {
+    /// Steps done; a resumed run goes on from here.
     pub step: usize,
+    /// The run's settings; a resume with others (but `steps`) is refused.
     pub config: TrainConfig,
+    /// The dataset's folder; a resume on another is refused.
     pub data: PathBuf,
+    /// Samples in the training split.
     pub train_samples: usize,
+    /// Samples in the held-out split (validation scores the first
+    /// [`TrainConfig::val_samples`] of them).
     pub val_samples: usize,
+    /// One row per checkpoint.
     pub curve: Vec<LossRow>,
+    /// Seconds of training up to the last checkpoint, summed over resumes.
     pub seconds: f64,
 }
 

@@ -27,6 +27,8 @@ pub struct TrainConfig {
     pub val_samples: usize,
     /// Evaluate and write a checkpoint every this many steps.
     pub checkpoint_every: usize,
+    /// Seeds the initial weights and every step's batch: the same seed, settings and data give
+    /// the same weights.
     pub seed: u64,
     /// Use at most this many samples of the dataset.
     pub limit: Option<usize>,

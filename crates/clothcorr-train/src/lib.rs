@@ -1,6 +1,10 @@
-//! Training loops of FFAN's networks (`clothcorr train flownet|picknet`): 3DFlowNet with the
-//! thesis' weighted L2 on the mesh graph, 3DPickNet1/2 with weighted BCE, Adam, a validation
-//! split, atomic safetensors checkpoints, loss curves as CSV and PNG, resumable runs.
+//! Training of FFAN's networks (`clothcorr train flownet|picknet|pickbank`): one supervised loop
+//! ([`train_supervised`]: seeded batches, Adam's learning-rate schedule, a validation split,
+//! atomic safetensors checkpoints, loss curves as CSV and PNG, resumable runs) that every
+//! trainer shares, and the trainers on it: 3DFlowNet with the thesis' weighted L2 on the mesh
+//! graph ([`train_flownet`]), 3DPickNet1/2 with weighted BCE ([`train_picknet`]); besides them
+//! the pick nets' flows as a trained 3DFlowNet estimates them ([`estimate_pick_flows_cached`])
+//! and the pick bank ([`build_pick_bank`]).
 //!
 //! Determinism: the sample of step `s` is drawn from a `ChaCha8Rng` seeded by (seed, s), so a
 //! resumed run sees the samples an uninterrupted run would. What a resume does not restore is
@@ -9,6 +13,8 @@
 //!
 //! Privileged information: the networks run on the simulator's mesh graph (its edges), as the
 //! thesis does; a real camera gives no such graph.
+
+#![warn(missing_docs)]
 
 mod checkpoint;
 mod config;
@@ -44,20 +50,37 @@ use clothcorr_nets::NetsError;
 /// Errors of training: each names the file or setting and the fix.
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
+    /// A sample of the dataset at `path` cannot be used.
     #[error("training data {path}: {problem}")]
-    Data { path: PathBuf, problem: String },
+    Data {
+        /// The dataset's folder.
+        path: PathBuf,
+        /// What is wrong, and with which sample.
+        problem: String,
+    },
+    /// A network could not be built, run, loaded or saved.
     #[error(transparent)]
     Nets(#[from] NetsError),
+    /// A setting (or what it names, e.g. `--init`'s weights) is unusable, or the loss diverged.
     #[error("invalid training setting: {0}")]
     Config(String),
+    /// An output file could not be written.
     #[error("cannot write {path}: {source}")]
     Write {
+        /// The file.
         path: PathBuf,
+        /// Why.
         #[source]
         source: std::io::Error,
     },
+    /// A run's state cannot be read or was made by another run.
     #[error("checkpoint {path}: {problem}; delete the output folder to start afresh")]
-    Checkpoint { path: PathBuf, problem: String },
+    Checkpoint {
+        /// The state file.
+        path: PathBuf,
+        /// What is wrong.
+        problem: String,
+    },
 }
 
 pub(crate) fn write_err(path: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {

@@ -11,6 +11,8 @@ use crate::{TrainError, write_err};
 /// Sets every sample's [`FoldSample::pick_flow`] to the flow FFAN's pipeline estimates with
 /// the 3DFlowNet weights at `flow_net` (K = 1 pass, RANSAC alignment of the goal, a second
 /// pass), so that the pick nets can be trained on the flow they are given at run time.
+///
+/// [`FoldSample::pick_flow`]: clothcorr_tasks::FoldSample::pick_flow
 pub fn estimate_pick_flows(
     data: &mut FoldData,
     flow_net: &Path,

@@ -5,10 +5,13 @@ use clothcorr_tasks::FoldData;
 use crate::TrainError;
 use crate::tensors::points;
 
-/// The examples of `data` as a [`clothcorr_policies::ffan::bank::PickBank`] with descriptors on about
-/// `grid × grid` particles: each sample's observation, its goal as the policy will see it
-/// (observation + [`FoldSample::pick_flow`] when the flows were estimated, else the true goal)
-/// and its picked particles.
+/// The examples of `data` as a [`PickBank`] with descriptors on about `grid × grid` particles:
+/// each sample's observation, its goal as the policy will see it (observation +
+/// [`FoldSample::pick_flow`] when the flows were estimated, else the true goal) and its picked
+/// particles.
+///
+/// [`PickBank`]: clothcorr_policies::ffan::bank::PickBank
+/// [`FoldSample::pick_flow`]: clothcorr_tasks::FoldSample::pick_flow
 pub fn build_pick_bank(
     data: &FoldData,
     grid: usize,

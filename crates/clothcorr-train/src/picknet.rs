@@ -84,10 +84,14 @@ fn argmax(v: &[f32]) -> usize {
 /// One sample's particles, input flow and (with `--goal-layers`) goal-layer channels.
 type PickInput = (Vec<nalgebra::Point3<f32>>, Vec<f32>, Option<Vec<[f32; 2]>>);
 
-/// Trains 3DPickNet1 and 3DPickNet2 together on ground-truth flow: PickNet1 on [xyz, flow] to
-/// the picked particles (soft labels), PickNet2 on [xyz, flow, Gaussian of PickNet1's current
-/// first pick] to the other arm's pick (none for one-arm samples). Files `picknet1.*`,
-/// `picknet2.*` in `out` (state and curves under `picknet`).
+/// Trains 3DPickNet1 and 3DPickNet2 together on each sample's input flow
+/// ([`FoldSample::pick_input_flow`]: the ground truth, or the estimate [`estimate_pick_flows`]
+/// put there): PickNet1 on [xyz, flow] to the picked particles (soft labels), PickNet2 on [xyz,
+/// flow, Gaussian of PickNet1's current first pick] to the other arm's pick (none for one-arm
+/// samples). Files `picknet1.*`, `picknet2.*` in `out` (state and curves under `picknet`).
+///
+/// [`FoldSample::pick_input_flow`]: clothcorr_tasks::FoldSample::pick_input_flow
+/// [`estimate_pick_flows`]: crate::estimate_pick_flows
 pub fn train_picknet(
     data: &FoldData,
     out: &Path,
