@@ -206,7 +206,7 @@ impl SupervisedTask for FlowTrainer<'_> {
             &self.graph,
         )?;
         // The prediction picks the target among the symmetric ones, so it is read first.
-        let pred_host = if self.symmetries.is_some() { host(pred.clone()) } else { Vec::new() };
+        let pred_host = if self.symmetries.is_some() { host(pred.clone())? } else { Vec::new() };
         let (mut flow, mut w) = (Vec::new(), Vec::new());
         for (i, &k) in batch.iter().enumerate() {
             let p = pred_host.get(3 * n * i..3 * n * (i + 1)).unwrap_or(&[]);
@@ -253,7 +253,7 @@ pub fn flow_error(
             graph,
             k,
         )?;
-        let pred = host(pred);
+        let pred = host(pred)?;
         let truth = s.flow();
         let mut sq = 0.0f64;
         let mut ep = 0.0f64;

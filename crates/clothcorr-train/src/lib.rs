@@ -73,6 +73,9 @@ pub enum TrainError {
         #[source]
         source: std::io::Error,
     },
+    /// A network's output could not be read back as `f32`s.
+    #[error("reading a network's output: {0}")]
+    Tensor(String),
     /// A run's state cannot be read or was made by another run.
     #[error("checkpoint {path}: {problem}; delete the output folder to start afresh")]
     Checkpoint {

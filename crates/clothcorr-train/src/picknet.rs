@@ -18,7 +18,7 @@ use clothcorr_policies::ffan::features::{
 use clothcorr_tasks::FoldData;
 
 use crate::supervised::{SupervisedRun, SupervisedTask, TaskStart, train_supervised};
-use crate::tensors::{host2, points, tensor2, tensor3};
+use crate::tensors::{host, points, tensor2, tensor3};
 use crate::{Progress, TrainConfig, TrainError, TrainState, run_files};
 
 /// The soft pick labels of `picks` on `points`: the largest Gaussian (σ = [`PICK_SIGMA_M`]/2)
@@ -200,7 +200,7 @@ impl SupervisedTask for PickTrainer<'_> {
         }
         let logits1 =
             self.net1.forward(tensor3(x1, [b, n, self.c1.in_channels], device), &self.graph)?;
-        let scores1 = host2(logits1.clone().detach());
+        let scores1 = host(logits1.clone().detach())?;
         let loss1 = pick_loss(self.c1.output, logits1, y1, bump, device);
         let (mut x2, mut y2) = (Vec::new(), Vec::new());
         for (i, (&k, (pts, flow, layers))) in batch.iter().zip(&inputs).enumerate() {
@@ -263,7 +263,7 @@ pub fn pick_error(
         let features = pick_features(&s.obs, &s.pick_input_flow(), layers.as_deref(), None);
         let logits = net1.forward(tensor3(features, [1, n, net1.in_channels()], &device), graph)?;
         let y = soft_labels(&pts, &s.picks);
-        let first = argmax(&host2(logits.clone()));
+        let first = argmax(&host(logits.clone())?);
         loss += f64::from(
             pick_loss(net1.output(), logits, y, pick_weight - 1.0, &device).into_scalar::<f32>(),
         );

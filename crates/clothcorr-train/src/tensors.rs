@@ -2,6 +2,8 @@
 
 use burn::tensor::{Device, Tensor, TensorData};
 
+use crate::TrainError;
+
 pub(crate) fn tensor3(values: Vec<f32>, dims: [usize; 3], device: &Device) -> Tensor<3> {
     Tensor::from_data(TensorData::new(values, dims), device)
 }
@@ -10,12 +12,12 @@ pub(crate) fn tensor2(values: Vec<f32>, dims: [usize; 2], device: &Device) -> Te
     Tensor::from_data(TensorData::new(values, dims), device)
 }
 
-pub(crate) fn host(t: Tensor<3>) -> Vec<f32> {
-    t.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default()
-}
-
-pub(crate) fn host2(t: Tensor<2>) -> Vec<f32> {
-    t.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default()
+/// The values of `t`, row-major.
+pub(crate) fn host<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>, TrainError> {
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .map_err(|e| TrainError::Tensor(e.to_string()))
 }
 
 pub(crate) fn points(flat: &[f32]) -> Vec<nalgebra::Point3<f32>> {
