@@ -144,3 +144,161 @@ fn step_samples(seed: u64, step: usize, batch: usize, range: &Range<usize>) -> V
         ChaCha8Rng::seed_from_u64(seed ^ (step as u64 + 1).wrapping_mul(0x9e37_79b9_7f4a_7c15));
     (0..batch).map(|_| rng.random_range(range.clone())).collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use std::cell::RefCell;
+    use std::path::PathBuf;
+
+    use super::*;
+
+    /// What a task was asked to do, in order.
+    #[derive(Debug, PartialEq)]
+    enum Call {
+        Start { resumed: bool, val: Vec<usize> },
+        Step { batch: Vec<usize>, lr: f64 },
+        Validate,
+        Save,
+    }
+
+    /// A task without a network: its `k`-th step (from 1, over resumes) has loss `k`, or NaN
+    /// at step `nan_at`.
+    struct Counting<'a> {
+        calls: &'a RefCell<Vec<Call>>,
+        done: usize,
+        nan_at: Option<usize>,
+    }
+
+    impl SupervisedTask for Counting<'_> {
+        fn step(&mut self, batch: &[usize], lr: f64) -> Result<f64, TrainError> {
+            self.calls.borrow_mut().push(Call::Step { batch: batch.to_vec(), lr });
+            self.done += 1;
+            Ok(if self.nan_at == Some(self.done) { f64::NAN } else { self.done as f64 })
+        }
+        fn validate(&mut self) -> Result<(f64, f64), TrainError> {
+            self.calls.borrow_mut().push(Call::Validate);
+            Ok((0.5, self.done as f64))
+        }
+        fn save(&self) -> Result<(), TrainError> {
+            self.calls.borrow_mut().push(Call::Save);
+            Ok(())
+        }
+    }
+
+    fn run<'a>(out: &'a Path, config: &'a TrainConfig) -> SupervisedRun<'a> {
+        SupervisedRun {
+            out,
+            name: "fake",
+            config,
+            data: Path::new("/data"),
+            train: 0..8,
+            val: 8..12,
+        }
+    }
+
+    /// Trains `config` into `out` with a [`Counting`] task that has done `done` steps.
+    fn train(
+        out: &Path,
+        config: &TrainConfig,
+        done: usize,
+        nan_at: Option<usize>,
+    ) -> (Result<TrainState, TrainError>, Vec<Call>, Vec<Progress>) {
+        let calls = RefCell::new(Vec::new());
+        let mut progress = Vec::new();
+        let result = train_supervised(
+            &run(out, config),
+            |s| {
+                calls.borrow_mut().push(Call::Start { resumed: s.resumed, val: s.val.clone() });
+                Ok(Counting { calls: &calls, done, nan_at })
+            },
+            &mut |p| progress.push(Progress { ..*p }),
+        );
+        (result, calls.into_inner(), progress)
+    }
+
+    #[test]
+    fn the_loop_checkpoints_on_its_cadence_and_a_resume_goes_on_where_it_stopped() {
+        let tmp = tempfile::tempdir().unwrap();
+        let out = tmp.path().join("run");
+        let config = TrainConfig {
+            steps: 5,
+            batch: 3,
+            checkpoint_every: 2,
+            val_samples: 2,
+            lr_end: Some(1e-4),
+            seed: 3,
+            ..Default::default()
+        };
+        let (state, calls, progress) = train(&out, &config, 0, None);
+        let state = state.unwrap();
+        assert_eq!(calls[0], Call::Start { resumed: false, val: vec![8, 9] });
+        let mut want = Vec::new();
+        for s in 0..5 {
+            let batch = step_samples(3, s, 3, &(0..8));
+            want.push(Call::Step { batch, lr: config.learning_rate(s) });
+            if s + 1 == 2 || s + 1 == 4 || s + 1 == 5 {
+                want.extend([Call::Validate, Call::Save]);
+            }
+        }
+        assert_eq!(calls[1..], want[..]);
+        // Each row's training loss is the mean of the steps since the previous row.
+        let rows: Vec<[f64; 4]> =
+            state.curve.iter().map(|r| [r.step as f64, r.train, r.val, r.val_mm]).collect();
+        assert_eq!(rows, [[2.0, 1.5, 0.5, 2.0], [4.0, 3.5, 0.5, 4.0], [5.0, 5.0, 0.5, 5.0]]);
+        assert_eq!((state.step, state.train_samples, state.val_samples), (5, 8, 4));
+        assert_eq!(state.data, PathBuf::from("/data"));
+        let steps: Vec<(usize, f64, bool)> =
+            progress.iter().map(|p| (p.step, p.loss, p.last.is_some())).collect();
+        let every = [(1, 1., false), (2, 2., true), (3, 3., false), (4, 4., true), (5, 5., true)];
+        assert_eq!(steps, every);
+        let [_, state_path, csv, png] = run_files(&out, "fake");
+        assert!(png.is_file());
+        let text = std::fs::read_to_string(&csv).unwrap();
+        assert_eq!(text.lines().count(), 4, "{text}");
+        assert!(text.starts_with("step,train_loss,val_loss,val_mm,seconds\n2,1.500000e0,"));
+
+        // Resumed to 7 steps: the task loads its weights and steps 5 and 6 draw what an
+        // uninterrupted run would.
+        let more = TrainConfig { steps: 7, ..config.clone() };
+        let (state, calls, _) = train(&out, &more, 5, None);
+        let state = state.unwrap();
+        assert_eq!(calls[0], Call::Start { resumed: true, val: vec![8, 9] });
+        let batches: Vec<&Call> = calls.iter().filter(|c| matches!(c, Call::Step { .. })).collect();
+        assert_eq!(batches.len(), 2);
+        let Call::Step { batch, .. } = batches[0] else { unreachable!() };
+        assert_eq!(*batch, step_samples(3, 5, 3, &(0..8)));
+        assert_eq!(state.curve.iter().map(|r| r.step).collect::<Vec<_>>(), [2, 4, 5, 6, 7]);
+        assert_eq!(load_state_steps(&state_path), 7);
+
+        // Other settings into the same folder are refused before the task is built.
+        let other = TrainConfig { seed: 4, ..more.clone() };
+        let (result, calls, _) = train(&out, &other, 7, None);
+        assert!(matches!(result, Err(TrainError::Checkpoint { .. })), "{result:?}");
+        assert!(calls.is_empty());
+        // As is a name that would not be a file name.
+        let bad = SupervisedRun { name: "../x", ..run(&out, &more) };
+        let refused =
+            train_supervised(&bad, |_| -> Result<Counting, _> { unreachable!() }, &mut |_| ());
+        assert!(matches!(refused, Err(TrainError::Config(_))));
+    }
+
+    #[test]
+    fn a_loss_that_is_not_finite_stops_the_run_before_its_checkpoint() {
+        let tmp = tempfile::tempdir().unwrap();
+        let config =
+            TrainConfig { steps: 6, checkpoint_every: 2, val_samples: 1, ..Default::default() };
+        let (result, calls, progress) = train(tmp.path(), &config, 0, Some(4));
+        let err = result.unwrap_err().to_string();
+        assert!(err.contains("NaN at step 3") && err.contains("--lr"), "{err}");
+        // The checkpoint at step 2 was written, that of step 4 never.
+        assert_eq!(calls.iter().filter(|c| **c == Call::Save).count(), 1);
+        assert_eq!(progress.len(), 3);
+        assert_eq!(load_state_steps(&run_files(tmp.path(), "fake")[1]), 2);
+    }
+
+    fn load_state_steps(path: &Path) -> usize {
+        let state: TrainState =
+            serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        state.step
+    }
+}
