@@ -12,7 +12,6 @@
 //! # Ok::<(), std::io::Error>(())
 //! ```
 
-
 mod atomic;
 mod error;
 #[allow(unsafe_code)]

@@ -44,35 +44,95 @@ pub const PARTICLE_RADIUS: f32 = 0.00625;
 /// Errors of the simulator. Each names the problem and, where there is one, the fix.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
+    /// A towel too small or too large.
     #[error("invalid towel size {rows} x {cols}: rows and cols must each be between 3 and 512")]
-    InvalidSize { rows: usize, cols: usize },
+    InvalidSize {
+        /// Particle rows asked for.
+        rows: usize,
+        /// Particle columns asked for.
+        cols: usize,
+    },
+    /// A state of another towel than the mesh's.
     #[error(
         "state has {got} particles but the mesh has {expected}; load the state with its own mesh"
     )]
-    ParticleCountMismatch { expected: usize, got: usize },
+    ParticleCountMismatch {
+        /// The mesh's particles.
+        expected: usize,
+        /// The state's.
+        got: usize,
+    },
+    /// A point or vector with a NaN or infinite coordinate.
     #[error("{what} is not finite ({value:?}); pass finite coordinates in metres")]
-    NotFinite { what: String, value: [f32; 3] },
+    NotFinite {
+        /// What it is (e.g. `arm 0 pick`).
+        what: String,
+        /// Its coordinates, m.
+        value: [f32; 3],
+    },
+    /// A point outside the pickers' workspace.
     #[error(
         "{what} = {value:?} is outside the workspace [{min:?}, {max:?}] (metres); move it inside"
     )]
-    OutOfWorkspace { what: String, value: [f32; 3], min: [f32; 3], max: [f32; 3] },
+    OutOfWorkspace {
+        /// What it is.
+        what: String,
+        /// Its coordinates, m.
+        value: [f32; 3],
+        /// The workspace's lower corner, m.
+        min: [f32; 3],
+        /// The workspace's upper corner, m.
+        max: [f32; 3],
+    },
+    /// A pick-and-place with no arm or more than two.
     #[error("a pick-and-place needs 1 or 2 arms, got {got}; pass one or two pick/place pairs")]
-    ArmCount { got: usize },
+    ArmCount {
+        /// The arms given.
+        got: usize,
+    },
+    /// A picker index beyond the two pickers.
     #[error("picker {index} does not exist; there are {MAX_PICKERS} pickers (0 and 1)")]
-    NoSuchPicker { index: usize },
+    NoSuchPicker {
+        /// The index given.
+        index: usize,
+    },
+    /// A particle index beyond the towel's.
     #[error("particle {index} does not exist; the towel has {count} particles (0..{count})")]
-    NoSuchParticle { index: usize, count: usize },
+    NoSuchParticle {
+        /// The index given.
+        index: usize,
+        /// The towel's particles.
+        count: usize,
+    },
+    /// A simulation or towel parameter out of its range.
     #[error("invalid parameter {name} = {value}: {hint}")]
-    InvalidParam { name: &'static str, value: f64, hint: &'static str },
+    InvalidParam {
+        /// The parameter.
+        name: &'static str,
+        /// Its value.
+        value: f64,
+        /// Its range, or what to pass.
+        hint: &'static str,
+    },
+    /// A state file that cannot be read or written.
     #[error("cannot {action} state file {path}: {source}")]
     Io {
+        /// `read` or `write`.
         action: &'static str,
+        /// The file.
         path: std::path::PathBuf,
+        /// Why.
         #[source]
         source: std::io::Error,
     },
+    /// A state file with missing keys, wrong dtypes or shapes, bad faces or non-finite values.
     #[error(
         "malformed state file {path}: {problem}; write it with `clothcorr sim scene` or save_state_npz"
     )]
-    MalformedStateFile { path: std::path::PathBuf, problem: String },
+    MalformedStateFile {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What is wrong.
+        problem: String,
+    },
 }

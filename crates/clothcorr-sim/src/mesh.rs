@@ -4,7 +4,9 @@ use crate::SimError;
 /// its mesh edges. Particle (i, j) has index `i * cols + j`; rows run along +y, columns along +x.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ClothMesh {
+    /// Particle rows (along +y).
     pub rows: usize,
+    /// Particle columns (along +x).
     pub cols: usize,
     /// Rest distance between grid neighbours, metres.
     pub spacing: f32,

@@ -8,7 +8,9 @@ use crate::{ClothMesh, SimError};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct TowelParams {
+    /// Particle rows (along +y).
     pub rows: usize,
+    /// Particle columns (along +x).
     pub cols: usize,
     /// Rest distance between grid neighbours, metres (SoftGym: 0.00625, a 0.30 m towel).
     pub spacing: f32,

@@ -8,21 +8,26 @@ use crate::{ClothSim, MAX_PICKERS, SimError, SimParams};
 /// One arm of a pick-and-place: grasp at `pick`, release above `place` (world frame, metres).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Arm {
+    /// Where the picker grasps, m.
     pub pick: Point3<f32>,
+    /// Where it releases (above this point), m.
     pub place: Point3<f32>,
 }
 
 /// A pick-and-place action with one or two arms.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PickPlace {
+    /// The arms, moving at once (one or two).
     pub arms: Vec<Arm>,
 }
 
 impl PickPlace {
+    /// One arm from `pick` to `place`.
     pub fn one_arm(pick: Point3<f32>, place: Point3<f32>) -> Self {
         Self { arms: vec![Arm { pick, place }] }
     }
 
+    /// Two arms at once.
     pub fn two_arms(first: Arm, second: Arm) -> Self {
         Self { arms: vec![first, second] }
     }

@@ -6,7 +6,9 @@ use crate::{ClothMesh, SimError};
 /// [`ClothMesh`] it belongs to.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ClothState {
+    /// Particle positions, m, one per particle of the mesh.
     pub positions: Vec<Point3<f32>>,
+    /// Particle velocities, m/s.
     pub velocities: Vec<Vector3<f32>>,
 }
 

@@ -148,10 +148,12 @@ impl ClothSim {
         }
     }
 
+    /// The towel's mesh.
     pub fn mesh(&self) -> &ClothMesh {
         &self.mesh
     }
 
+    /// The simulation's settings.
     pub fn params(&self) -> &SimParams {
         &self.params
     }
