@@ -423,7 +423,7 @@ pub struct BankPicks {
     pub rigid_shape: bool,
     /// Search turns of each example about its goal's centroid (`bank-turn=on`, the whole
     /// circle, refined to 1°): the shape decides the fold and the turn, and the flow
-    /// descriptor which of the towel's symmetric labellings ([`turned_nearest`]). The examples
+    /// descriptor which of the towel's symmetric labellings (`turned_nearest`). The examples
     /// are shortlisted by a turn-invariant histogram instead of the flow descriptor. For goals
     /// turned by more than RANSAC recovers.
     pub turn_search: bool,

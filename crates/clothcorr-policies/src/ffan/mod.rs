@@ -530,7 +530,7 @@ const MAX_TILT_DEG: f32 = 20.0;
 ///
 /// A fold maps the folded part of the towel by a rigid flip about the fold line, so RANSAC may
 /// return that flip (for a half fold it holds as many particles as the unmoved half). A transform
-/// that tilts z by more than [`MAX_TILT_DEG`] is taken to be such a flip and RANSAC is run again on
+/// that tilts z by more than `MAX_TILT_DEG` (20°) is taken to be such a flip and RANSAC is run again on
 /// the particles it did not explain. The inliers are then refitted as a planar transform (the
 /// goal differs from the observation by a turn on the table, not a tilt).
 pub fn align_planar(

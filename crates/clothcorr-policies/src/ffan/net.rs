@@ -231,7 +231,7 @@ impl NetPicks {
         }
     }
 
-    /// Adds the nets in these two files as an ensemble member ([`NetPicks::members`]); they
+    /// Adds the nets in these two files as an ensemble member (`NetPicks::members`); they
     /// must take the same inputs and read their outputs the same way as the first pair.
     pub fn add_member_files(&mut self, [p1, p2]: [PathBuf; 2]) -> Result<(), TaskError> {
         let load = |p: &Path| {
