@@ -241,9 +241,6 @@ impl<T: Copy, const AUTO: bool> Or<T, AUTO> {
             Or::Value(v) => Some(v),
         }
     }
-
-    /// The word for "not set".
-    pub const WORD: &'static str = if AUTO { "auto" } else { "off" };
 }
 
 impl<T: Serialize, const AUTO: bool> Serialize for Or<T, AUTO> {
@@ -356,6 +353,30 @@ impl Default for FfanConfig {
     }
 }
 
+/// The order of `ffan`'s keys in its compact label (fixed, so that a configuration has one label;
+/// a key not listed follows in alphabetical order).
+const FFAN_LABEL_ORDER: [&str; 19] = [
+    "flow",
+    "iters",
+    "align",
+    "picks",
+    "pass2",
+    "sym",
+    "bank-k",
+    "bank-shape",
+    "bank-list",
+    "bank-place",
+    "bank-fit",
+    "bank-turn",
+    "refine",
+    "snap",
+    "second",
+    "look",
+    "second-pick",
+    "pick-sym",
+    "members",
+];
+
 /// The keys that are the pick nets' alone.
 const PICK_NET_KEYS: [&str; 4] = ["second", "second-pick", "pick-sym", "members"];
 /// The keys that are the pick bank's alone.
@@ -410,10 +431,9 @@ impl FfanConfig {
         range("bank-list", self.bank_list, 1, 65536, "a whole number")?;
 
         let table = self.to_table();
-        let defaults = Self::default().to_table();
         let value_of = |key: &str| table.get(key).map(display_value).unwrap_or_default();
-        let given: Vec<&String> =
-            table.keys().filter(|k| table.get(*k) != defaults.get(*k)).collect();
+        let given: Vec<String> =
+            changed_keys(self, &FFAN_LABEL_ORDER).into_iter().map(|(k, _)| k).collect();
         let meaningless = |key: &str, other: &str, why: &str| ConfigError::Meaningless {
             key: key.into(),
             value: value_of(key),
@@ -467,36 +487,10 @@ impl FfanConfig {
         p
     }
 
-    /// The compact label: `ffan` and its keys that differ from the defaults, in a fixed order.
+    /// The compact label: `ffan` and its keys that differ from the defaults, in
+    /// [`FFAN_LABEL_ORDER`].
     pub fn label(&self) -> String {
-        let d = Self::default();
-        let table = self.to_table();
-        let mut parts: Vec<String> = Vec::new();
-        let mut add = |key: &str, differs: bool| {
-            if differs {
-                parts.push(format!("{key}={}", display_value(&table[key])));
-            }
-        };
-        add("flow", self.flow != d.flow);
-        add("iters", self.iters != d.iters);
-        add("align", self.align != d.align);
-        add("picks", self.picks != d.picks);
-        add("pass2", self.pass2 != d.pass2);
-        add("sym", self.sym != d.sym);
-        add("bank-k", self.bank_k != d.bank_k);
-        add("bank-shape", self.bank_shape != d.bank_shape);
-        add("bank-list", self.bank_list != d.bank_list);
-        add("bank-place", self.bank_place != d.bank_place);
-        add("bank-fit", self.bank_fit != d.bank_fit);
-        add("bank-turn", self.bank_turn != d.bank_turn);
-        add("refine", self.refine != d.refine);
-        add("snap", self.snap != d.snap);
-        add("second", self.second != d.second);
-        add("look", self.look != d.look);
-        add("second-pick", self.second_pick != d.second_pick);
-        add("pick-sym", self.pick_sym != d.pick_sym);
-        add("members", self.members != d.members);
-        compact("ffan", &parts)
+        label_of("ffan", self, &FFAN_LABEL_ORDER)
     }
 
     fn to_table(&self) -> toml::Table {
@@ -561,19 +555,9 @@ impl OracleFlowConfig {
     }
 
     fn label(&self) -> String {
-        let d = Self::default();
-        let table = toml::Table::try_from(self).unwrap_or_default();
-        let parts: Vec<String> = [
-            ("min-pick-separation", self.min_pick_separation != d.min_pick_separation),
-            ("second-arm-min-ratio", self.second_arm_min_ratio != d.second_arm_min_ratio),
-            ("min-flow-m", self.min_flow_m != d.min_flow_m),
-            ("done-mean-flow-m", self.done_mean_flow_m != d.done_mean_flow_m),
-        ]
-        .into_iter()
-        .filter(|(_, differs)| *differs)
-        .map(|(k, _)| format!("{k}={}", display_value(&table[k])))
-        .collect();
-        compact("oracle-flow", &parts)
+        let order =
+            ["min-pick-separation", "second-arm-min-ratio", "min-flow-m", "done-mean-flow-m"];
+        label_of("oracle-flow", self, &order)
     }
 }
 
@@ -871,7 +855,25 @@ fn display_value(v: &toml::Value) -> String {
     }
 }
 
-fn compact(kind: &str, parts: &[String]) -> String {
+/// The keys of `config` whose values differ from `T::default()`'s, with their values: those
+/// in `order` first, in that order, then the rest alphabetically.
+fn changed_keys<T: Serialize + Default>(config: &T, order: &[&str]) -> Vec<(String, toml::Value)> {
+    let table = toml::Table::try_from(config).unwrap_or_default();
+    let defaults = toml::Table::try_from(T::default()).unwrap_or_default();
+    let rank = |k: &str| order.iter().position(|o| *o == k).unwrap_or(order.len());
+    let mut changed: Vec<(String, toml::Value)> =
+        table.into_iter().filter(|(k, v)| defaults.get(k) != Some(v)).collect();
+    // A stable sort keeps the table's alphabetical order among keys of equal rank.
+    changed.sort_by_key(|(k, _)| rank(k));
+    changed
+}
+
+/// `kind` and the changed keys as `key=value` items: the compact label.
+fn label_of<T: Serialize + Default>(kind: &str, config: &T, order: &[&str]) -> String {
+    let parts: Vec<String> = changed_keys(config, order)
+        .iter()
+        .map(|(k, v)| format!("{k}={}", display_value(v)))
+        .collect();
     if parts.is_empty() { kind.to_owned() } else { format!("{kind}:{}", parts.join(",")) }
 }
 
@@ -923,6 +925,8 @@ mod tests {
         );
         // A key set to its default leaves the label.
         assert_eq!(ffan("ffan:iters=1,pass2=same").label(), "ffan");
+        let oracle = resolve("oracle-flow:min-flow-m=0.02,min-pick-separation=0.5", &[]).unwrap();
+        assert_eq!(oracle.config.label(), "oracle-flow:min-pick-separation=0.5,min-flow-m=0.02");
     }
 
     #[test]
