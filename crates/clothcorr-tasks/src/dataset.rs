@@ -28,7 +28,8 @@ use rand::Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::{TaskError, goals};
+use crate::corr_data::{CorrSpec, make_pair, write_corr_shard};
+use crate::{FoldGenerator, TaskError, goals};
 
 /// What the observations are.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -40,6 +41,9 @@ pub enum DatasetKind {
     /// Observation: a crumpled towel (VCD's recipe, 50 %) or one with small random folds,
     /// displaced and turned (50 %); action: a random corner-biased fold; goal: its result.
     Smooth,
+    /// Correspondence pairs for CorrNet ([`crate::corr_data`]): the camera's visible cloud, the
+    /// complete goal cloud and per point its flow; settings in [`DatasetSpec::corr`].
+    Corr,
 }
 
 /// The settings of a dataset; stored in `manifest.json`.
@@ -60,6 +64,12 @@ pub struct DatasetSpec {
     pub towel: TowelParams,
     /// The simulator settings the samples are made with.
     pub params: SimParams,
+    /// The fold generator of the actions and folded starts (manifests without it: `centre`).
+    #[serde(default)]
+    pub generator: FoldGenerator,
+    /// The correspondence settings of a [`DatasetKind::Corr`] dataset (absent for the others).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub corr: Option<CorrSpec>,
 }
 
 impl DatasetSpec {
@@ -74,6 +84,8 @@ impl DatasetSpec {
             rotate_fraction: 0.0,
             towel: TowelParams::default(),
             params: SimParams::default(),
+            generator: FoldGenerator::Centre,
+            corr: None,
         }
     }
 
@@ -98,6 +110,20 @@ impl DatasetSpec {
         }
         if !(0.0..=1.0).contains(&self.rotate_fraction) {
             return bad("the rotate fraction must be between 0 and 1");
+        }
+        match (self.kind, self.corr) {
+            (DatasetKind::Corr, None) => {
+                return bad("a corr dataset needs its settings: pass --goals and --points");
+            }
+            (DatasetKind::Corr, Some(corr)) if corr.points == 0 => {
+                return bad("--points must be at least 1 (the thesis uses 400 and 2000)");
+            }
+            (DatasetKind::Corr, Some(corr)) if corr.points > 100_000 => {
+                return bad("--points must be at most 100000 (the image has 40000 pixels)");
+            }
+            (DatasetKind::Corr, Some(_)) => {}
+            (_, Some(_)) => return bad("--goals, --points and --complete are for --kind corr"),
+            (_, None) => {}
         }
         self.params.validate()?;
         self.towel.mesh()?;
@@ -144,17 +170,17 @@ pub fn make_sample(spec: &DatasetSpec, index: usize) -> Result<Sample, TaskError
     let params = &spec.params;
     let mesh = towel.mesh()?;
     let mut rng = goals::rng(spec.seed, index as u64);
-    let flat = scene::flat(&mesh, params);
     let obs = match spec.kind {
-        DatasetKind::Fold if rng.random_bool(0.5) => flat,
-        DatasetKind::Fold => {
-            let a = goals::random_fold_action(&mesh, &flat, params, &mut rng);
-            goals::apply_actions(towel, params, &flat, &[a])?
-        }
+        DatasetKind::Fold => spec.generator.start(towel, params, &mut rng)?,
         DatasetKind::Smooth if rng.random_bool(0.5) => scene::crumple(towel, params, rng.random())?,
         DatasetKind::Smooth => goals::align_start(towel, params, &mut rng)?,
+        DatasetKind::Corr => {
+            return Err(TaskError::InvalidDataset {
+                problem: "a corr dataset's pairs are made by corr_data::make_pair".into(),
+            });
+        }
     };
-    let (action, picked) = goals::random_fold_action_indexed(&mesh, &obs, params, &mut rng);
+    let (action, picked) = spec.generator.action(&mesh, &obs, params, &mut rng);
     let mut sim = ClothSim::new(mesh.clone(), towel.mass, params.clone(), &obs)?;
     sim.pick_place(&action)?;
     let mut goal = sim.state();
@@ -192,6 +218,21 @@ pub fn make_sample(spec: &DatasetSpec, index: usize) -> Result<Sample, TaskError
 /// The path of shard `k` in `dir`.
 pub fn shard_path(dir: &Path, k: usize) -> PathBuf {
     dir.join(format!("shard_{k:05}.npz"))
+}
+
+/// The `shard_*.npz` files of `dir`, sorted.
+pub(crate) fn shard_files(dir: &Path) -> Result<Vec<PathBuf>, TaskError> {
+    let mut shards: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| TaskError::Data { path: dir.to_owned(), problem: e.to_string() })?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("shard_") && n.ends_with(".npz"))
+        })
+        .collect();
+    shards.sort();
+    Ok(shards)
 }
 
 /// Writes samples `first ..` of `samples` as a shard file, atomically.
@@ -329,18 +370,31 @@ pub fn generate_dataset(
         if max_shards.is_some_and(|m| report.shards_written >= m) {
             break;
         }
-        let samples = range
-            .clone()
-            .into_par_iter()
-            .map(|i| {
-                let s = make_sample(spec, i);
-                on_sample();
-                s
-            })
-            .collect::<Result<Vec<_>, TaskError>>()?;
-        write_shard(&path, &mesh, range.start, &samples)?;
+        fn make_all<S: Send>(
+            range: std::ops::Range<usize>,
+            make: impl Fn(usize) -> Result<S, TaskError> + Sync,
+            on_sample: &(dyn Fn() + Sync),
+        ) -> Result<Vec<S>, TaskError> {
+            range
+                .into_par_iter()
+                .map(|i| {
+                    let s = make(i);
+                    on_sample();
+                    s
+                })
+                .collect()
+        }
+        let made = if spec.kind == DatasetKind::Corr {
+            let pairs = make_all(range.clone(), |i| make_pair(spec, i), on_sample)?;
+            write_corr_shard(&path, &mesh, range.start, &pairs)?;
+            pairs.len()
+        } else {
+            let samples = make_all(range.clone(), |i| make_sample(spec, i), on_sample)?;
+            write_shard(&path, &mesh, range.start, &samples)?;
+            samples.len()
+        };
         report.shards_written += 1;
-        report.samples_made += samples.len();
+        report.samples_made += made;
     }
     report.seconds = t.elapsed().as_secs_f64();
     Ok(report)

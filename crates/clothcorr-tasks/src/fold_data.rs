@@ -114,20 +114,19 @@ impl FoldData {
         })?;
         let spec: DatasetSpec = serde_json::from_str(&text)
             .map_err(|e| TaskError::Data { path: manifest.clone(), problem: e.to_string() })?;
+        if spec.kind == crate::dataset::DatasetKind::Corr {
+            return Err(TaskError::Data {
+                path: manifest,
+                problem: "holds correspondence pairs (kind corr), not fold samples; pass a folder \
+                          made by `clothcorr gen --kind fold`"
+                    .into(),
+            });
+        }
         let mesh = spec
             .towel
             .mesh()
             .map_err(|e| TaskError::Data { path: manifest.clone(), problem: e.to_string() })?;
-        let mut shards: Vec<PathBuf> = std::fs::read_dir(dir)
-            .map_err(|e| TaskError::Data { path: dir.to_owned(), problem: e.to_string() })?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| {
-                p.file_name()
-                    .and_then(|n| n.to_str())
-                    .is_some_and(|n| n.starts_with("shard_") && n.ends_with(".npz"))
-            })
-            .collect();
-        shards.sort();
+        let shards = crate::dataset::shard_files(dir)?;
         let limit = limit.unwrap_or(usize::MAX);
         let mut samples = Vec::new();
         for path in &shards {

@@ -50,7 +50,7 @@ pub fn biased_particle(mesh: &ClothMesh, rng: &mut ChaCha8Rng) -> usize {
     }
 }
 
-fn clamp_to_workspace(p: Point3<f32>, params: &SimParams) -> Point3<f32> {
+pub(crate) fn clamp_to_workspace(p: Point3<f32>, params: &SimParams) -> Point3<f32> {
     let (lo, hi) = (params.workspace_min, params.workspace_max);
     let m = 1e-3;
     Point3::new(

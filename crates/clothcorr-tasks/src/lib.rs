@@ -12,15 +12,19 @@
 //! Conventions are the simulator's: right-handed, z up, table z = 0, metres, f32; distances are
 //! reported in mm.
 
+pub mod corr_data;
 mod error;
 mod fold_data;
+mod fold_generators;
 pub mod goals;
 pub mod metrics;
 mod policy;
 mod suite;
 
+pub use corr_data::{CorrData, CorrGoals, CorrSample, CorrSpec};
 pub use error::TaskError;
 pub use fold_data::{FoldData, FoldSample};
+pub use fold_generators::{FoldGenerator, wide_fold_action};
 pub use metrics::{
     EpisodeMetrics, JudgedOn, SUCCESS_THRESHOLDS_MM, Stats, grid_symmetries,
     particle_distance_aligned_mm, particle_distance_aligned_sym_mm, particle_distance_mm,

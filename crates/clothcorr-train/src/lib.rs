@@ -18,6 +18,7 @@
 
 mod checkpoint;
 mod config;
+mod corrnet;
 mod flownet;
 mod pick_flows;
 mod pickbank;
@@ -27,11 +28,15 @@ mod supervised;
 mod tensors;
 
 pub use checkpoint::{LossRow, TrainState, run_files};
-pub use clothcorr_nets::layers::BlockKind;
+pub use clothcorr_nets::layers::{BlockKind, DgcnnConfig};
 pub use clothcorr_nets::models::{
-    FlowHead, FlowNet3dConfig, GlobalContext, NodeDegree, Octaves, PickNet3dConfig, PickOutput,
+    CorrNetConfig, FlowHead, FlowNet3dConfig, GlobalContext, NodeDegree, Octaves, PickNet3dConfig,
+    PickOutput,
 };
 pub use config::TrainConfig;
+pub use corrnet::{
+    CorrErrorReport, Dihedral, FamilyError, corr_error, load_corrnet, train_corrnet,
+};
 pub use flownet::{
     SYMMETRY_TOLERANCE_M, flow_error, flow_error_vs_k, load_flownet, train_flownet,
     train_flownet_as,

@@ -75,7 +75,7 @@ impl EdgeConv {
 }
 
 /// Configuration of a [`Dgcnn`] (DCP / TAX-Pose defaults).
-#[derive(Config, Debug)]
+#[derive(Config, Debug, PartialEq)]
 pub struct DgcnnConfig {
     /// Input channels per point (3 for xyz).
     #[config(default = 3)]

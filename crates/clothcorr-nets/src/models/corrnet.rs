@@ -16,7 +16,7 @@ use crate::weights::SavedModel;
 /// Configuration of a [`CorrNet`]. Defaults: TAX-Pose's DGCNN (64-64-128-256 → 512, k = 20),
 /// a 4-head cross-attention block with a 1024-wide feed-forward, a 4-layer residual MLP
 /// 512 → 256 → 128 → 64 → 3.
-#[derive(Config, Debug)]
+#[derive(Config, Debug, PartialEq)]
 pub struct CorrNetConfig {
     /// The two (separate) point encoders' configuration; `in_channels` must be 3.
     #[config(default = "DgcnnConfig::new()")]
@@ -31,6 +31,16 @@ pub struct CorrNetConfig {
     /// it), so that a 0.3 m towel spans values of order one inside the network.
     #[config(default = 10.0)]
     pub input_scale: f32,
+    /// Neighbours of each point in the encoders' kNN graphs (TAX-Pose: 20); the clouds need at
+    /// least this many points.
+    #[config(default = 20)]
+    pub knn: usize,
+    /// Points N of the observation the network was trained on; its users resample to it.
+    #[config(default = 400)]
+    pub points: usize,
+    /// Points M of the goal cloud it was trained on (farthest point sampling of the goal).
+    #[config(default = 400)]
+    pub goal_points: usize,
 }
 
 impl CorrNetConfig {
@@ -43,6 +53,16 @@ impl CorrNetConfig {
                     "the encoders take xyz (in_channels = 3, got {}) and the input scale must be \
                      normal (got {})",
                     self.encoder.in_channels, self.input_scale
+                ),
+            });
+        }
+        if self.knn == 0 || self.points < self.knn || self.goal_points < self.knn {
+            return Err(NetsError::Config {
+                model: "CorrNet",
+                reason: format!(
+                    "kNN k = {} must be at least 1 and at most the points N = {} and goal \
+                     points M = {}",
+                    self.knn, self.points, self.goal_points
                 ),
             });
         }

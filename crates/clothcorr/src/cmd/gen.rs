@@ -1,23 +1,61 @@
-//! `clothcorr gen --kind fold|smooth --count N --seed S --out DIR [--shard I/K]`: training data.
+//! `clothcorr gen --kind fold|smooth|corr --count N --seed S --out DIR [--shard I/K]`: training
+//! data; `--kind corr --goals single-step|mixed|crumpled [--complete] --points N` makes CorrNet's
+//! correspondence pairs.
 
 use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use clothcorr_tasks::dataset::{DatasetKind, DatasetSpec, ShardSelection, generate_dataset};
+use clothcorr_tasks::{CorrGoals, CorrSpec, FoldGenerator};
 use indicatif::{ProgressBar, ProgressStyle};
 
 #[derive(Clone, Copy, ValueEnum)]
 pub enum Kind {
     Fold,
     Smooth,
+    Corr,
+}
+
+/// The goal families of `--kind corr`.
+#[derive(Clone, Copy, ValueEnum)]
+pub enum Goals {
+    /// A fold from a flat or folded start (the fold generator's).
+    SingleStep,
+    /// 50 % single-step, 50 % crumpled.
+    Mixed,
+    /// A crumpled start to another crumpled state of the towel.
+    Crumpled,
+}
+
+/// The fold generators.
+#[derive(Clone, Copy, ValueEnum)]
+pub enum Generator {
+    /// A boundary particle pulled towards the centre (the original data).
+    Centre,
+    /// Corner-biased picks placed anywhere, folds along arbitrary lines, two independent arms,
+    /// folded starts.
+    Wide,
 }
 
 #[derive(Args)]
 pub struct GenArgs {
-    /// What the samples are: folds of the flat towel, or smoothing of crumpled ones.
+    /// What the samples are: folds of the flat towel, smoothing of crumpled ones, or CorrNet's
+    /// correspondence pairs (visible cloud, complete goal, flow per point).
     #[arg(long, value_enum)]
     pub kind: Kind,
+    /// The fold generator of the actions and folded starts.
+    #[arg(long, value_enum, default_value = "centre")]
+    pub generator: Generator,
+    /// `--kind corr`: the goal family.
+    #[arg(long, value_enum, required_if_eq("kind", "corr"))]
+    pub goals: Option<Goals>,
+    /// `--kind corr`: observe every particle instead of the camera's visible cloud.
+    #[arg(long)]
+    pub complete: bool,
+    /// `--kind corr`: points per observation (thesis: 400, 2000).
+    #[arg(long, required_if_eq("kind", "corr"))]
+    pub points: Option<usize>,
     /// Number of samples.
     #[arg(long)]
     pub count: usize,
@@ -50,10 +88,27 @@ pub fn run(args: GenArgs) -> anyhow::Result<()> {
     let kind = match args.kind {
         Kind::Fold => DatasetKind::Fold,
         Kind::Smooth => DatasetKind::Smooth,
+        Kind::Corr => DatasetKind::Corr,
     };
     let mut spec = DatasetSpec::new(kind, args.count, args.seed);
     spec.shard_size = args.shard_size;
     spec.rotate_fraction = args.rotate_fraction;
+    spec.generator = match args.generator {
+        Generator::Centre => FoldGenerator::Centre,
+        Generator::Wide => FoldGenerator::Wide,
+    };
+    let goals = args.goals.map(|g| match g {
+        Goals::SingleStep => CorrGoals::SingleStep,
+        Goals::Mixed => CorrGoals::Mixed,
+        Goals::Crumpled => CorrGoals::Crumpled,
+    });
+    spec.corr = match (goals, args.points) {
+        (Some(goals), Some(points)) => Some(CorrSpec { goals, complete: args.complete, points }),
+        (None, None) if !args.complete => None,
+        _ => bail!(
+            "--goals, --points and --complete go with --kind corr, and corr needs both --goals and --points"
+        ),
+    };
     let selection = match &args.shard {
         Some(s) => parse_shard(s)?,
         None => ShardSelection::default(),

@@ -22,6 +22,12 @@ pub enum TrainCommand {
     /// Flow error of trained 3DFlowNet weights against the number of iterations K (thesis
     /// Fig. 4.10), on the validation split.
     FlowError(FlowErrorArgs),
+    /// CorrNet (thesis §5.2.3): flow from the camera's visible cloud to the goal cloud, the
+    /// thesis' L2 to the true flow of every point, on `clothcorr gen --kind corr` pairs.
+    Corrnet(CorrNetArgs),
+    /// CorrNet's error on held-out pairs: the MSE as the thesis and PyTorch's `nn.MSELoss`
+    /// define it (m²) and per-point L2 errors (mm), per goal family.
+    CorrError(CorrErrorArgs),
     /// The pick bank `ffan:picks=bank` consults: every sample's observation, goal and picked
     /// particles, on a coarse grid of particles (`OUT/pick_bank.npz`).
     Pickbank(PickBankArgs),
@@ -49,16 +55,12 @@ pub struct PickBankArgs {
     pub limit: Option<usize>,
 }
 
+/// The settings every supervised trainer takes.
 #[derive(Args)]
-pub struct TrainArgs {
-    /// Dataset folder from `clothcorr gen --kind fold`.
+pub struct CommonTrainArgs {
+    /// Dataset folder (`clothcorr gen --kind fold`; `--kind corr` for corrnet).
     #[arg(long)]
     pub data: PathBuf,
-    /// Flow net only: name of the run's files (`NAME.safetensors`, `NAME_state.json`, ...).
-    /// `flownet_aligned` in the models folder is the net FFAN's second pass (after alignment)
-    /// uses when it is there.
-    #[arg(long, default_value = "flownet")]
-    pub name: String,
     /// Output folder (weights, state, loss CSV and PNG). Rerunning resumes.
     #[arg(long, default_value = "models")]
     pub out: PathBuf,
@@ -75,9 +77,6 @@ pub struct TrainArgs {
     /// --lr, as the thesis trains).
     #[arg(long)]
     pub lr_end: Option<f64>,
-    /// Loss weight of the ground-truth pick particles.
-    #[arg(long, default_value_t = 10.0)]
-    pub pick_weight: f32,
     /// Share of samples held out for validation (the last ones).
     #[arg(long, default_value_t = 0.1)]
     pub val_fraction: f32,
@@ -93,6 +92,43 @@ pub struct TrainArgs {
     /// Use at most this many samples.
     #[arg(long)]
     pub limit: Option<usize>,
+    /// Start from these weights instead of a seeded initialisation (flownet and corrnet;
+    /// fine-tuning, e.g. `--lr 1e-4 --lr-end 1e-5` after a constant-rate run); the architecture
+    /// flags must match the file's.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
+}
+
+impl CommonTrainArgs {
+    fn config(&self) -> TrainConfig {
+        TrainConfig {
+            steps: self.steps,
+            batch: self.batch,
+            lr: self.lr,
+            lr_end: self.lr_end,
+            val_fraction: self.val_fraction,
+            val_samples: self.val_samples,
+            checkpoint_every: self.checkpoint_every,
+            seed: self.seed,
+            limit: self.limit,
+            init: self.init.clone(),
+            ..TrainConfig::default()
+        }
+    }
+}
+
+#[derive(Args)]
+pub struct TrainArgs {
+    #[command(flatten)]
+    pub common: CommonTrainArgs,
+    /// Flow net only: name of the run's files (`NAME.safetensors`, `NAME_state.json`, ...).
+    /// `flownet_aligned` in the models folder is the net FFAN's second pass (after alignment)
+    /// uses when it is there.
+    #[arg(long, default_value = "flownet")]
+    pub name: String,
+    /// Loss weight of the ground-truth pick particles.
+    #[arg(long, default_value_t = 10.0)]
+    pub pick_weight: f32,
     /// 3DFlowNet's attention block (flownet only): `cross` (one cross-attention, the thesis'
     /// `T`) or `full` (DCP's block, with self-attention over both clouds).
     #[arg(long, value_enum, default_value_t = Transformer::Cross)]
@@ -144,11 +180,57 @@ pub struct TrainArgs {
     /// they learn the flow they are given at run time.
     #[arg(long)]
     pub flow_net: Option<PathBuf>,
-    /// 3DFlowNet starts from these weights instead of a seeded initialisation (flownet only;
-    /// fine-tuning, e.g. `--lr 1e-4 --lr-end 1e-5` after a constant-rate run); the architecture
-    /// flags must match the file's.
+}
+
+#[derive(Args)]
+pub struct CorrNetArgs {
+    #[command(flatten)]
+    pub common: CommonTrainArgs,
+    /// Name of the run's files (`NAME.safetensors`, `NAME_state.json`, ...).
+    #[arg(long, default_value = "corrnet")]
+    pub name: String,
+    /// Points N per observation: the dataset's (`gen --points`).
     #[arg(long)]
-    pub init: Option<PathBuf>,
+    pub points: usize,
+    /// Points M of the goal cloud the network sees (farthest point sampling of the complete
+    /// goal; default N).
+    #[arg(long)]
+    pub goal_points: Option<usize>,
+    /// Neighbours per point of the encoders' kNN graphs (TAX-Pose: 20).
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u16).range(1..=64))]
+    pub knn: u16,
+    /// Widths of the DGCNN edge convolutions (TAX-Pose: 64,64,128,256).
+    #[arg(long, value_delimiter = ',', default_value = "64,64,128,256")]
+    pub edge_channels: Vec<usize>,
+    /// Embedding width of the encoders and the attention (TAX-Pose: 512).
+    #[arg(long, default_value_t = 512)]
+    pub emb_dims: usize,
+    /// Attention heads (must divide --emb-dims; TAX-Pose: 4).
+    #[arg(long, default_value_t = 4)]
+    pub heads: usize,
+    /// Map each training pair by one of the eight axis-keeping turns and mirrors of the plane.
+    #[arg(long)]
+    pub augment: bool,
+}
+
+#[derive(Args)]
+pub struct CorrErrorArgs {
+    /// Dataset folder from `clothcorr gen --kind corr`.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// The CorrNet weights to measure.
+    #[arg(long, default_value = "models/corrnet.safetensors")]
+    pub weights: PathBuf,
+    /// Pairs scored (the first of the held-out ones).
+    #[arg(long, default_value_t = 200)]
+    pub samples: usize,
+    /// Share of pairs held out (the last ones); 1 scores the whole folder (a test set).
+    #[arg(long, default_value_t = 0.1)]
+    pub val_fraction: f32,
+    /// Also write the report as JSON here (keys `mse`, `mean_l2_mm`, `l2_quantiles_mm`,
+    /// `zero_flow_mse`, `families`, ...).
+    #[arg(long)]
+    pub json: Option<PathBuf>,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -198,6 +280,8 @@ pub fn run(command: TrainCommand) -> anyhow::Result<()> {
         TrainCommand::Picknet(a) => train(a, "picknet"),
         TrainCommand::FlowError(a) => run_flow_error(a),
         TrainCommand::Pickbank(a) => run_pick_bank(a),
+        TrainCommand::Corrnet(a) => run_corrnet(a),
+        TrainCommand::CorrError(a) => run_corr_error(a),
     }
 }
 
@@ -246,85 +330,32 @@ fn run_pick_bank(args: PickBankArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
-    let mut data = FoldData::load(&args.data, args.limit)
-        .with_context(|| format!("loading {}", args.data.display()))?;
-    if which == "picknet" && args.init.is_some() {
-        anyhow::bail!("--init is for train flownet; the pick nets resume from --out instead");
-    }
-    if which == "picknet" && args.name != "flownet" {
-        anyhow::bail!("--name is for train flownet; the pick nets' files are picknet1/picknet2");
-    }
-    if let (Some(net), "picknet") = (&args.flow_net, which) {
-        // Kept beside the run, so that resuming it does not estimate them again.
-        estimate_flows(&mut data, net, &args.out.join("pick_flows.npz"))?;
-    }
-    let config = TrainConfig {
-        steps: args.steps,
-        batch: args.batch,
-        lr: args.lr,
-        lr_end: args.lr_end,
-        pick_weight: args.pick_weight,
-        val_fraction: args.val_fraction,
-        val_samples: args.val_samples,
-        checkpoint_every: args.checkpoint_every,
-        seed: args.seed,
-        limit: args.limit,
-        symmetric_flow: args.symmetric_flow,
-        flow_net: args.flow_net.clone(),
-        goal_layers: args.goal_layers,
-        init: args.init.clone(),
-    };
-    let (train_range, val_range) = data.split(config.val_fraction);
-    println!(
-        "{which}: {} training and {} validation samples from {}, {} particles, to {}",
-        train_range.len(),
-        val_range.len(),
-        args.data.display(),
-        data.mesh.len(),
-        args.out.display()
-    );
-    let bar = ProgressBar::new(config.steps as u64);
+/// The progress bar of a training run.
+fn step_bar(steps: usize) -> ProgressBar {
+    let bar = ProgressBar::new(steps as u64);
     bar.set_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} steps, {per_sec}, eta {eta} {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    let mut on_step = |p: &Progress| {
-        bar.set_position(p.step as u64);
-        if let Some(r) = p.last {
-            bar.set_message(format!(
-                "train {:.3e} val {:.3e} ({:.2} mm)",
-                r.train, r.val, r.val_mm
-            ));
-        }
-    };
-    let state = if which == "flownet" {
-        let model_config = FlowNet3dConfig::new()
-            .with_transformer(match args.transformer {
-                Transformer::Cross => BlockKind::Cross,
-                Transformer::Full => BlockKind::Full,
-            })
-            .with_flow_head(match args.flow_head {
-                FlowHeadArg::Mlp => FlowHead::Mlp,
-                FlowHeadArg::SoftCorrespondence => FlowHead::SoftCorrespondence,
-            })
-            .with_positional_octaves(Octaves(args.positional_octaves))
-            .with_node_degree(NodeDegree(args.node_degree));
-        train_flownet_as(&data, &args.out, &args.name, &config, &model_config, &mut on_step)
-    } else {
-        let model_config = PickNet3dConfig::picknet1()
-            .with_global_context(GlobalContext(args.global_context))
-            .with_gat_layers(args.gat_layers as usize)
-            .with_heads(args.pick_heads as usize)
-            .with_mlp_hidden(args.pick_hidden as usize)
-            .with_output(match args.pick_loss {
-                PickLossArg::Bce => PickOutput::Sigmoid,
-                PickLossArg::Softmax => PickOutput::Softmax,
-            });
-        train_picknet(&data, &args.out, &config, &model_config, &mut on_step)
+    bar
+}
+
+fn show_step(bar: &ProgressBar, p: &Progress) {
+    bar.set_position(p.step as u64);
+    if let Some(r) = p.last {
+        bar.set_message(format!("train {:.3e} val {:.3e} ({:.2} mm)", r.train, r.val, r.val_mm));
+        tracing::info!(
+            step = r.step,
+            train = r.train,
+            val = r.val,
+            val_mm = r.val_mm,
+            seconds = r.seconds,
+            "checkpoint"
+        );
     }
-    .with_context(|| format!("training {which} into {}", args.out.display()))?;
-    bar.finish_and_clear();
+}
+
+fn print_final(which: &str, state: &clothcorr_train::TrainState, config: &TrainConfig) {
     if let Some(r) = state.curve.last() {
         println!(
             "{which}: step {} of {}, {:.0} s of training ({:.3} s/step), train loss {:.4e}, val loss {:.4e}, val {:.2} mm",
@@ -337,7 +368,68 @@ fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
             r.val_mm
         );
     }
-    println!("wrote {}/{which}*", args.out.display());
+}
+
+fn train(args: TrainArgs, which: &str) -> anyhow::Result<()> {
+    let mut data = FoldData::load(&args.common.data, args.common.limit)
+        .with_context(|| format!("loading {}", args.common.data.display()))?;
+    if which == "picknet" && args.common.init.is_some() {
+        anyhow::bail!("--init is for train flownet; the pick nets resume from --out instead");
+    }
+    if which == "picknet" && args.name != "flownet" {
+        anyhow::bail!("--name is for train flownet; the pick nets' files are picknet1/picknet2");
+    }
+    if let (Some(net), "picknet") = (&args.flow_net, which) {
+        // Kept beside the run, so that resuming it does not estimate them again.
+        estimate_flows(&mut data, net, &args.common.out.join("pick_flows.npz"))?;
+    }
+    let config = TrainConfig {
+        pick_weight: args.pick_weight,
+        symmetric_flow: args.symmetric_flow,
+        flow_net: args.flow_net.clone(),
+        goal_layers: args.goal_layers,
+        ..args.common.config()
+    };
+    let (train_range, val_range) = data.split(config.val_fraction);
+    println!(
+        "{which}: {} training and {} validation samples from {}, {} particles, to {}",
+        train_range.len(),
+        val_range.len(),
+        args.common.data.display(),
+        data.mesh.len(),
+        args.common.out.display()
+    );
+    let bar = step_bar(config.steps);
+    let mut on_step = |p: &Progress| show_step(&bar, p);
+    let state = if which == "flownet" {
+        let model_config = FlowNet3dConfig::new()
+            .with_transformer(match args.transformer {
+                Transformer::Cross => BlockKind::Cross,
+                Transformer::Full => BlockKind::Full,
+            })
+            .with_flow_head(match args.flow_head {
+                FlowHeadArg::Mlp => FlowHead::Mlp,
+                FlowHeadArg::SoftCorrespondence => FlowHead::SoftCorrespondence,
+            })
+            .with_positional_octaves(Octaves(args.positional_octaves))
+            .with_node_degree(NodeDegree(args.node_degree));
+        train_flownet_as(&data, &args.common.out, &args.name, &config, &model_config, &mut on_step)
+    } else {
+        let model_config = PickNet3dConfig::picknet1()
+            .with_global_context(GlobalContext(args.global_context))
+            .with_gat_layers(args.gat_layers as usize)
+            .with_heads(args.pick_heads as usize)
+            .with_mlp_hidden(args.pick_hidden as usize)
+            .with_output(match args.pick_loss {
+                PickLossArg::Bce => PickOutput::Sigmoid,
+                PickLossArg::Softmax => PickOutput::Softmax,
+            });
+        train_picknet(&data, &args.common.out, &config, &model_config, &mut on_step)
+    }
+    .with_context(|| format!("training {which} into {}", args.common.out.display()))?;
+    bar.finish_and_clear();
+    print_final(which, &state, &config);
+    println!("wrote {}/{which}*", args.common.out.display());
     Ok(())
 }
 
@@ -364,6 +456,124 @@ fn run_flow_error(args: FlowErrorArgs) -> anyhow::Result<()> {
             "weights": args.weights.display().to_string(),
             "samples": idx.len(),
             "rows": rows,
+        });
+        let text = serde_json::to_string_pretty(&doc)?;
+        clothcorr_io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+fn corrnet_config(args: &CorrNetArgs) -> clothcorr_train::CorrNetConfig {
+    let encoder = clothcorr_train::DgcnnConfig::new()
+        .with_channels(args.edge_channels.clone())
+        .with_emb_dims(args.emb_dims);
+    let hidden = [args.emb_dims / 2, args.emb_dims / 4, args.emb_dims / 8].map(|w| w.max(8));
+    clothcorr_train::CorrNetConfig::new()
+        .with_encoder(encoder)
+        .with_attention_heads(args.heads)
+        .with_residual_hidden(hidden.to_vec())
+        .with_knn(args.knn as usize)
+        .with_points(args.points)
+        .with_goal_points(args.goal_points.unwrap_or(args.points))
+}
+
+fn run_corrnet(args: CorrNetArgs) -> anyhow::Result<()> {
+    let data = clothcorr_tasks::CorrData::load(&args.common.data, args.common.limit)
+        .with_context(|| format!("loading {}", args.common.data.display()))?;
+    let config = TrainConfig { augment: args.augment, ..args.common.config() };
+    let model_config = corrnet_config(&args);
+    let (train_range, val_range) = data.split(config.val_fraction);
+    println!(
+        "corrnet: {} training and {} validation pairs ({:?}, {}) from {}, N = {}, M = {}, to {}",
+        train_range.len(),
+        val_range.len(),
+        data.corr.goals,
+        if data.corr.complete { "complete" } else { "visible" },
+        args.common.data.display(),
+        model_config.points,
+        model_config.goal_points,
+        args.common.out.display()
+    );
+    let bar = step_bar(config.steps);
+    let mut on_step = |p: &Progress| show_step(&bar, p);
+    let state = clothcorr_train::train_corrnet(
+        &data,
+        &args.common.out,
+        &args.name,
+        &config,
+        &model_config,
+        &mut on_step,
+    )
+    .with_context(|| format!("training corrnet into {}", args.common.out.display()))?;
+    bar.finish_and_clear();
+    print_final("corrnet", &state, &config);
+    println!("wrote {}/{}*", args.common.out.display(), args.name);
+    Ok(())
+}
+
+fn run_corr_error(args: CorrErrorArgs) -> anyhow::Result<()> {
+    let data = clothcorr_tasks::CorrData::load(&args.data, None)
+        .with_context(|| format!("loading {}", args.data.display()))?;
+    let (model, config) = clothcorr_train::load_corrnet(&args.weights)
+        .with_context(|| format!("loading {}", args.weights.display()))?;
+    let idx: Vec<usize> = if args.val_fraction >= 1.0 {
+        (0..data.samples.len()).take(args.samples).collect()
+    } else {
+        data.split(args.val_fraction).1.take(args.samples).collect()
+    };
+    let bar = ProgressBar::new(1);
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} scoring {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+    );
+    bar.set_message(format!("{} pairs", idx.len()));
+    bar.enable_steady_tick(std::time::Duration::from_millis(200));
+    let report = clothcorr_train::corr_error(&model, &config, &data, &idx).with_context(|| {
+        format!("scoring {} on {}", args.weights.display(), args.data.display())
+    })?;
+    bar.finish_and_clear();
+    println!(
+        "{} on {} held-out pairs of {} ({}, {}, N = {}):",
+        args.weights.display(),
+        report.pairs,
+        args.data.display(),
+        data.corr.goals.name(),
+        if data.corr.complete { "complete" } else { "visible" },
+        data.corr.points
+    );
+    println!(
+        "  mse {:.3e} m^2 (zero flow {:.3e}), mean L2 {:.2} mm, L2 quantiles 50/90/95/99 % {:.2} / {:.2} / {:.2} / {:.2} mm",
+        report.mse,
+        report.zero_flow_mse,
+        report.mean_l2_mm,
+        report.l2_quantiles_mm[0],
+        report.l2_quantiles_mm[1],
+        report.l2_quantiles_mm[2],
+        report.l2_quantiles_mm[3]
+    );
+    for f in &report.families {
+        println!(
+            "  {:<12} {:>5} pairs, mse {:.3e} m^2, mean L2 {:.2} mm",
+            f.family, f.pairs, f.mse, f.mean_l2_mm
+        );
+    }
+    if let Some(path) = &args.json {
+        let doc = serde_json::json!({
+            "data": args.data.display().to_string(),
+            "weights": args.weights.display().to_string(),
+            "goals": data.corr.goals.name(),
+            "complete": data.corr.complete,
+            "points": data.corr.points,
+            "goal_points": config.goal_points,
+            "pairs": report.pairs,
+            "mse": report.mse,
+            "mean_l2_mm": report.mean_l2_mm,
+            "l2_quantiles_mm": report.l2_quantiles_mm,
+            "l2_quantile_levels": [0.5, 0.9, 0.95, 0.99],
+            "zero_flow_mse": report.zero_flow_mse,
+            "families": report.families,
         });
         let text = serde_json::to_string_pretty(&doc)?;
         clothcorr_io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
