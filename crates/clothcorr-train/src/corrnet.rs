@@ -63,10 +63,10 @@ impl Dihedral {
 }
 
 /// The network's inputs for one pair: observation, goal cloud and label flow, flat.
-struct Inputs {
-    obs: Vec<f32>,
-    goal: Vec<f32>,
-    flow: Vec<f32>,
+pub(crate) struct Inputs {
+    pub(crate) obs: Vec<f32>,
+    pub(crate) goal: Vec<f32>,
+    pub(crate) flow: Vec<f32>,
 }
 
 fn flat(points: &[Point3<f32>]) -> Vec<f32> {
@@ -75,7 +75,7 @@ fn flat(points: &[Point3<f32>]) -> Vec<f32> {
 
 /// The inputs of `sample` for a network trained on `config`: the goal resampled to M with
 /// `seed`, the whole pair mapped by `map`.
-fn inputs(
+pub(crate) fn inputs(
     sample: &CorrSample,
     config: &CorrNetConfig,
     seed: u64,
@@ -106,7 +106,7 @@ fn inputs(
 }
 
 /// Runs `model` on a batch of inputs: the predicted flow `[B, N, 3]` and the batch's dims.
-fn forward(
+pub(crate) fn forward(
     model: &CorrNet,
     config: &CorrNetConfig,
     batch: &[Inputs],

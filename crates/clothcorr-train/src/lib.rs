@@ -18,6 +18,7 @@
 
 mod checkpoint;
 mod config;
+mod corr_picture;
 mod corrnet;
 mod flownet;
 mod pick_flows;
@@ -34,6 +35,7 @@ pub use clothcorr_nets::models::{
     PickOutput,
 };
 pub use config::TrainConfig;
+pub use corr_picture::write_corr_picture;
 pub use corrnet::{
     CorrErrorReport, Dihedral, FamilyError, corr_error, load_corrnet, train_corrnet,
 };

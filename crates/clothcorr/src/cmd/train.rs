@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use clothcorr_tasks::FoldData;
+use clothcorr_tasks::corr_data::PairFamily;
 use clothcorr_train::{
     BlockKind, FlowHead, FlowNet3dConfig, GlobalContext, NodeDegree, Octaves, PickNet3dConfig,
     PickOutput, Progress, TrainConfig, build_pick_bank, estimate_pick_flows_cached,
@@ -211,6 +212,11 @@ pub struct CorrNetArgs {
     /// Map each training pair by one of the eight axis-keeping turns and mirrors of the plane.
     #[arg(long)]
     pub augment: bool,
+    /// The encoders see world coordinates instead of each cloud centred on its own centroid
+    /// (TAX-Pose's): the goals are not turned or moved relative to the observation, and a
+    /// shared frame lets an unmoved point find itself at the same place in the goal.
+    #[arg(long)]
+    pub world_frame: bool,
 }
 
 #[derive(Args)]
@@ -231,6 +237,11 @@ pub struct CorrErrorArgs {
     /// `zero_flow_mse`, `families`, ...).
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Also draw the thesis' Fig. 5.8 here (PNG): for the first scored pair of each goal
+    /// family, the observation, the goal, CorrNet's correspondences and the true ones, from
+    /// above, each point in the colour of its observed position.
+    #[arg(long)]
+    pub picture: Option<PathBuf>,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -468,7 +479,8 @@ fn run_flow_error(args: FlowErrorArgs) -> anyhow::Result<()> {
 fn corrnet_config(args: &CorrNetArgs) -> clothcorr_train::CorrNetConfig {
     let encoder = clothcorr_train::DgcnnConfig::new()
         .with_channels(args.edge_channels.clone())
-        .with_emb_dims(args.emb_dims);
+        .with_emb_dims(args.emb_dims)
+        .with_centre_input(!args.world_frame);
     let hidden = [args.emb_dims / 2, args.emb_dims / 4, args.emb_dims / 8].map(|w| w.max(8));
     clothcorr_train::CorrNetConfig::new()
         .with_encoder(encoder)
@@ -558,6 +570,15 @@ fn run_corr_error(args: CorrErrorArgs) -> anyhow::Result<()> {
             "  {:<12} {:>5} pairs, mse {:.3e} m^2, mean L2 {:.2} mm",
             f.family, f.pairs, f.mse, f.mean_l2_mm
         );
+    }
+    if let Some(path) = &args.picture {
+        let mut rows = Vec::new();
+        for family in [PairFamily::SingleStep, PairFamily::Crumpled] {
+            rows.extend(idx.iter().copied().find(|&i| data.samples[i].family == family));
+        }
+        clothcorr_train::write_corr_picture(&model, &config, &data, &rows, path)
+            .with_context(|| format!("drawing {}", path.display()))?;
+        println!("wrote {}", path.display());
     }
     if let Some(path) = &args.json {
         let doc = serde_json::json!({
