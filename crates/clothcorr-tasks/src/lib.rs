@@ -12,6 +12,7 @@
 //! Conventions are the simulator's: right-handed, z up, table z = 0, metres, f32; distances are
 //! reported in mm.
 
+pub mod canonical;
 mod error;
 mod fold_data;
 pub mod goals;
@@ -19,6 +20,7 @@ pub mod metrics;
 mod policy;
 mod suite;
 
+pub use canonical::{CANONICAL_FOLDS, canonical_fold_action, canonical_fold_goal};
 pub use error::TaskError;
 pub use fold_data::{FoldData, FoldSample};
 pub use metrics::{

@@ -19,6 +19,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::TaskError;
+use crate::canonical::{CANONICAL_FOLDS, canonical_fold_goal};
 use crate::goals::{self, NAMED_MULTISTEP};
 use crate::metrics::JudgedOn;
 
@@ -47,6 +48,8 @@ pub enum SuiteKind {
     },
     /// The named multi-step goals ([`NAMED_MULTISTEP`]), 2–4 actions each.
     FoldMultistep,
+    /// The named single-step folds of the flat towel ([`CANONICAL_FOLDS`]); flat start.
+    FoldCanonical,
     /// VCD's crumpled starts; goal: the flat towel at the centre.
     SmoothCrumpled,
     /// Folded and turned over (folds underneath); goal: the flat towel at the centre.
@@ -76,7 +79,7 @@ pub struct SuiteSpec {
 }
 
 /// Every named suite.
-pub const SUITES: [SuiteSpec; 11] = [
+pub const SUITES: [SuiteSpec; 12] = [
     SuiteSpec {
         name: "fold-aligned",
         kind: SuiteKind::FoldAligned,
@@ -121,6 +124,15 @@ pub const SUITES: [SuiteSpec; 11] = [
         horizon: 5,
         judged_on: JudgedOn::ParticleDistance,
         description: "the named multi-step goals (2-4 actions each), reached without subgoals",
+    },
+    SuiteSpec {
+        name: "fold-canonical",
+        kind: SuiteKind::FoldCanonical,
+        count: CANONICAL_FOLDS.len(),
+        seed: 4_008,
+        horizon: 1,
+        judged_on: JudgedOn::ParticleDistance,
+        description: "40 named single-step folds from the flat towel (corners in, diagonals, halves, thirds, edges in), same pose",
     },
     SuiteSpec {
         name: "smooth-crumpled",
@@ -190,7 +202,7 @@ pub fn suite_spec(name: &str) -> Result<&'static SuiteSpec, TaskError> {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Case {
     /// The case's id within its suite: its index as three digits (`007`), or the goal's name in
-    /// `fold-multistep`.
+    /// `fold-multistep` and `fold-canonical`.
     pub id: String,
     /// The state the episode starts from.
     pub start: ClothState,
@@ -318,6 +330,21 @@ pub fn generate_suite(
                     start: flat.clone(),
                     goal,
                     goal_actions: actions,
+                    goal_rotation_deg: 0.0,
+                })
+            })
+            .collect::<Result<_, TaskError>>()?,
+        SuiteKind::FoldCanonical => CANONICAL_FOLDS
+            .par_iter()
+            .take(spec.count)
+            .map(|&name| {
+                let (action, goal) = canonical_fold_goal(name, towel, params)?
+                    .ok_or(TaskError::Empty { what: "canonical fold" })?;
+                Ok(Case {
+                    id: name.to_owned(),
+                    start: flat.clone(),
+                    goal,
+                    goal_actions: vec![action],
                     goal_rotation_deg: 0.0,
                 })
             })
