@@ -17,6 +17,7 @@ mod error;
 mod fold_data;
 pub mod goals;
 pub mod metrics;
+mod nearest;
 mod policy;
 mod suite;
 
@@ -28,6 +29,7 @@ pub use metrics::{
     particle_distance_aligned_mm, particle_distance_aligned_sym_mm, particle_distance_mm,
     particle_distance_sym_mm,
 };
+pub use nearest::{NearestGoal, NearestReport, nearest_training_goals};
 pub use policy::{
     CaseResult, Decision, Episode, EpisodeOptions, Evaluation, Observation, Policy, Privilege,
     PrivilegedState, SuccessRates, Summary, case_seed, evaluate, run_episode,

@@ -32,7 +32,8 @@ enum Command {
     Render(cmd::vision::RenderArgs),
     /// Covered area of a state file (SoftGym's), with normalized coverage and improvement.
     Coverage(cmd::vision::CoverageArgs),
-    /// Benchmark suites: list them, show one's cases, render them.
+    /// Benchmark suites: list them, show one's cases, render them, find their nearest training
+    /// goals.
     #[command(subcommand)]
     Suite(cmd::suite::SuiteCommand),
     /// Evaluate a policy on a suite: metrics table, PNG grid, JSON.

@@ -1,13 +1,16 @@
-//! `clothcorr suite list|show NAME|render NAME --out DIR`: the named benchmark suites.
+//! `clothcorr suite list|show NAME|render NAME --out DIR|nearest --suite NAME --data DIR`: the
+//! named benchmark suites.
 
 use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Subcommand;
 use clothcorr_tasks::{
-    CacheStatus, EpisodeMetrics, SUITES, Suite, load_or_generate, particle_distance_mm,
+    CacheStatus, EpisodeMetrics, FoldData, NearestReport, SUITES, Suite, load_or_generate,
+    nearest_training_goals, particle_distance_mm,
 };
 use clothcorr_vision::{PinholeCamera, render_rgb, save_png, tile};
+use serde::Serialize;
 
 #[derive(Subcommand)]
 pub enum SuiteCommand {
@@ -36,6 +39,32 @@ pub enum SuiteCommand {
         #[arg(long, default_value = "data/suites")]
         data: PathBuf,
     },
+    /// For each case, the distance from its goal to the nearest goal of a training set (the
+    /// suite's judged distance), with the median, min and max: what a method that retrieves
+    /// training examples reports beside its results.
+    Nearest {
+        /// The suite.
+        #[arg(long)]
+        suite: String,
+        /// The training set: a folder made by `clothcorr gen` (manifest.json + shards).
+        #[arg(long)]
+        data: PathBuf,
+        /// Write the per-case distances and the summary as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Folder the suites are cached in.
+        #[arg(long, default_value = "data/suites")]
+        suites: PathBuf,
+    },
+}
+
+/// What `suite nearest --json` writes: the report, the training folder and the time taken.
+#[derive(Serialize)]
+struct NearestJson<'a> {
+    data: String,
+    wall_s: f64,
+    #[serde(flatten)]
+    report: &'a NearestReport,
 }
 
 /// Loads (or generates and caches) a suite, telling the user which.
@@ -88,7 +117,7 @@ pub fn run(command: SuiteCommand) -> anyhow::Result<()> {
                 suite.spec.judged_on
             );
             println!(
-                "{:<22} {:>7} {:>8} {:>16} {:>14} {:>13}",
+                "{:<30} {:>7} {:>8} {:>16} {:>14} {:>13}",
                 "case", "actions", "arms", "goal rot (deg)", "start→goal mm", "start cover"
             );
             for c in &suite.cases {
@@ -97,7 +126,7 @@ pub fn run(command: SuiteCommand) -> anyhow::Result<()> {
                 let d = particle_distance_mm(&suite.mesh, &c.start, &c.goal)?;
                 let m = EpisodeMetrics::measure(&suite.mesh, &c.start, &c.start, &c.goal)?;
                 println!(
-                    "{:<22} {:>7} {:>8} {:>16.1} {:>14.1} {:>13.3}",
+                    "{:<30} {:>7} {:>8} {:>16.1} {:>14.1} {:>13.3}",
                     c.id,
                     c.goal_actions.len(),
                     if arms.is_empty() { "-".to_owned() } else { arms.join(",") },
@@ -129,6 +158,41 @@ pub fn run(command: SuiteCommand) -> anyhow::Result<()> {
                 suite.cases.len(),
                 path.display()
             );
+            Ok(())
+        }
+        SuiteCommand::Nearest { suite, data, json, suites } => {
+            let t = std::time::Instant::now();
+            let suite = load(&suites, &suite)?;
+            let training = FoldData::load(&data, None)
+                .with_context(|| format!("reading the training set {}", data.display()))?;
+            let report = nearest_training_goals(&suite, &training)?;
+            let wall_s = t.elapsed().as_secs_f64();
+            println!(
+                "{}: nearest of {} training goals in {} ({:?} distance; {:.1} s on {} threads)",
+                report.suite,
+                report.samples,
+                data.display(),
+                report.judged_on,
+                wall_s,
+                rayon::current_num_threads()
+            );
+            println!("{:<32} {:>11} {:>15}", "case", "nearest mm", "training sample");
+            for c in &report.cases {
+                println!("{:<32} {:>11.2} {:>15}", c.id, c.nearest_mm, c.nearest_sample);
+            }
+            println!(
+                "median {:.2} mm, min {:.2}, max {:.2}",
+                report.median_nearest_mm, report.min_nearest_mm, report.max_nearest_mm
+            );
+            if let Some(path) = json {
+                let out = NearestJson { data: data.display().to_string(), wall_s, report: &report };
+                let text = serde_json::to_string_pretty(&out)?;
+                clothcorr_io::write_atomic(&path, |f| {
+                    std::io::Write::write_all(f, text.as_bytes())
+                })
+                .with_context(|| format!("writing {}", path.display()))?;
+                println!("wrote {}", path.display());
+            }
             Ok(())
         }
     }
