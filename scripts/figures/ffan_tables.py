@@ -1,15 +1,20 @@
 #!/usr/bin/env python3
 """FFAN's results tables (thesis Table 4.1, Fig. 4.7, Table 4.2 and Fig. 4.10 analogues, the
-validation suites) as Markdown, from the eval JSONs that scripts/ffan_gt_suites.sh and
-scripts/ffan_net_suites.sh write under out/ffan/.
+validation suites, `fold-canonical` beside `fold-aligned`) as Markdown, from the eval JSONs that
+scripts/ffan_gt_suites.sh, scripts/ffan_net_suites.sh and scripts/ffan_canonical.sh write under
+out/ffan/.
 
     python3 scripts/figures/ffan_tables.py [DIR]                      # print the tables
     python3 scripts/figures/ffan_tables.py [DIR] --write docs/results.md
+    python3 scripts/figures/ffan_tables.py [DIR] --section canonical --write docs/results.md
     python3 scripts/figures/ffan_tables.py [DIR] --timings            # policy_ms per action too
 
-DIR defaults to out/ffan. `--write FILE` replaces the part of FILE between the lines
-`<!-- ffan_tables:begin -->` and `<!-- ffan_tables:end -->` (written atomically) and leaves the
-rest alone. Each row's policy label, preset and privileged column come from the `policy` field of
+DIR defaults to out/ffan. Two sections: `main` (the thesis analogues and the validation suites)
+and `canonical` (`fold-canonical` beside `fold-aligned`, per fold family, with the nearest
+training goals that scripts/ffan_canonical.sh measures); `--section` picks one (default: both).
+`--write FILE` replaces, for each section made, the part of FILE between the lines
+`<!-- ffan_tables:begin -->` and `<!-- ffan_tables:end -->` (`ffan_tables:canonical:begin` /
+`...:end` for the canonical section), written atomically, and leaves the rest alone. Each row's policy label, preset and privileged column come from the `policy` field of
 its JSON (the name `clothcorr eval` recorded); a file that is not there is "not run", a metric a
 file lacks is "—". Fig. 4.10 is read from DIR/flow_error.json (`clothcorr train flow-error ...
 --json out/ffan/flow_error.json`). Standard library only."""
@@ -17,15 +22,20 @@ file lacks is "—". Fig. 4.10 is read from DIR/flow_error.json (`clothcorr trai
 import argparse
 import json
 import os
+import re
 import sys
 
-BEGIN, END = "<!-- ffan_tables:begin -->", "<!-- ffan_tables:end -->"
+MARKERS = {
+    "main": ("<!-- ffan_tables:begin -->", "<!-- ffan_tables:end -->"),
+    "canonical": ("<!-- ffan_tables:canonical:begin -->", "<!-- ffan_tables:canonical:end -->"),
+}
 
 # `--policy` presets and the compact labels they stand for.
 PRESETS = {
     "ffan": "ffan",
     "ffan-best": "ffan:pass2=aligned,snap=50,picks=bank",
     "ffan-turn": "ffan:picks=bank,bank-turn=on",
+    "ffan-thesis": "ffan:iters=3",
     "ffan-gt": "ffan:flow=gt",
 }
 
@@ -258,14 +268,104 @@ def markdown(r, timings=False):
     return "\n".join(out) + "\n"
 
 
-def write_section(path, text):
+# Every folding preset, as scripts/ffan_canonical.sh runs it: (preset, the JSON's key).
+CANONICAL_ROWS = [
+    ("ffan", "net"), ("ffan-best", "net_pass2aligned_snap50_bank"), ("ffan-turn", "net_bank_turn"),
+    ("ffan-thesis", "net_k3"), ("ffan-gt", "gt"), ("oracle-flow", "oracle"), ("oracle-replay", "replay"),
+    ("random", "random"),
+]
+# A fold-canonical case id is FAMILY-VARIANT, the variant a corner (0-3) or a direction.
+VARIANT = re.compile(r"-(?:[0-3]|[xy]-(?:pos|neg))$")
+
+
+def family(case_id):
+    return VARIANT.sub("", case_id)
+
+
+def median(values):
+    v = sorted(values)
+    n = len(v)
+    return (v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])) if n else None
+
+
+def canonical_markdown(r):
+    out = []
+    say = out.append
+    nearest = {}
+    for s in ["fold-aligned", "fold-canonical"]:
+        path = os.path.join(r.root, f"nearest_{s}.json")
+        if os.path.exists(path):
+            with open(path) as f:
+                nearest[s] = json.load(f)
+
+    say("### `fold-canonical` beside `fold-aligned`\n")
+    say("40 cases each, horizon 1, particle distance, mm, mean ± std; `fold-canonical`'s median and success "
+        "rates beside it. Every row: `clothcorr eval --policy P --suite S --no-picture --json "
+        "out/ffan/eval_S_KEY.json` (scripts/ffan_canonical.sh).\n")
+    rows = []
+    for name, key in CANONICAL_ROWS:
+        lab, pre, priv = r.label(key, ["fold-canonical", "fold-aligned"])
+        d = r.load("fold-canonical", key)
+        med = succ = "not run"
+        if d is not None:
+            pd = d.get("summary", {}).get(PD) or {}
+            med = f"{pd['median']:.2f}" if pd.get("median") is not None else "—"
+            sc = d.get("summary", {}).get("success")
+            succ = (f"{100 * sc['at_5mm']:.0f} / {100 * sc['at_10mm']:.0f} / {100 * sc['at_20mm']:.0f} %"
+                    if sc else "—")
+        rows.append([lab, pre or f"`{name}`", priv, r.cell("fold-aligned", key, PD), r.cell("fold-canonical", key, PD),
+                     med, succ, ratio(r, key, ("fold-canonical", PD), ("fold-aligned", PD))])
+    say(table(["policy", "preset", "privileged", "fold-aligned", "fold-canonical", "fold-canonical median",
+               "fold-canonical success @ 5 / 10 / 20 mm", "canonical / aligned"], rows))
+
+    say("\nThe pick bank of `ffan-best` and `ffan-turn` is retrieval: it looks picks and places up among the "
+        "training folds of `data/ffan-fold-aligned-8192`. How near those folds are to each suite's goals, "
+        "`clothcorr suite nearest --suite S --data data/ffan-fold-aligned-8192 --json out/ffan/nearest_S.json` "
+        "(the suite's judged distance from each goal to the nearest training goal, mm):\n")
+    rows = []
+    for s in ["fold-aligned", "fold-canonical"]:
+        n = nearest.get(s)
+        if n is None:
+            rows.append([f"`{s}`", "not run", "", "", ""])
+        else:
+            rows.append([f"`{s}`", str(n["samples"]), f"{n['median_nearest_mm']:.2f}", f"{n['min_nearest_mm']:.2f}",
+                         f"{n['max_nearest_mm']:.2f}"])
+    say(table(["suite", "training goals", "nearest training goal, median mm", "min", "max"], rows))
+
+    say("\n### `fold-canonical` per fold family\n")
+    say("Mean particle distance over each family's cases, mm; the nearest training goal's median per family "
+        "beside it ([tasks.md](tasks.md#fold-canonical) describes the families).\n")
+    fams = []
+    for s in [nearest.get("fold-canonical")] + [r.load("fold-canonical", k) for _, k in CANONICAL_ROWS]:
+        for c in (s or {}).get("cases", []):
+            if family(c["id"]) not in fams:
+                fams.append(family(c["id"]))
+    head = ["family", "cases", "nearest training goal, median"] + [f"`{name}`" for name, _ in CANONICAL_ROWS]
+    rows = []
+    for fam in fams:
+        near = [c["nearest_mm"] for c in (nearest.get("fold-canonical") or {}).get("cases", []) if family(c["id"]) == fam]
+        row = [f"`{fam}`", "", f"{median(near):.2f}" if near else "not run"]
+        count = len(near)
+        for _, key in CANONICAL_ROWS:
+            d = r.load("fold-canonical", key)
+            vals = [c[PD] for c in (d or {}).get("cases", []) if family(c["id"]) == fam]
+            count = count or len(vals)
+            row.append(f"{sum(vals) / len(vals):.2f}" if vals else "not run")
+        row[1] = str(count)
+        rows.append(row)
+    say(table(head, rows) if rows else "not run (no fold-canonical JSONs: scripts/ffan_canonical.sh)")
+    return "\n".join(out) + "\n"
+
+
+def write_section(path, text, section="main"):
+    begin, end = MARKERS[section]
     with open(path) as f:
         doc = f.read()
-    if BEGIN not in doc or END not in doc:
-        sys.exit(f"{path} has no `{BEGIN}` ... `{END}` section to replace")
-    head, rest = doc.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    new = f"{head}{BEGIN}\n\n{text}\n{END}{tail}"
+    if begin not in doc or end not in doc:
+        sys.exit(f"{path} has no `{begin}` ... `{end}` section to replace")
+    head, rest = doc.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    new = f"{head}{begin}\n\n{text}\n{end}{tail}"
     tmp = path + ".tmp"
     with open(tmp, "w") as f:
         f.write(new)
@@ -278,15 +378,20 @@ def main():
     ap.add_argument("dir", nargs="?", default="out/ffan", help="folder of the eval JSONs (default out/ffan)")
     ap.add_argument("--write", metavar="FILE", help="replace FILE's ffan_tables section instead of printing")
     ap.add_argument("--timings", action="store_true", help="add policy_ms per action on fold-aligned")
+    ap.add_argument("--section", choices=["all", "main", "canonical"], default="all",
+                    help="which tables to make (default all)")
     ap.add_argument("--markdown", action="store_true", help="accepted for clarity; the output is always Markdown")
     a = ap.parse_args()
     if not os.path.isdir(a.dir):
-        sys.exit(f"no {a.dir}: run scripts/ffan_gt_suites.sh and scripts/ffan_net_suites.sh first")
-    text = markdown(Results(a.dir), a.timings)
-    if a.write:
-        write_section(a.write, text)
-    else:
-        sys.stdout.write(text)
+        sys.exit(f"no {a.dir}: run scripts/ffan_gt_suites.sh, scripts/ffan_net_suites.sh or scripts/ffan_canonical.sh first")
+    r = Results(a.dir)
+    sections = ["main", "canonical"] if a.section == "all" else [a.section]
+    for section in sections:
+        text = markdown(r, a.timings) if section == "main" else canonical_markdown(r)
+        if a.write:
+            write_section(a.write, text, section)
+        else:
+            sys.stdout.write(text)
 
 
 if __name__ == "__main__":
