@@ -143,7 +143,8 @@ struct ArmRule {
     fraction: f32,
 }
 
-fn grid_of(mesh: &ClothMesh, k: usize) -> (usize, usize) {
+/// The grid cell (i, j) of corner `k` ([`corners`]).
+fn corner_cell(mesh: &ClothMesh, k: usize) -> (usize, usize) {
     let p = corners(mesh)[k];
     (p / mesh.cols, p % mesh.cols)
 }
@@ -173,7 +174,7 @@ fn rules(name: &str, mesh: &ClothMesh) -> Option<Vec<ArmRule>> {
         FAMILIES.iter().find_map(|f| Some((*f, name.strip_prefix(f)?.strip_prefix('-')?)))?;
     let corner = || variant.parse::<usize>().ok().filter(|&k| k < 4);
     let arm = |pick, to, fraction| ArmRule { pick, to, fraction };
-    let corner_arm = |k, to, fraction| arm(grid_of(mesh, k), to, fraction);
+    let corner_arm = |k, to, fraction| arm(corner_cell(mesh, k), to, fraction);
     Some(match family {
         // One corner all the way to the centre: a triangle an eighth of the towel's area.
         "corner-to-centre" => vec![corner_arm(corner()?, Landmark::Centre, 1.0)],
