@@ -12,15 +12,18 @@
 //! Conventions are the simulator's: right-handed, z up, table z = 0, metres, f32; distances are
 //! reported in mm.
 
+pub mod canonical;
 pub mod corr_data;
 mod error;
 mod fold_data;
 mod fold_generators;
 pub mod goals;
 pub mod metrics;
+mod nearest;
 mod policy;
 mod suite;
 
+pub use canonical::{CANONICAL_FOLDS, canonical_fold_action, canonical_fold_goal};
 pub use corr_data::{CorrData, CorrGoals, CorrSample, CorrSpec};
 pub use error::TaskError;
 pub use fold_data::{FoldData, FoldSample};
@@ -30,6 +33,7 @@ pub use metrics::{
     particle_distance_aligned_mm, particle_distance_aligned_sym_mm, particle_distance_mm,
     particle_distance_sym_mm,
 };
+pub use nearest::{NearestGoal, NearestReport, nearest_training_goals};
 pub use policy::{
     CaseResult, Decision, Episode, EpisodeOptions, Evaluation, Observation, Policy, Privilege,
     PrivilegedState, SuccessRates, Summary, case_seed, evaluate, run_episode,
