@@ -5,7 +5,11 @@ use burn::config::Config;
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 
+use burn::nn::{Initializer, LinearConfig};
+use burn::tensor::activation::softmax;
+
 use super::common::{check_cloud, init_seeded};
+use super::flownet::{CorrespondenceAttention, Octaves, positional_encoding};
 use crate::error::{NetsError, Result};
 use crate::layers::{
     CrossAttentionBlock, CrossAttentionBlockConfig, Dgcnn, DgcnnConfig, Mlp, MlpConfig, MlpNorm,
@@ -41,6 +45,13 @@ pub struct CorrNetConfig {
     /// Points M of the goal cloud it was trained on (farthest point sampling of the goal).
     #[config(default = 400)]
     pub goal_points: usize,
+    /// Octaves of the positional code that the correspondence's logits also compare (0: the
+    /// correspondence weights are the cross-attention's, TAX-Pose's). With F > 0 the weights
+    /// are their own attention, `softmax_j(q_i · k_j / √d + Σ_c w_c PE_c(x_i) PE_c(y_j))`,
+    /// whose second term starts as a soft nearest neighbour in the shared frame (see
+    /// [`CorrespondenceAttention`]). Configs saved without the field read as 0.
+    #[config(default = "Octaves(0)")]
+    pub positional_octaves: Octaves,
 }
 
 impl CorrNetConfig {
@@ -70,7 +81,15 @@ impl CorrNetConfig {
         let mut widths = vec![d];
         widths.extend_from_slice(&self.residual_hidden);
         widths.push(3);
+        let octaves = self.positional_octaves.0;
+        let correspondence = (octaves > 0).then(|| CorrespondenceAttention {
+            query: LinearConfig::new(d, d).init(device),
+            key: LinearConfig::new(d, d).init(device),
+            position_weight: Some(Initializer::Ones.init([6 * octaves], device)),
+        });
         Ok(CorrNet {
+            correspondence,
+            positional_octaves: octaves,
             obs_encoder: self.encoder.init(device)?,
             goal_encoder: self.encoder.init(device)?,
             cross: CrossAttentionBlockConfig::new(d)
@@ -122,7 +141,10 @@ pub struct CorrNet {
     pub cross: CrossAttentionBlock,
     /// The 4-layer residual flow head.
     pub residual: Mlp,
+    /// The correspondence's own attention with the positional term (`positional_octaves > 0`).
+    pub correspondence: Option<CorrespondenceAttention>,
     input_scale: f32,
+    positional_octaves: usize,
 }
 
 impl CorrNet {
@@ -155,14 +177,30 @@ impl CorrNet {
             }
         }
         // The encoders centre each cloud themselves (TAX-Pose's zero-centred clouds).
-        let phi = self.obs_encoder.forward(obs.clone() * self.input_scale, obs_knn)?;
-        let psi = self.goal_encoder.forward(goal.clone() * self.input_scale, goal_knn)?;
-        let attended = self.cross.forward(phi.clone(), psi)?;
-        let [_, heads, _, _] = attended.attention.dims();
-        let weights: Tensor<3> = attended.attention.mean_dim(1).reshape([b, n, m]);
-        debug_assert!(heads > 0);
+        let (obs_scaled, goal_scaled) =
+            (obs.clone() * self.input_scale, goal.clone() * self.input_scale);
+        let phi = self.obs_encoder.forward(obs_scaled.clone(), obs_knn)?;
+        let psi = self.goal_encoder.forward(goal_scaled.clone(), goal_knn)?;
+        let attended = self.cross.forward(phi.clone(), psi.clone())?;
+        let fused = phi + attended.embedding;
+        let weights: Tensor<3> = match &self.correspondence {
+            None => attended.attention.mean_dim(1).reshape([b, n, m]),
+            Some(corr) => {
+                let d = fused.dims()[2];
+                let c = 6 * self.positional_octaves;
+                let code =
+                    |x: Tensor<3>| positional_encoding(x, self.positional_octaves).narrow(2, 3, c);
+                let mut q = corr.query.forward(fused.clone()) / (d as f64).sqrt();
+                let mut k = corr.key.forward(psi);
+                if let Some(w) = &corr.position_weight {
+                    q = Tensor::cat(vec![q, code(obs_scaled) * w.val().reshape([1, 1, c])], 2);
+                    k = Tensor::cat(vec![k, code(goal_scaled)], 2);
+                }
+                softmax(q.matmul(k.swap_dims(1, 2)), 2)
+            }
+        };
         let correspondence = weights.clone().matmul(goal);
-        let residual = self.residual.forward(phi + attended.embedding)? / self.input_scale;
+        let residual = self.residual.forward(fused)? / self.input_scale;
         Ok(CorrNetOutput { flow: correspondence - obs + residual, weights })
     }
 }
@@ -172,5 +210,48 @@ impl SavedModel for CorrNet {
     const KIND: &'static str = "CorrNet";
     fn from_config(config: &Self::Config, device: &Device) -> Result<Self> {
         config.init(device)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::models::{clouds_tensor, knn_index};
+    use nalgebra::Point3;
+
+    /// The mean weight an untrained net's correspondence puts on each point itself, from a
+    /// 10 × 10 grid of 2 cm to the same grid.
+    fn untrained_self_weight(octaves: usize) -> f32 {
+        let device = Device::default();
+        let grid: Vec<Point3<f32>> = (0..100)
+            .map(|k| Point3::new((k % 10) as f32 * 0.02 - 0.09, (k / 10) as f32 * 0.02 - 0.09, 0.0))
+            .collect();
+        let config = CorrNetConfig::new()
+            .with_encoder(
+                DgcnnConfig::new()
+                    .with_channels(vec![16, 16])
+                    .with_emb_dims(32)
+                    .with_centre_input(false),
+            )
+            .with_residual_hidden(vec![16, 16, 16])
+            .with_knn(8)
+            .with_points(100)
+            .with_goal_points(100)
+            .with_positional_octaves(Octaves(octaves));
+        let net = config.init_seeded(&device, 3).unwrap();
+        let clouds = vec![grid];
+        let (x, knn) =
+            (clouds_tensor(&clouds, &device).unwrap(), knn_index(&clouds, 8, &device).unwrap());
+        let out = net.forward(x.clone(), x, &knn, &knn).unwrap();
+        let w: Vec<f32> = out.weights.into_data().convert::<f32>().try_into_vec().unwrap();
+        (0..100).map(|i| w[i * 100 + i]).sum::<f32>() / 100.0
+    }
+
+    #[test]
+    fn the_positional_term_starts_as_a_soft_nearest_neighbour() {
+        // Without it the untrained correspondence is a blur over the goal (flow towards its
+        // centroid); with it each point finds itself.
+        let (plain, coded) = (untrained_self_weight(0), untrained_self_weight(6));
+        assert!(plain < 0.1 && coded > 0.5, "self weight: plain {plain:.3}, coded {coded:.3}");
     }
 }

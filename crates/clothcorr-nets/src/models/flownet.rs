@@ -78,7 +78,7 @@ crate::config_fields::absent_field_reads_as!(Octaves(usize) = 0);
 /// Why: a dot product of two such codes is a sum of `cos(2^k (x − y))`, largest where the two
 /// points coincide, so an attention can find "the goal point where I am" from the first layer
 /// on; dot products of raw coordinates favour whatever lies farthest along one direction.
-fn positional_encoding(xyz: Tensor<3>, octaves: usize) -> Tensor<3> {
+pub(crate) fn positional_encoding(xyz: Tensor<3>, octaves: usize) -> Tensor<3> {
     if octaves == 0 {
         // The thesis' input: no concatenation (a copy of both clouds) on the default path.
         return xyz;

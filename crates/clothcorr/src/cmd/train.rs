@@ -217,6 +217,11 @@ pub struct CorrNetArgs {
     /// shared frame lets an unmoved point find itself at the same place in the goal.
     #[arg(long)]
     pub world_frame: bool,
+    /// Octaves of the positional code the correspondence logits also compare (0: the
+    /// cross-attention's weights are the correspondence, TAX-Pose's). With --world-frame it
+    /// starts as a soft nearest neighbour: a point that stays finds itself in the goal.
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u16).range(0..=12))]
+    pub positional_octaves: u16,
 }
 
 #[derive(Args)]
@@ -489,6 +494,7 @@ fn corrnet_config(args: &CorrNetArgs) -> clothcorr_train::CorrNetConfig {
         .with_knn(args.knn as usize)
         .with_points(args.points)
         .with_goal_points(args.goal_points.unwrap_or(args.points))
+        .with_positional_octaves(clothcorr_train::Octaves(args.positional_octaves as usize))
 }
 
 fn run_corrnet(args: CorrNetArgs) -> anyhow::Result<()> {
