@@ -242,6 +242,10 @@ pub struct CorrErrorArgs {
     /// `zero_flow_mse`, `families`, ...).
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Run the network at this many points N (and goal points M = N) instead of those it was
+    /// trained at, on a dataset made with `--points N` (its layers do not depend on N).
+    #[arg(long)]
+    pub points: Option<usize>,
     /// Also draw the thesis' Fig. 5.8 here (PNG): for the first scored pair of each goal
     /// family, the observation, the goal, CorrNet's correspondences and the true ones, from
     /// above, each point in the colour of its observed position.
@@ -534,8 +538,13 @@ fn run_corrnet(args: CorrNetArgs) -> anyhow::Result<()> {
 fn run_corr_error(args: CorrErrorArgs) -> anyhow::Result<()> {
     let data = clothcorr_tasks::CorrData::load(&args.data, None)
         .with_context(|| format!("loading {}", args.data.display()))?;
-    let (model, config) = clothcorr_train::load_corrnet(&args.weights)
+    let (model, mut config) = clothcorr_train::load_corrnet(&args.weights)
         .with_context(|| format!("loading {}", args.weights.display()))?;
+    let trained_points = config.points;
+    if let Some(n) = args.points {
+        config.points = n;
+        config.goal_points = n;
+    }
     let idx: Vec<usize> = if args.val_fraction >= 1.0 {
         (0..data.samples.len()).take(args.samples).collect()
     } else {
@@ -594,6 +603,7 @@ fn run_corr_error(args: CorrErrorArgs) -> anyhow::Result<()> {
             "complete": data.corr.complete,
             "points": data.corr.points,
             "goal_points": config.goal_points,
+            "trained_points": trained_points,
             "pairs": report.pairs,
             "mse": report.mse,
             "mean_l2_mm": report.mean_l2_mm,
