@@ -29,6 +29,10 @@ pub enum Privilege {
     SimulatorLookahead,
     /// The actions that made the goal.
     GoalActions,
+    /// The goal's complete cloud: every particle's position, hidden ones too, as an unordered
+    /// cloud without particle ids (the thesis gives its goal so). A camera sees only the goal's
+    /// top surface.
+    CompleteGoal,
 }
 
 impl Privilege {
@@ -40,6 +44,7 @@ impl Privilege {
             Privilege::GroundTruthFlow => "ground-truth flow",
             Privilege::SimulatorLookahead => "simulated lookahead",
             Privilege::GoalActions => "the goal's actions",
+            Privilege::CompleteGoal => "the goal's complete cloud (no particle ids)",
         }
     }
 }
