@@ -66,6 +66,33 @@ pub fn mesh_graph(num_nodes: usize, edges: &[[u32; 2]], device: &Device) -> Resu
     Ok(GraphEdges::undirected_with_self_loops(num_nodes, &edges, device)?)
 }
 
+/// The `k`-nearest-neighbour graph of each cloud (each point receives from its `k` nearest
+/// others, plus one self-loop), stacked over the batch's `B·N` rows: the graph a pick net runs
+/// on where there is no mesh (a camera's unlabelled points). Needs more than `k` points per
+/// cloud.
+pub fn knn_graph(clouds: &[Vec<Point3<f32>>], k: usize, device: &Device) -> Result<GraphEdges> {
+    if clouds.is_empty() {
+        return Err(NetsError::Empty { what: "kNN graph batch".into() });
+    }
+    let mut edges = Vec::new();
+    let mut offset = 0usize;
+    for cloud in clouds {
+        if cloud.len() <= k {
+            return Err(NetsError::Shape {
+                what: "kNN graph cloud".into(),
+                expected: format!("more than k = {k} points"),
+                got: vec![cloud.len()],
+            });
+        }
+        let neighbours = clothcorr_geom::knn_self(cloud, k, clothcorr_geom::SelfMatch::Exclude)?;
+        for (i, row) in neighbours.rows().enumerate() {
+            edges.extend(row.iter().map(|&j| [offset + j, offset + i]));
+        }
+        offset += cloud.len();
+    }
+    Ok(GraphEdges::with_self_loops(offset, &edges, device)?)
+}
+
 /// Serialises seeded initialisations: burn's backends keep one random generator per backend,
 /// shared by every thread.
 static INIT_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());

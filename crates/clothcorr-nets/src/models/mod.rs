@@ -11,13 +11,16 @@ mod flownet;
 mod hac;
 mod picknet;
 
-pub use common::{clouds_tensor, init_seeded, knn_index, mesh_graph};
+pub use common::{clouds_tensor, init_seeded, knn_graph, knn_index, mesh_graph};
 pub use corrnet::{CorrNet, CorrNetConfig, CorrNetOutput};
 pub use flownet::{FlowHead, FlowNet3d, FlowNet3dConfig, NodeDegree, Octaves, weighted_flow_loss};
 pub use hac::{
     ActorMap, CriticMap, HacMapConfig, PointNet2Config, PointNet2Index, PointNet2Segmentation,
 };
-pub use picknet::{GlobalContext, PickNet3d, PickNet3dConfig, PickOutput, with_no_pick_logit};
+pub use picknet::{
+    GlobalContext, PickNet3d, PickNet3dConfig, PickOutput, VisiblePickNet, VisiblePickNetConfig,
+    with_no_pick_logit,
+};
 
 #[cfg(test)]
 #[path = "../../tests/common/mod.rs"]
@@ -314,5 +317,49 @@ mod tests {
         let err = pick.forward(six, &graph).unwrap_err();
         assert!(err.to_string().contains("7"), "{err}");
         assert!(FlowNet3dConfig::new().with_attention_heads(3).init(&device).is_err());
+    }
+
+    #[test]
+    fn a_visible_pick_net_runs_on_a_knn_graph_of_its_points_and_is_its_own_kind() {
+        let device = Device::default();
+        let cloud: Vec<nalgebra::Point3<f32>> = (0..30)
+            .map(|i| nalgebra::Point3::new((i % 6) as f32 * 0.01, (i / 6) as f32 * 0.01, 0.0))
+            .collect();
+        // Every point receives from its 4 nearest others and itself.
+        let graph = knn_graph(&[cloud.clone(), cloud.clone()], 4, &device).unwrap();
+        assert_eq!((graph.num_nodes(), graph.num_edges()), (60, 60 * 5));
+        assert!(graph.in_degrees().iter().all(|&d| d == 4));
+        assert!(knn_graph(&[cloud[..4].to_vec()], 4, &device).is_err(), "k must be below N");
+        assert!(knn_graph(&[], 4, &device).is_err());
+        let config = VisiblePickNetConfig::new(
+            PickNet3dConfig::picknet1().with_head_channels(4).with_output(PickOutput::Softmax),
+        )
+        .with_knn(4);
+        let net = config.init_seeded(&device, 5).unwrap();
+        let g = net.graph(std::slice::from_ref(&cloud), &device).unwrap();
+        let features: Vec<f32> =
+            cloud.iter().flat_map(|p| [p.x, p.y, p.z, 0.01, 0.0, 0.0]).collect();
+        let x = Tensor::<3>::from_data(TensorData::new(features, [1, 30, 6]), &device);
+        let p: Vec<f32> = net.probabilities(x.clone(), &g).unwrap().into_data().to_vec().unwrap();
+        assert!(p.iter().sum::<f32>() < 1.0 && p.iter().all(|v| *v > 0.0));
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("picknet1_visible.safetensors");
+        save_model(&net, &config, &path).unwrap();
+        let (loaded, saved) = load_model::<VisiblePickNet>(&path, &device).unwrap();
+        assert_eq!((saved, loaded.knn()), (config, 4));
+        let q: Vec<f32> = loaded.probabilities(x, &g).unwrap().into_data().to_vec().unwrap();
+        assert_eq!(p, q);
+        // A mesh-graph PickNet3d file is not a visible one, nor the other way round.
+        assert!(matches!(
+            load_model::<PickNet3d>(&path, &device),
+            Err(NetsError::WrongModel { .. })
+        ));
+        let mesh_net = PickNet3dConfig::picknet1().init_seeded(&device, 1).unwrap();
+        let mesh_path = dir.path().join("picknet1.safetensors");
+        save_model(&mesh_net, &PickNet3dConfig::picknet1(), &mesh_path).unwrap();
+        assert!(matches!(
+            load_model::<VisiblePickNet>(&mesh_path, &device),
+            Err(NetsError::WrongModel { .. })
+        ));
     }
 }

@@ -1,11 +1,12 @@
-//! 3DPickNet (thesis §4.2.4): per-node pick-point logits from [xyz, flow] on the mesh graph.
+//! 3DPickNet (thesis §4.2.4): per-node pick-point logits from [xyz, flow] on the mesh graph,
+//! and [`VisiblePickNet`], the same network on a camera's points with a kNN graph of them.
 
 use burn::config::Config;
 use burn::module::Module;
 use burn::tensor::activation::{log_softmax, relu, sigmoid};
 use burn::tensor::{Device, Tensor};
 
-use super::common::{centre, check_cloud, check_graph, init_seeded};
+use super::common::{centre, check_cloud, check_graph, init_seeded, knn_graph};
 use crate::error::{NetsError, Result};
 use crate::layers::{GatConv, GatConvConfig, GraphEdges, Mlp, MlpConfig, MlpNorm};
 use crate::weights::SavedModel;
@@ -203,6 +204,90 @@ pub fn with_no_pick_logit(logits: Tensor<2>) -> Tensor<2> {
 impl SavedModel for PickNet3d {
     type Config = PickNet3dConfig;
     const KIND: &'static str = "PickNet3d";
+    fn from_config(config: &Self::Config, device: &Device) -> Result<Self> {
+        config.init(device)
+    }
+}
+
+/// Configuration of a [`VisiblePickNet`]: a [`PickNet3dConfig`] and the kNN graph's `k`.
+#[derive(Config, Debug, PartialEq)]
+pub struct VisiblePickNetConfig {
+    /// The network (PickNet1: 6 input channels `[xyz, flow]`; PickNet2: 7, with the Gaussian
+    /// of the first pick).
+    pub net: PickNet3dConfig,
+    /// Neighbours of each point in the graph the GAT layers run on.
+    #[config(default = 16)]
+    pub knn: usize,
+}
+
+impl VisiblePickNetConfig {
+    /// Builds the network with burn's / PyG's default initialisation.
+    pub fn init(&self, device: &Device) -> Result<VisiblePickNet> {
+        if self.knn == 0 {
+            return Err(NetsError::Config {
+                model: "VisiblePickNet",
+                reason: "the kNN graph needs k of at least 1".into(),
+            });
+        }
+        Ok(VisiblePickNet { net: self.net.init(device)?, knn: self.knn })
+    }
+
+    /// [`Self::init`] with the weights drawn from `seed` (same seed, same weights).
+    pub fn init_seeded(&self, device: &Device, seed: u64) -> Result<VisiblePickNet> {
+        init_seeded(device, seed, |device| self.init(device))
+    }
+}
+
+/// 3DPickNet on unlabelled points (a depth camera's cloud): the GAT layers run on the points'
+/// own `k`-nearest-neighbour graph ([`VisiblePickNet::graph`]) in place of the simulator's mesh,
+/// which a camera does not give. Its own kind in a weights file, so that a mesh-graph PickNet3d
+/// is never run on points, nor this one on a mesh.
+#[derive(Module, Debug)]
+pub struct VisiblePickNet {
+    /// The network.
+    pub net: PickNet3d,
+    knn: usize,
+}
+
+impl VisiblePickNet {
+    /// The graph this net runs on for a batch of clouds (each of more than `k` points).
+    pub fn graph(
+        &self,
+        clouds: &[Vec<nalgebra::Point3<f32>>],
+        device: &Device,
+    ) -> Result<GraphEdges> {
+        knn_graph(clouds, self.knn, device)
+    }
+
+    /// Per-point logits `[B, N]` ([`PickNet3d::forward`]) on `graph` from [`Self::graph`].
+    pub fn forward(&self, features: Tensor<3>, graph: &GraphEdges) -> Result<Tensor<2>> {
+        self.net.forward(features, graph)
+    }
+
+    /// Per-point pick probabilities `[B, N]` ([`PickNet3d::probabilities`]).
+    pub fn probabilities(&self, features: Tensor<3>, graph: &GraphEdges) -> Result<Tensor<2>> {
+        self.net.probabilities(features, graph)
+    }
+
+    /// Neighbours per point of its graph.
+    pub fn knn(&self) -> usize {
+        self.knn
+    }
+
+    /// Input channels per point.
+    pub fn in_channels(&self) -> usize {
+        self.net.in_channels()
+    }
+
+    /// How its logits are read.
+    pub fn output(&self) -> PickOutput {
+        self.net.output()
+    }
+}
+
+impl SavedModel for VisiblePickNet {
+    type Config = VisiblePickNetConfig;
+    const KIND: &'static str = "VisiblePickNet";
     fn from_config(config: &Self::Config, device: &Device) -> Result<Self> {
         config.init(device)
     }
