@@ -11,8 +11,8 @@
 //! `--set key=value` overrides any of them. Whatever names it, a configuration's
 //! [`PolicyConfig::label`] is the compact label of its non-default keys, which is what JSON files
 //! and tables call the policy. Keys that give the policy privileged information (the
-//! simulator's full state, the mesh graph, ground-truth flow, simulated lookahead) are reported by
-//! [`PolicyConfig::privileges`].
+//! simulator's full state, the mesh graph, ground-truth flow, simulated lookahead, the goal's
+//! complete cloud) are reported by [`PolicyConfig::privileges`].
 
 use std::collections::BTreeMap;
 use std::fmt;
@@ -137,6 +137,21 @@ pub enum FlowSource {
     Net,
     /// The ground truth `goal − observation` per particle (privileged).
     Gt,
+    /// CorrNet on the camera's visible cloud, to the goal cloud `goal` names
+    /// ([`crate::ffan::visible`]): no particles, no mesh.
+    Corrnet,
+}
+
+/// The goal cloud CorrNet's flow runs to (`flow = "corrnet"` only).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum GoalCloud {
+    /// Every particle of the goal as an unordered cloud, without ids, as the thesis gives it
+    /// (privileged: [`Privilege::CompleteGoal`]).
+    #[default]
+    Complete,
+    /// What the camera sees of the goal ([`clothcorr_tasks::Observation::goal_view`]).
+    Visible,
 }
 
 /// Where FFAN's picks come from.
@@ -272,13 +287,21 @@ impl<'de, T: Deserialize<'de>, const AUTO: bool> Deserialize<'de> for Or<T, AUTO
 
 /// FabricFlowAlignNet's options (`policy = "ffan"`); the key names are the compact label's.
 ///
-/// FFAN as built runs on the simulator's particles and mesh graph: **privileged** in every
-/// setting ([`FfanConfig::privileges`]).
+/// FFAN on 3DFlowNet or the true flow runs on the simulator's particles and mesh graph:
+/// **privileged** in every such setting ([`FfanConfig::privileges`]). `flow = "corrnet"` runs on
+/// the camera's visible cloud instead, privileged only with `goal = "complete"`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case", deny_unknown_fields, default)]
 pub struct FfanConfig {
-    /// Where the flow comes from: `net` (3DFlowNet) or `gt` (the ground truth, privileged).
+    /// Where the flow comes from: `net` (3DFlowNet), `gt` (the ground truth, privileged) or
+    /// `corrnet` (CorrNet on the camera's visible cloud).
     pub flow: FlowSource,
+    /// The goal cloud of `flow = "corrnet"`: `complete` (every particle without ids, the
+    /// thesis; privileged) or `visible` (the camera's view of the goal).
+    pub goal: GoalCloud,
+    /// CorrNet's weights for `flow = "corrnet"`: a path relative to the models folder
+    /// ([`crate::ffan::net::models_dir`]), or absolute.
+    pub corrnet_weights: String,
     /// Passes of iterative flow estimation K, 1–16 (1: chosen on the validation flow error;
     /// the thesis used 3).
     pub iters: u32,
@@ -331,6 +354,8 @@ impl Default for FfanConfig {
     fn default() -> Self {
         Self {
             flow: FlowSource::Net,
+            goal: GoalCloud::Complete,
+            corrnet_weights: crate::ffan::visible::CORRNET_FILE.to_owned(),
             iters: 1,
             align: Switch::On,
             picks: PickSource::Auto,
@@ -355,8 +380,10 @@ impl Default for FfanConfig {
 
 /// The order of `ffan`'s keys in its compact label (fixed, so that a configuration has one label;
 /// a key not listed follows in alphabetical order).
-const FFAN_LABEL_ORDER: [&str; 19] = [
+const FFAN_LABEL_ORDER: [&str; 21] = [
     "flow",
+    "goal",
+    "corrnet-weights",
     "iters",
     "align",
     "picks",
@@ -441,8 +468,26 @@ impl FfanConfig {
             why: why.into(),
         };
         let picks = format!("picks={}", value_of("picks"));
+        let corrnet = self.flow == FlowSource::Corrnet;
+        if corrnet && self.corrnet_weights.trim().is_empty() {
+            return Err(ConfigError::BadValue {
+                key: "corrnet-weights".into(),
+                value: self.corrnet_weights.clone(),
+                expected: "pass a weights file (relative to the models folder, or absolute)".into(),
+            });
+        }
         for key in given {
             let key = key.as_str();
+            if matches!(key, "goal" | "corrnet-weights") && !corrnet {
+                return Err(meaningless(
+                    key,
+                    &format!("flow={}", value_of("flow")),
+                    "it is a key of flow=corrnet's; set flow=corrnet or drop it",
+                ));
+            }
+            if corrnet && let Some(why) = not_on_points(key, self) {
+                return Err(meaningless(key, "flow=corrnet", why));
+            }
             if BANK_KEYS.contains(&key) && self.picks != PickSource::Bank {
                 return Err(meaningless(key, &picks, "the bank's keys go with picks=bank"));
             }
@@ -475,6 +520,13 @@ impl FfanConfig {
 
     /// What privileged information this setting uses.
     pub fn privileges(&self) -> Vec<Privilege> {
+        if self.flow == FlowSource::Corrnet {
+            // The camera's view, and with `goal=complete` the goal's every particle (no ids).
+            return match self.goal {
+                GoalCloud::Complete => vec![Privilege::CompleteGoal],
+                GoalCloud::Visible => Vec::new(),
+            };
+        }
         // The clouds are the simulator's particles, labelled alike in observation and goal,
         // and 3DFlowNet and the pick nets run on the simulator's mesh graph.
         let mut p = vec![Privilege::FullState, Privilege::MeshGraph];
@@ -495,6 +547,29 @@ impl FfanConfig {
 
     fn to_table(&self) -> toml::Table {
         toml::Table::try_from(self).unwrap_or_default()
+    }
+}
+
+/// Why `key`, set away from its default in `config`, cannot go with `flow=corrnet`, whose
+/// points are a camera's: unlabelled, with no mesh and no simulator state behind them.
+fn not_on_points(key: &str, config: &FfanConfig) -> Option<&'static str> {
+    match key {
+        "sym" => Some(
+            "the symmetry average maps particles by the mesh's labelling, and a camera's points have none; drop it",
+        ),
+        "pick-sym" => Some(
+            "the pick nets' symmetry average maps particles by the mesh's labelling, and a camera's points have none; drop it",
+        ),
+        "refine" => Some(
+            "refine=parts splits the flow into the mesh's connected parts, and a camera gives no mesh; drop it",
+        ),
+        "picks" if config.picks == PickSource::Bank => {
+            Some("the pick bank's examples are the mesh's particles; use picks=auto, net or rule")
+        }
+        "pass2" => Some("there is no aligned-goal CorrNet; drop it"),
+        "look" => Some("lookahead simulates candidates from the simulator's full state; drop it"),
+        "members" => Some("no ensemble of the visible-cloud pick nets is built; drop it"),
+        _ => None,
     }
 }
 
@@ -909,6 +984,8 @@ mod tests {
             "ffan:picks=bank,pass2=aligned,bank-k=2,bank-place=flow",
             "ffan:picks=bank,bank-shape=0,bank-list=64,bank-fit=rigid,bank-turn=on",
             "ffan:picks=net,members=3",
+            "ffan:flow=corrnet,goal=visible,picks=rule",
+            "ffan:flow=corrnet,corrnet-weights=/runs/c.safetensors,iters=2,snap=20,second=0.4",
         ] {
             let c = ffan(label);
             assert_eq!(c.label(), label, "{label} is its own canonical label");
@@ -932,7 +1009,8 @@ mod tests {
     #[test]
     fn presets_resolve_and_are_contracts() {
         let names: Vec<String> = presets().unwrap().into_iter().map(|p| p.name).collect();
-        for name in ["ffan", "ffan-best", "oracle-flow", "oracle-replay", "random"] {
+        for name in ["ffan", "ffan-best", "ffan-corrnet", "oracle-flow", "oracle-replay", "random"]
+        {
             assert!(names.iter().any(|n| n == name), "preset {name} is shipped");
         }
         for name in &names {
@@ -1044,5 +1122,52 @@ mod tests {
         assert!(p("ffan:look=3").contains(&Privilege::SimulatorLookahead));
         assert!(!p("ffan").contains(&Privilege::SimulatorLookahead));
         assert_eq!(p("oracle-replay"), vec![Privilege::GoalActions]);
+        // On the camera's points: the goal's complete cloud is the only privilege, and a
+        // visible goal has none.
+        assert_eq!(p("ffan-corrnet"), vec![Privilege::CompleteGoal]);
+        assert_eq!(p("ffan:flow=corrnet,goal=visible"), Vec::<Privilege>::new());
+        assert_eq!(p("ffan:flow=corrnet,goal=visible,picks=rule,iters=2"), Vec::<Privilege>::new());
+    }
+
+    #[test]
+    fn flow_corrnet_refuses_what_needs_particles_or_the_mesh() {
+        let msg = |label: &str| resolve(label, &[]).unwrap_err().to_string();
+        for (label, key) in [
+            ("ffan:flow=corrnet,sym=mesh", "sym=mesh"),
+            ("ffan:flow=corrnet,refine=parts", "refine=parts"),
+            ("ffan:flow=corrnet,picks=bank", "picks=bank"),
+            ("ffan:flow=corrnet,pass2=aligned", "pass2=aligned"),
+            ("ffan:flow=corrnet,look=3", "look=3"),
+            ("ffan:flow=corrnet,pick-sym=grid", "pick-sym=grid"),
+            ("ffan:flow=corrnet,members=2", "members=2"),
+        ] {
+            let m = msg(label);
+            assert!(m.contains(key) && m.contains("flow=corrnet"), "{label}: {m}");
+        }
+        assert!(msg("ffan:flow=corrnet,refine=parts").contains("mesh"));
+        assert!(msg("ffan:flow=corrnet,look=2").contains("full state"));
+        // The keys of flow=corrnet mean nothing with another flow.
+        let m = msg("ffan:goal=visible");
+        assert!(m.contains("goal=visible") && m.contains("flow=net"), "{m}");
+        let m = msg("ffan:flow=gt,corrnet-weights=c.safetensors");
+        assert!(m.contains("corrnet-weights") && m.contains("flow=gt"), "{m}");
+        let m = msg("ffan:flow=corrnet,corrnet-weights=");
+        assert!(m.contains("corrnet-weights") && m.contains("weights file"), "{m}");
+        assert!(msg("ffan:flow=corrnet,goal=all").contains("complete"));
+        // What works on points is accepted.
+        for ok in [
+            "ffan-corrnet",
+            "ffan:flow=corrnet,iters=3,snap=50",
+            "ffan:flow=corrnet,align=off",
+            "ffan:flow=corrnet,picks=net,second=0.7,second-pick=flow",
+        ] {
+            assert!(resolve(ok, &[]).is_ok(), "{ok}");
+        }
+        let c = ffan("ffan-corrnet");
+        assert_eq!(
+            (c.flow, c.goal, c.picks),
+            (FlowSource::Corrnet, GoalCloud::Complete, PickSource::Net)
+        );
+        assert_eq!(c.corrnet_weights, "corrnet_visible_400.safetensors");
     }
 }

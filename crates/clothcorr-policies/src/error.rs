@@ -91,6 +91,14 @@ pub enum PolicyError {
     /// RANSAC alignment that failed.
     #[error("RANSAC: {0}")]
     Ransac(#[source] GeomError),
+    /// A configuration given to the builder of another pipeline.
+    #[error("{setting}: {fix}")]
+    WrongBuilder {
+        /// The configuration's label.
+        setting: String,
+        /// Which builder makes it.
+        fix: &'static str,
+    },
     /// Simulated lookahead over no candidates.
     #[error("no candidate actions to simulate")]
     NoCandidates,

@@ -1,7 +1,8 @@
 //! The policies of clothcorr, each a [`clothcorr_tasks::Policy`], with their typed
 //! configurations ([`config`]) and the shipped presets:
 //!
-//! - [`ffan`] (`ffan`, `ffan-best`, …): FabricFlowAlignNet, thesis ch. 4;
+//! - [`ffan`] (`ffan`, `ffan-best`, …): FabricFlowAlignNet, thesis ch. 4, on the simulator's
+//!   particles, and on what a camera sees ([`ffan::visible`], `ffan-corrnet`);
 //! - [`OracleFlow`] (`oracle-flow`): given the ground-truth flow (goal − current, per particle),
 //!   picks the way FabricFlowNet/FFAN would and places each pick at pick + flow;
 //! - [`OracleReplay`] (`oracle-replay`): replays the actions that made the goal;
@@ -44,6 +45,9 @@ pub const DEMO_FOLD_POLICY: &str = "ffan-best";
 /// A fresh policy as `config` describes it, called by its compact label.
 pub fn make_policy(config: &PolicyConfig) -> Result<Box<dyn Policy>, TaskError> {
     let policy: Box<dyn Policy> = match config {
+        PolicyConfig::Ffan(c) if c.flow == config::FlowSource::Corrnet => {
+            Box::new(ffan::visible::make_visible_ffan(c)?)
+        }
         PolicyConfig::Ffan(c) => Box::new(ffan::make_ffan(c)?),
         PolicyConfig::OracleFlow(c) => Box::new(OracleFlow::new(c.params())),
         PolicyConfig::OracleReplay(_) => Box::new(OracleReplay),

@@ -9,6 +9,8 @@
 //!
 //! The particles' positions are the clouds, as in the thesis (SoftGym particles, and the mesh
 //! graph the networks run on is the simulator's: privileged information, see docs/policies.md).
+//! [`visible`] is the same pipeline on what a camera sees (`flow=corrnet`): CorrNet's flow on
+//! the visible points, no particles and no mesh.
 
 pub mod bank;
 pub mod features;
@@ -16,6 +18,7 @@ pub mod lookahead;
 pub mod net;
 pub mod refine;
 pub mod symmetry;
+pub mod visible;
 
 use clothcorr_geom::{RansacConfig, ransac_rigid_from_flow};
 use clothcorr_sim::{Arm, ClothMesh, PickPlace};
@@ -99,6 +102,13 @@ pub fn make_ffan_in(config: &FfanConfig, dir: &std::path::Path) -> Result<Ffan, 
     let mut estimator: Box<dyn FlowEstimator> = match config.flow {
         FlowSource::Gt => Box::new(GroundTruthFlow),
         FlowSource::Net => net_flow(&net::flownet_path(dir))?,
+        FlowSource::Corrnet => {
+            return Err(PolicyError::WrongBuilder {
+                setting: name.clone(),
+                fix: "flow=corrnet runs on the camera's points; build it with ffan::visible::make_visible_ffan",
+            }
+            .at(name));
+        }
     };
     let aligned_net = config.flow == FlowSource::Net
         && config.align.is_on()
@@ -635,7 +645,7 @@ impl Ffan {
 }
 
 /// Keeps every point inside the simulator's workspace (a goal may lie partly outside it).
-fn clamp(mut action: PickPlace, obs: &Observation<'_>) -> PickPlace {
+pub(crate) fn clamp(mut action: PickPlace, obs: &Observation<'_>) -> PickPlace {
     let (lo, hi) = (obs.params.workspace_min, obs.params.workspace_max);
     for arm in &mut action.arms {
         for p in [&mut arm.pick, &mut arm.place] {
