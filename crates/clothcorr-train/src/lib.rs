@@ -1,18 +1,20 @@
-//! Training of FFAN's networks (`clothcorr train flownet|picknet|pickbank`): one supervised loop
+//! Training of the networks (`clothcorr train flownet|picknet|picknet-visible|corrnet|pickbank`): one supervised loop
 //! ([`train_supervised`]: seeded batches, Adam's learning-rate schedule, a validation split,
 //! atomic safetensors checkpoints, loss curves as CSV and PNG, resumable runs) that every
 //! trainer shares, and the trainers on it: 3DFlowNet with the thesis' weighted L2 on the mesh
-//! graph ([`train_flownet`]), 3DPickNet1/2 with weighted BCE ([`train_picknet`]); besides them
-//! the pick nets' flows as a trained 3DFlowNet estimates them ([`estimate_pick_flows_cached`])
-//! and the pick bank ([`build_pick_bank`]).
+//! graph ([`train_flownet`]), 3DPickNet1/2 with weighted BCE ([`train_picknet`]), the same pick
+//! nets on a camera's visible points ([`train_picknet_visible`]), CorrNet ([`train_corrnet`]);
+//! besides them the pick nets' flows as a trained 3DFlowNet estimates them
+//! ([`estimate_pick_flows_cached`]) and the pick bank ([`build_pick_bank`]).
 //!
 //! Determinism: the sample of step `s` is drawn from a `ChaCha8Rng` seeded by (seed, s), so a
 //! resumed run sees the samples an uninterrupted run would. What a resume does not restore is
 //! Adam's moment estimates (they restart from zero), so resumed weights are close to, not the
 //! same bits as, an uninterrupted run's.
 //!
-//! Privileged information: the networks run on the simulator's mesh graph (its edges), as the
-//! thesis does; a real camera gives no such graph.
+//! Privileged information: 3DFlowNet and 3DPickNet1/2 run on the simulator's mesh graph (its
+//! edges), as the thesis does; a real camera gives no such graph. CorrNet and the visible-cloud
+//! pick nets run on the camera's points, and read the simulator's state only for their labels.
 
 #![warn(missing_docs)]
 
@@ -24,6 +26,7 @@ mod flownet;
 mod pick_flows;
 mod pickbank;
 mod picknet;
+mod picknet_visible;
 mod plot;
 mod supervised;
 mod tensors;
@@ -32,7 +35,7 @@ pub use checkpoint::{LossRow, TrainState, run_files};
 pub use clothcorr_nets::layers::{BlockKind, DgcnnConfig};
 pub use clothcorr_nets::models::{
     CorrNetConfig, FlowHead, FlowNet3dConfig, GlobalContext, NodeDegree, Octaves, PickNet3dConfig,
-    PickOutput,
+    PickOutput, VisiblePickNetConfig,
 };
 pub use config::TrainConfig;
 pub use corr_picture::write_corr_picture;
@@ -46,6 +49,10 @@ pub use flownet::{
 pub use pick_flows::{estimate_pick_flows, estimate_pick_flows_cached};
 pub use pickbank::build_pick_bank;
 pub use picknet::{pick_error, train_picknet};
+pub use picknet_visible::{
+    VISIBLE_PICK_RUN, VisiblePickReport, load_visible_picknets, pick_pairs, train_picknet_visible,
+    visible_pick_configs, visible_pick_report, visible_pick_val,
+};
 pub use plot::write_loss_png;
 pub use supervised::{Progress, SupervisedRun, SupervisedTask, TaskStart, train_supervised};
 

@@ -43,7 +43,7 @@ fn weighted_bce(logits: Tensor<2>, labels: Tensor<2>, weights: Tensor<2>) -> Ten
 /// thesis' BCE weighted `1 + bump·label` ([`PickOutput::Sigmoid`]), or the cross-entropy of
 /// `softmax([l, 0])` against the labels normalised per row, where a row without labels (no
 /// second arm) puts all its mass on the "no pick" entry ([`PickOutput::Softmax`]).
-fn pick_loss(
+pub(crate) fn pick_loss(
     output: PickOutput,
     logits: Tensor<2>,
     labels: Vec<f32>,
@@ -74,7 +74,7 @@ fn pick_loss(
     }
 }
 
-fn argmax(v: &[f32]) -> usize {
+pub(crate) fn argmax(v: &[f32]) -> usize {
     v.iter()
         .enumerate()
         .fold((0, f32::NEG_INFINITY), |b, (k, &x)| if x > b.1 { (k, x) } else { b })

@@ -1,4 +1,4 @@
-//! `clothcorr train flownet|picknet|flow-error`: FFAN's networks from `clothcorr gen --kind fold`
+//! `clothcorr train flownet|picknet|picknet-visible|corrnet|...`: the networks from `clothcorr gen --kind fold`
 //! data, into `models/` by default (resumable: rerun the same command to continue).
 
 use std::path::PathBuf;
@@ -9,8 +9,8 @@ use clothcorr_tasks::FoldData;
 use clothcorr_tasks::corr_data::PairFamily;
 use clothcorr_train::{
     BlockKind, FlowHead, FlowNet3dConfig, GlobalContext, NodeDegree, Octaves, PickNet3dConfig,
-    PickOutput, Progress, TrainConfig, build_pick_bank, estimate_pick_flows_cached,
-    flow_error_vs_k, load_flownet, train_flownet_as, train_picknet,
+    PickOutput, Progress, TrainConfig, VisiblePickNetConfig, build_pick_bank,
+    estimate_pick_flows_cached, flow_error_vs_k, load_flownet, train_flownet_as, train_picknet,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -29,6 +29,11 @@ pub enum TrainCommand {
     /// CorrNet's error on held-out pairs: the MSE as the thesis and PyTorch's `nn.MSELoss`
     /// define it (m²) and per-point L2 errors (mm), per goal family.
     CorrError(CorrErrorArgs),
+    /// 3DPickNet1/2 on the camera's visible points (a kNN graph of them, no mesh), the pick
+    /// nets of `ffan:flow=corrnet`: on `clothcorr gen --kind corr` single-step pairs, their
+    /// label flow as input, labelled by the picked particles' observed positions (privileged,
+    /// training only). Files `picknet{1,2}_visible.*` in --out.
+    PicknetVisible(PickNetVisibleArgs),
     /// The pick bank `ffan:picks=bank` consults: every sample's observation, goal and picked
     /// particles, on a coarse grid of particles (`OUT/pick_bank.npz`).
     Pickbank(PickBankArgs),
@@ -225,6 +230,38 @@ pub struct CorrNetArgs {
 }
 
 #[derive(Args)]
+pub struct PickNetVisibleArgs {
+    #[command(flatten)]
+    pub common: CommonTrainArgs,
+    /// Neighbours per point of the kNN graph the GAT layers run on.
+    #[arg(long, default_value_t = 16, value_parser = clap::value_parser!(u16).range(1..=64))]
+    pub knn: u16,
+    /// The head also sees the cloud-wide max of the last graph layer's features (off: the
+    /// thesis' per-node head).
+    #[arg(long)]
+    pub global_context: bool,
+    /// GATConv layers (thesis: 3).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u16).range(1..=12))]
+    pub gat_layers: u16,
+    /// Attention heads per GATConv layer, of 16 channels each.
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u16).range(1..=16))]
+    pub pick_heads: u16,
+    /// The head MLP's hidden width.
+    #[arg(long, default_value_t = 64, value_parser = clap::value_parser!(u16).range(1..=1024))]
+    pub pick_hidden: u16,
+    /// The loss: `bce` (per-point weighted BCE, the thesis) or `softmax` (one distribution over
+    /// the points and "no pick").
+    #[arg(long, value_enum, default_value_t = PickLossArg::Bce)]
+    pub pick_loss: PickLossArg,
+    /// BCE weight of the labelled points (`--pick-loss bce`).
+    #[arg(long, default_value_t = 10.0)]
+    pub pick_weight: f32,
+    /// Map each training pair by one of the eight axis-keeping turns and mirrors of the plane.
+    #[arg(long)]
+    pub augment: bool,
+}
+
+#[derive(Args)]
 pub struct CorrErrorArgs {
     /// Dataset folder from `clothcorr gen --kind corr`.
     #[arg(long)]
@@ -301,6 +338,7 @@ pub fn run(command: TrainCommand) -> anyhow::Result<()> {
         TrainCommand::FlowError(a) => run_flow_error(a),
         TrainCommand::Pickbank(a) => run_pick_bank(a),
         TrainCommand::Corrnet(a) => run_corrnet(a),
+        TrainCommand::PicknetVisible(a) => run_picknet_visible(a),
         TrainCommand::CorrError(a) => run_corr_error(a),
     }
 }
@@ -532,6 +570,66 @@ fn run_corrnet(args: CorrNetArgs) -> anyhow::Result<()> {
     bar.finish_and_clear();
     print_final("corrnet", &state, &config);
     println!("wrote {}/{}*", args.common.out.display(), args.name);
+    Ok(())
+}
+
+fn run_picknet_visible(args: PickNetVisibleArgs) -> anyhow::Result<()> {
+    if args.common.init.is_some() {
+        anyhow::bail!("--init is for train flownet and corrnet; the pick nets resume from --out");
+    }
+    let data = clothcorr_tasks::CorrData::load(&args.common.data, args.common.limit)
+        .with_context(|| format!("loading {}", args.common.data.display()))?;
+    let config = TrainConfig {
+        pick_weight: args.pick_weight,
+        augment: args.augment,
+        ..args.common.config()
+    };
+    let net = PickNet3dConfig::picknet1()
+        .with_global_context(GlobalContext(args.global_context))
+        .with_gat_layers(args.gat_layers as usize)
+        .with_heads(args.pick_heads as usize)
+        .with_mlp_hidden(args.pick_hidden as usize)
+        .with_output(match args.pick_loss {
+            PickLossArg::Bce => PickOutput::Sigmoid,
+            PickLossArg::Softmax => PickOutput::Softmax,
+        });
+    let model_config = VisiblePickNetConfig::new(net).with_knn(args.knn as usize);
+    let val = clothcorr_train::visible_pick_val(&data, config.val_fraction);
+    println!(
+        "picknet-visible: {} pairs with picks ({} held out) from {} ({}, N = {}), to {}",
+        clothcorr_train::pick_pairs(&data).len(),
+        val.len(),
+        args.common.data.display(),
+        if data.corr.complete { "complete" } else { "visible" },
+        data.corr.points,
+        args.common.out.display()
+    );
+    let bar = step_bar(config.steps);
+    let mut on_step = |p: &Progress| show_step(&bar, p);
+    let state = clothcorr_train::train_picknet_visible(
+        &data,
+        &args.common.out,
+        &config,
+        &model_config,
+        None,
+        &mut on_step,
+    )
+    .with_context(|| format!("training picknet-visible into {}", args.common.out.display()))?;
+    bar.finish_and_clear();
+    print_final("picknet-visible", &state, &config);
+    let (net1, net2) = clothcorr_train::load_visible_picknets(&args.common.out)?;
+    let r =
+        clothcorr_train::visible_pick_report(&net1, &net2, &data, &val, None, config.pick_weight)?;
+    println!(
+        "  on all {} held-out pairs: first pick {:.1} mm from a picked particle ({:.1} % within 2 cm), second pick {:.1} mm ({} two-arm pairs), arm count right in {:.1} %",
+        r.pairs,
+        r.first_mm,
+        100.0 * r.first_within_2cm,
+        r.second_mm,
+        r.two_arm_pairs,
+        100.0 * r.arms_right
+    );
+    println!("wrote {}/picknet{{1,2}}_visible*", args.common.out.display());
     Ok(())
 }
 
