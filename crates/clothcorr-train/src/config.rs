@@ -57,7 +57,8 @@ pub struct TrainConfig {
     /// which must equal the run's. `None` (and runs saved before the field): from scratch.
     #[serde(default)]
     pub init: Option<PathBuf>,
-    /// CorrNet only: map each training pair (observation, goal and flow together) by one of the
+    /// CorrNet and the visible-cloud pick nets: map each training pair (observation, goal, flow
+    /// and pick labels together) by one of the
     /// eight turns and mirrors of the plane that keep the towel's axes (drawn per pair and
     /// step), so that a fold of one corner teaches the folds of the other three. Off: the pairs
     /// as generated.
