@@ -35,8 +35,11 @@ fn sample(corner: usize, index: i64) -> CorrSample {
         })
         .collect();
     let flatten = |ps: &[Point3<f32>]| ps.iter().flat_map(|p| [p.x, p.y, p.z]).collect::<Vec<_>>();
-    let flow: Vec<f32> =
-        flat.iter().zip(&goal).flat_map(|(p, g)| (g - p).iter().copied().collect::<Vec<_>>()).collect();
+    let flow: Vec<f32> = flat
+        .iter()
+        .zip(&goal)
+        .flat_map(|(p, g)| (g - p).iter().copied().collect::<Vec<_>>())
+        .collect();
     CorrSample {
         obs: flatten(&flat),
         flow,
@@ -91,8 +94,8 @@ fn the_visible_pick_nets_learn_which_corner_moves_and_resume() {
         lr: 3e-3,
         ..TrainConfig::default()
     };
-    let state = train_picknet_visible(&data, out.path(), &config, &net(), None, &mut |_| ())
-        .unwrap();
+    let state =
+        train_picknet_visible(&data, out.path(), &config, &net(), None, &mut |_| ()).unwrap();
     let curve: Vec<(f64, f64)> = state.curve.iter().map(|r| (r.val, r.val_mm)).collect();
     assert_eq!(curve.len(), 3);
     let (net1, net2) = load_visible_picknets(out.path()).unwrap();
@@ -105,8 +108,7 @@ fn the_visible_pick_nets_learn_which_corner_moves_and_resume() {
 
     // A rerun with more steps resumes: 20 more steps, one more row.
     let more = TrainConfig { steps: 170, ..config.clone() };
-    let state = train_picknet_visible(&data, out.path(), &more, &net(), None, &mut |_| ())
-        .unwrap();
+    let state = train_picknet_visible(&data, out.path(), &more, &net(), None, &mut |_| ()).unwrap();
     assert_eq!((state.step, state.curve.len()), (170, 4));
     // Other settings into the same folder are refused, as is a net of another graph.
     let other = TrainConfig { seed: 9, ..more.clone() };

@@ -340,14 +340,15 @@ mod tests {
         let features: Vec<f32> =
             cloud.iter().flat_map(|p| [p.x, p.y, p.z, 0.01, 0.0, 0.0]).collect();
         let x = Tensor::<3>::from_data(TensorData::new(features, [1, 30, 6]), &device);
-        let p: Vec<f32> = net.probabilities(x.clone(), &g).unwrap().into_data().to_vec().unwrap();
+        let p: Vec<f32> =
+            net.probabilities(x.clone(), &g).unwrap().into_data().try_to_vec().unwrap();
         assert!(p.iter().sum::<f32>() < 1.0 && p.iter().all(|v| *v > 0.0));
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("picknet1_visible.safetensors");
         save_model(&net, &config, &path).unwrap();
         let (loaded, saved) = load_model::<VisiblePickNet>(&path, &device).unwrap();
         assert_eq!((saved, loaded.knn()), (config, 4));
-        let q: Vec<f32> = loaded.probabilities(x, &g).unwrap().into_data().to_vec().unwrap();
+        let q: Vec<f32> = loaded.probabilities(x, &g).unwrap().into_data().try_to_vec().unwrap();
         assert_eq!(p, q);
         // A mesh-graph PickNet3d file is not a visible one, nor the other way round.
         assert!(matches!(
