@@ -1,11 +1,15 @@
 #!/usr/bin/env python3
 """PyTorch / PyG timings of the same layers and sizes as clothcorr-nets' `layers` bench and of
-FlowNet3d (`models` bench: forward and forward + backward + Adam step), on CPU, median of 9 runs
-after 2 warm-ups.
+FlowNet3d and CorrNet (`models` bench: forward and forward + backward + Adam step), on CPU,
+median of --runs (default 9) runs after 2 warm-ups.
 
-Run: /work/pyref/bin/python scripts/reference/bench_torch.py [layers|flownet] [--threads N] [--sdpa]
-(default: both; torch's default thread count, 2 on this machine; --sdpa: FlowNet3d's attention
-through torch's fused `scaled_dot_product_attention` instead of DCP's explicit softmax(QKᵀ)V)."""
+Run: /work/pyref/bin/python scripts/reference/bench_torch.py [layers|flownet|corrnet]
+         [--threads N] [--sdpa] [--runs R]
+(default: all three; torch's default thread count, 2 on this machine; --sdpa: FlowNet3d's
+attention, and CorrNet's two self-attentions, through torch's fused
+`scaled_dot_product_attention` instead of DCP's explicit softmax(QKᵀ)V; CorrNet's
+cross-attention keeps the explicit form because its weights are the soft correspondence).
+`flownet` and `layers` need torch_geometric; `corrnet` needs torch alone."""
 
 import sys
 import time
@@ -17,7 +21,8 @@ from make_fixtures import DcpAttention, DcpBlock, DcpDgcnn, DcpFeedForward, DcpL
 torch.manual_seed(0)
 
 
-def median_ms(f, runs=9):
+def median_ms(f, runs=None):
+    runs = runs or RUNS
     f()
     f()
     times = []
@@ -59,6 +64,7 @@ class SdpaAttention(DcpAttention):
 
 
 SDPA = "--sdpa" in sys.argv
+RUNS = int(sys.argv[sys.argv.index("--runs") + 1]) if "--runs" in sys.argv else 9
 
 
 class CrossBlock(torch.nn.Module):
@@ -122,16 +128,77 @@ def bench_flownet():
               f"train step {median_ms(step):8.2f} ms")
 
 
+class CorrNet(torch.nn.Module):
+    """clothcorr-nets' CorrNet (`src/models/corrnet.rs`): separate DCP DGCNN encoders (static
+    kNN on xyz, cat(x_j, x_i), 1x1 Conv2d + BN2d + ReLU, max over k) on each cloud scaled by 10
+    and centred; DCP's full transformer direction (encoder self-attention + FF over the goal,
+    decoder self-attention, cross-attention, FF; d_ff = 2 emb); weights = the cross-attention
+    averaged over the heads; flow = weights @ goal - obs + MLP(phi + T(phi, psi)) / 10, the MLP
+    emb -> hidden... -> 3 with ReLU and no norm."""
+
+    def __init__(self, channels, emb, heads, hidden):
+        super().__init__()
+        self.obs_encoder, self.goal_encoder = DcpDgcnn(channels, emb), DcpDgcnn(channels, emb)
+        self.cross = DcpBlock(emb, heads, 2 * emb)
+        if SDPA:
+            self.cross.enc_attn, self.cross.dec_self = SdpaAttention(heads, emb), SdpaAttention(heads, emb)
+        widths = [emb] + hidden + [3]
+        layers = []
+        for i in range(len(widths) - 1):
+            layers.append(torch.nn.Linear(widths[i], widths[i + 1]))
+            if i + 2 < len(widths):
+                layers.append(torch.nn.ReLU())
+        self.residual = torch.nn.Sequential(*layers)
+
+    def forward(self, obs, goal, obs_idx, goal_idx):
+        phi = self.obs_encoder(obs * 10, obs_idx)
+        psi = self.goal_encoder(goal * 10, goal_idx)
+        embedding, attention = self.cross(phi, psi)
+        weights = attention.mean(1)
+        return weights @ goal - obs + self.residual(phi + embedding) / 10, weights
+
+
+# name: (DGCNN channels, emb, k, residual hidden widths); 4 heads in both.
+CORRNET_SIZES = {
+    "corrnet": ([64, 64, 128, 256], 512, 20, [256, 128, 64]),  # TAX-Pose's
+    "corrnet-small": ([32, 32, 64, 128], 256, 16, [128, 64, 32]),  # what `train corrnet` trains
+}
+
+
+def bench_corrnet(n=400, batch=1):
+    for name, (channels, emb, k, hidden) in CORRNET_SIZES.items():
+        torch.manual_seed(0)
+        net = CorrNet(channels, emb, 4, hidden)
+
+        def cloud():
+            # The Rust bench's clouds: a 0.3 m square, 2 cm thick.
+            return torch.rand(batch, n, 3) * torch.tensor([0.3, 0.3, 0.02]) - torch.tensor([0.15, 0.15, 0.0])
+        obs, goal = cloud(), cloud()
+        obs_idx, goal_idx = knn_index(obs, k), knn_index(goal, k)
+        target = (torch.rand(batch, n, 3) * 2 - 1) * 0.05
+        net.eval()
+        with torch.no_grad():
+            fwd = median_ms(lambda: net(obs, goal, obs_idx, goal_idx))
+        net.train()
+        optim = torch.optim.Adam(net.parameters(), lr=1e-3)
+
+        def step():
+            optim.zero_grad()
+            ((net(obs, goal, obs_idx, goal_idx)[0] - target) ** 2).mean().backward()
+            optim.step()
+        print(f"{f'{name}/n{n}/b{batch}':<48} forward {fwd:8.2f} ms   "
+              f"train step {median_ms(step):8.2f} ms")
+
+
 def main():
     args = sys.argv[1:]
     if "--threads" in args:
         torch.set_num_threads(int(args[args.index("--threads") + 1]))
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads"
-          + (", FlowNet3d attention by scaled_dot_product_attention" if SDPA else ""))
-    if "layers" not in args:
-        bench_flownet()
-    if "flownet" not in args:
-        bench_layers()
+          + (", scaled_dot_product_attention where no weights are kept" if SDPA else ""))
+    cases = [c for c in ("flownet", "corrnet", "layers") if c in args] or ["flownet", "corrnet", "layers"]
+    for case in cases:
+        {"flownet": bench_flownet, "corrnet": bench_corrnet, "layers": bench_layers}[case]()
 
 
 def bench_layers():

@@ -13,7 +13,7 @@ use std::time::Instant;
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Tensor, TensorData};
-use clothcorr_nets::layers::{BlockKind, softmax_attention};
+use clothcorr_nets::layers::{BlockKind, DgcnnConfig, softmax_attention};
 use clothcorr_nets::models::{
     CorrNet, CorrNetConfig, FlowNet3d, FlowNet3dConfig, PickNet3d, PickNet3dConfig, knn_index,
     mesh_graph,
@@ -173,11 +173,25 @@ fn bench_flownet(filter: &str, side: usize, batch: usize, kind: BlockKind) {
     }
 }
 
-fn bench_corrnet(filter: &str, n: usize, batch: usize) {
-    let name = format!("corrnet/n{n}/b{batch}");
-    if !name.contains(filter) {
+/// CorrNet at TAX-Pose's size (`corrnet`: DGCNN 64-64-128-256 → 512, k = 20, residual
+/// 256-128-64) or at the size `clothcorr train corrnet` trains (`corrnet-small`: 32-32-64-128 →
+/// 256, k = 16, residual 128-64-32); 4 heads and DCP's full block in both.
+fn bench_corrnet(filter: &str, small: bool, n: usize, batch: usize) {
+    let prefix = if small { "corrnet-small" } else { "corrnet" };
+    let name = format!("{prefix}/n{n}/b{batch}");
+    if !wanted(&name, filter, false) && !wanted(&name, filter, true) {
         return;
     }
+    let config = if small {
+        CorrNetConfig::new()
+            .with_encoder(
+                DgcnnConfig::new().with_channels(vec![32, 32, 64, 128]).with_emb_dims(256),
+            )
+            .with_knn(16)
+            .with_residual_hidden(vec![128, 64, 32])
+    } else {
+        CorrNetConfig::new()
+    };
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let cloud = |rng: &mut ChaCha8Rng| -> Vec<nalgebra::Point3<f32>> {
         (0..n)
@@ -193,12 +207,15 @@ fn bench_corrnet(filter: &str, n: usize, batch: usize) {
     let obs: Vec<_> = (0..batch).map(|_| cloud(&mut rng)).collect();
     let goal: Vec<_> = (0..batch).map(|_| cloud(&mut rng)).collect();
     for train in [false, true] {
+        if !wanted(&name, filter, train) {
+            continue;
+        }
         let device = if train { Device::default().autodiff() } else { Device::default() };
-        let obs_knn = knn_index(&obs, 20, &device).unwrap();
-        let goal_knn = knn_index(&goal, 20, &device).unwrap();
+        let obs_knn = knn_index(&obs, config.knn, &device).unwrap();
+        let goal_knn = knn_index(&goal, config.knn, &device).unwrap();
         let obs_t = clothcorr_nets::models::clouds_tensor(&obs, &device).unwrap();
         let goal_t = clothcorr_nets::models::clouds_tensor(&goal, &device).unwrap();
-        let model: CorrNet = CorrNetConfig::new().init_seeded(&device, 1).unwrap();
+        let model: CorrNet = config.init_seeded(&device, 1).unwrap();
         let forward = |m: &CorrNet| {
             m.forward(obs_t.clone(), goal_t.clone(), &obs_knn, &goal_knn).unwrap().flow
         };
@@ -275,8 +292,9 @@ fn main() {
     for batch in [1, 8] {
         bench_flownet(&filter, 40, batch, BlockKind::Cross);
         bench_flownet(&filter, 48, batch, BlockKind::Cross);
-        bench_corrnet(&filter, 400, batch);
-        bench_corrnet(&filter, 2000, batch);
+        bench_corrnet(&filter, false, 400, batch);
+        bench_corrnet(&filter, true, 400, batch);
+        bench_corrnet(&filter, false, 2000, batch);
         bench_picknet(&filter, 48, batch);
     }
 }
