@@ -3,9 +3,9 @@
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{BatchNorm, BatchNormConfig, Linear, LinearConfig};
-use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
+use super::edge_ops::{batch_norm_relu, max_over_groups};
 use super::{LayerError, Mlp, MlpConfig, MlpNorm, NeighbourIndex, expect_channels};
 
 /// DCP's `get_graph_feature` on a given kNN index: for row `i` with neighbours `j_1..j_k`, the
@@ -30,8 +30,7 @@ pub fn edge_features(x: Tensor<2>, knn: &NeighbourIndex) -> Result<Tensor<2>, La
 }
 
 fn max_over_neighbours(edges: Tensor<2>, k: usize) -> Tensor<2> {
-    let [rows, channels] = edges.dims();
-    edges.reshape([rows / k, k, channels]).max_dim(1).reshape([rows / k, channels])
+    max_over_groups(edges, k)
 }
 
 /// Configuration of an [`EdgeConv`].
@@ -167,10 +166,90 @@ impl Dgcnn {
         let mut h = edge_features(points.reshape([b * n, c]), knn)?;
         let mut pooled = Vec::with_capacity(self.convs.len());
         for (conv, norm) in self.convs.iter().zip(&self.norms) {
-            h = relu(norm.forward(conv.forward(h)));
+            h = batch_norm_relu(norm, conv.forward(h));
             pooled.push(max_over_neighbours(h.clone(), k));
         }
-        let y = relu(self.embedding_norm.forward(self.embedding.forward(Tensor::cat(pooled, 1))));
+        let y =
+            batch_norm_relu(&self.embedding_norm, self.embedding.forward(Tensor::cat(pooled, 1)));
         Ok(y.reshape([b, n, self.emb_dims()]))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::module::Module;
+    use burn::tensor::activation::relu;
+    use burn::tensor::{Device, Tensor, TensorData};
+
+    use super::{DgcnnConfig, NeighbourIndex, edge_features};
+
+    /// The encoder written with burn's own ops (its batch norm, ReLU and `max_dim`), as it was
+    /// before the fused ops of `edge_ops.rs`.
+    fn unfused(net: &super::Dgcnn, points: Tensor<3>, knn: &NeighbourIndex) -> Tensor<3> {
+        let [b, n, c] = points.dims();
+        let points = points.clone() - points.mean_dim(1);
+        let k = knn.k();
+        let max = |h: Tensor<2>| {
+            let [rows, channels] = h.dims();
+            h.reshape([rows / k, k, channels]).max_dim(1).reshape([rows / k, channels])
+        };
+        let mut h = edge_features(points.reshape([b * n, c]), knn).unwrap();
+        let mut pooled = Vec::new();
+        for (conv, norm) in net.convs.iter().zip(&net.norms) {
+            h = relu(norm.forward(conv.forward(h)));
+            pooled.push(max(h.clone()));
+        }
+        let y = relu(net.embedding_norm.forward(net.embedding.forward(Tensor::cat(pooled, 1))));
+        y.reshape([b, n, net.emb_dims()])
+    }
+
+    #[test]
+    fn dgcnn_with_fused_ops_matches_burns_ops_in_value_and_gradient() {
+        let device = Device::flex().autodiff();
+        let (b, n, k) = (2, 30, 5);
+        let net = crate::models::init_seeded(&device, 3, |d| {
+            Ok(DgcnnConfig::new().with_channels(vec![8, 8, 16, 32]).with_emb_dims(24).init(d)?)
+        })
+        .unwrap();
+        let values: Vec<f32> = (0..b * n * 3).map(|i| (i as f32 * 0.377).sin()).collect();
+        let points = Tensor::<3>::from_data(TensorData::new(values, [b, n, 3]), &device);
+        // Each point's neighbours: itself and the next k − 1 points of its cloud (cyclically).
+        let flat: Vec<usize> =
+            (0..b * n).flat_map(|r| (0..k).map(move |j| r / n * n + (r % n + j) % n)).collect();
+        let knn = NeighbourIndex::new(&flat, k, b * n, &device).unwrap();
+        let weights: Vec<f32> = (0..b * n * 24).map(|i| (i as f32 * 0.911).cos()).collect();
+        let r = Tensor::<3>::from_data(TensorData::new(weights, [b, n, 24]), &device);
+        let run = |fused: bool| {
+            let x = points.clone().require_grad();
+            let y = if fused {
+                net.forward(x.clone(), &knn).unwrap()
+            } else {
+                unfused(&net, x.clone(), &knn)
+            };
+            let grads = (y.clone() * r.clone()).sum().backward();
+            let flat = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap();
+            let mut out = vec![
+                y.into_data().try_to_vec::<f32>().unwrap(),
+                x.grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap(),
+            ];
+            for conv in net.convs.iter().chain([&net.embedding]) {
+                out.push(flat(conv.weight.grad(&grads).unwrap()));
+            }
+            out
+        };
+        let (mut fused, mut plain) = (run(true), run(false));
+        // At inference (running statistics, plain device) too.
+        let (valid, plain_device) = (net.valid(), Device::flex());
+        let knn = NeighbourIndex::new(&flat, k, b * n, &plain_device).unwrap();
+        let points = points.without_autodiff();
+        let read = |t: Tensor<3>| t.into_data().try_to_vec::<f32>().unwrap();
+        fused.push(read(valid.forward(points.clone(), &knn).unwrap()));
+        plain.push(read(unfused(&valid, points, &knn)));
+        for (i, (a, b)) in fused.iter().zip(&plain).enumerate() {
+            let scale = b.iter().fold(0f32, |m, v| m.max(v.abs()));
+            let error = a.iter().zip(b).fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+            assert!(scale > 0.0, "tensor {i} is all zero");
+            assert!(error <= 1e-5 * scale, "tensor {i}: error {error:e} at scale {scale:e}");
+        }
     }
 }

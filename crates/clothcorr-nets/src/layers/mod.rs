@@ -14,6 +14,7 @@
 
 mod attention;
 mod edge_conv;
+mod edge_ops;
 mod fused_attention;
 mod gat;
 mod graph_attention;
@@ -28,6 +29,7 @@ pub use attention::{
     FeedForward, MultiHeadAttention,
 };
 pub use edge_conv::{Dgcnn, DgcnnConfig, EdgeConv, EdgeConvConfig, edge_features};
+pub use edge_ops::EdgeOpsBackend;
 pub use fused_attention::{SoftmaxAttentionBackend, softmax_attention};
 pub use gat::{GatConv, GatConvConfig};
 pub use graph_attention::GraphAttentionBackend;
