@@ -303,13 +303,15 @@ fn norm_forward(
     let [rows, channels] = dims2(x);
     let (mean, _, scale, shift) = per_channel(gamma, beta, stats, epsilon);
     let x = values(x);
-    let mut out = vec![0f32; rows * channels];
-    for (o, row) in
-        out.chunks_exact_mut(channels.max(1)).zip(x.storage::<f32>().chunks_exact(channels.max(1)))
-    {
-        for ((((o, &v), &m), &s), &b) in o.iter_mut().zip(row).zip(&mean).zip(&scale).zip(&shift) {
-            *o = ((v - m) * s + b).max(0.0);
-        }
+    let mut out = Vec::with_capacity(rows * channels);
+    for row in x.storage::<f32>().chunks_exact(channels.max(1)) {
+        out.extend(
+            row.iter()
+                .zip(&mean)
+                .zip(&scale)
+                .zip(&shift)
+                .map(|(((&v, &m), &s), &b)| ((v - m) * s + b).max(0.0)),
+        );
     }
     tensor(out, [rows, channels])
 }
@@ -329,27 +331,35 @@ fn norm_backward(
     let (x, grad) = (values(x), values(grad));
     let (xs, gs) = (x.storage::<f32>(), grad.storage::<f32>());
     // g = dy where the forward's output was positive: the same expression as the forward's, so
-    // the same bits decide.
-    let mut masked = vec![0f32; rows * channels];
+    // the same bits decide. (Zipped slices throughout, so that the loops vectorise.)
+    let mut masked = Vec::with_capacity(rows * channels);
     let (mut sum_g, mut sum_gx) = (vec![0f64; channels], vec![0f64; channels]);
-    for ((m_row, x_row), g_row) in
-        masked.chunks_exact_mut(width).zip(xs.chunks_exact(width)).zip(gs.chunks_exact(width))
-    {
-        for c in 0..channels {
-            let centred = x_row[c] - mean[c];
-            let g = if centred * scale[c] + shift[c] > 0.0 { g_row[c] } else { 0.0 };
-            m_row[c] = g;
-            sum_g[c] += f64::from(g);
-            sum_gx[c] += f64::from(g * (centred * inv_std[c]));
+    for (x_row, g_row) in xs.chunks_exact(width).zip(gs.chunks_exact(width)) {
+        let start = masked.len();
+        masked.extend(
+            x_row
+                .iter()
+                .zip(g_row)
+                .zip(&mean)
+                .zip(&scale)
+                .zip(&shift)
+                .map(|((((&x, &g), &m), &s), &b)| if (x - m) * s + b > 0.0 { g } else { 0.0 }),
+        );
+        let sums = sum_g.iter_mut().zip(sum_gx.iter_mut());
+        for (((sg, sgx), &g), (&x, (&m, &i))) in
+            sums.zip(&masked[start..]).zip(x_row.iter().zip(mean.iter().zip(&inv_std)))
+        {
+            *sg += f64::from(g);
+            *sgx += f64::from(g * ((x - m) * i));
         }
     }
     let count = rows.max(1) as f64;
     let mean_g: Vec<f32> = sum_g.iter().map(|s| (s / count) as f32).collect();
     let mean_gx: Vec<f32> = sum_gx.iter().map(|s| (s / count) as f32).collect();
-    for (m_row, x_row) in masked.chunks_exact_mut(width).zip(xs.chunks_exact(width)) {
-        for c in 0..channels {
-            let normalised = (x_row[c] - mean[c]) * inv_std[c];
-            m_row[c] = scale[c] * (m_row[c] - mean_g[c] - normalised * mean_gx[c]);
+    for (d_row, x_row) in masked.chunks_exact_mut(width).zip(xs.chunks_exact(width)) {
+        let channel = mean.iter().zip(&inv_std).zip(&scale).zip(mean_g.iter().zip(&mean_gx));
+        for ((d, &x), (((&m, &i), &s), (&mg, &mgx))) in d_row.iter_mut().zip(x_row).zip(channel) {
+            *d = s * (*d - mg - (x - m) * i * mgx);
         }
     }
     let per_channel = |v: &[f64]| tensor(v.iter().map(|&s| s as f32).collect(), [channels]);
@@ -373,11 +383,11 @@ fn max_forward(x: &FlexTensor, group: usize) -> (FlexTensor, Vec<u32>) {
         o.copy_from_slice(&block[..channels]);
         for (n, row) in block.chunks_exact(width).enumerate().skip(1) {
             for ((best, index), &v) in o.iter_mut().zip(a.iter_mut()).zip(row) {
-                // flex's argmax: the first maximum, or the first NaN.
-                if !best.is_nan() && (v.is_nan() || v > *best) {
-                    *best = v;
-                    *index = n as u32;
-                }
+                // flex's argmax: the first maximum, or the first NaN. Without branches (`|`,
+                // `&`, selects), so that the loop vectorises.
+                let better = (v > *best) | (v.is_nan() & !best.is_nan());
+                *best = if better { v } else { *best };
+                *index = if better { n as u32 } else { *index };
             }
         }
     }
