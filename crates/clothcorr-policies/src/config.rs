@@ -26,7 +26,7 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 pub const PRESETS_TOML: &str = include_str!("../presets.toml");
 
 /// The kinds of policy, by the name their compact labels start with.
-pub const POLICY_KINDS: [&str; 4] = ["ffan", "oracle-flow", "oracle-replay", "random"];
+pub const POLICY_KINDS: [&str; 5] = ["ffan", "hac", "oracle-flow", "oracle-replay", "random"];
 
 /// What went wrong in naming or configuring a policy. Every message names the key, the value
 /// and what would be accepted.
@@ -646,11 +646,46 @@ pub struct OracleReplayConfig {}
 #[serde(deny_unknown_fields)]
 pub struct RandomConfig {}
 
+/// `hac`'s options: HAC-Cloth's hybrid actor-critic maps (thesis ch. 5) trained by `clothcorr
+/// train hac` for one task and one goal input.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields, default)]
+pub struct HacConfig {
+    /// What the policy was trained for: `fold` or `smooth`.
+    pub task: crate::hac::HacTask,
+    /// Its goal input: `gt` (privileged), `estimated`, `goal-points` or `none`.
+    pub input: crate::hac::HacInput,
+    /// The folder of `hac_{task}_{input}_{actor,critic}.safetensors`: relative to the models
+    /// folder ([`crate::ffan::net::models_dir`]), or absolute; empty: the models folder.
+    pub weights: String,
+    /// CorrNet's weights for `input = "estimated"`, as `ffan`'s `corrnet-weights`.
+    pub corrnet_weights: String,
+}
+
+impl Default for HacConfig {
+    fn default() -> Self {
+        Self {
+            task: crate::hac::HacTask::Fold,
+            input: crate::hac::HacInput::Gt,
+            weights: String::new(),
+            corrnet_weights: crate::ffan::visible::CORRNET_FILE.into(),
+        }
+    }
+}
+
+impl HacConfig {
+    fn label(&self) -> String {
+        label_of("hac", self, &["task", "input", "weights", "corrnet-weights"])
+    }
+}
+
 /// One policy's whole configuration.
 #[derive(Debug, Clone, PartialEq)]
 pub enum PolicyConfig {
     /// FabricFlowAlignNet.
     Ffan(FfanConfig),
+    /// HAC-Cloth.
+    Hac(HacConfig),
     /// The ground-truth-flow oracle.
     OracleFlow(OracleFlowConfig),
     /// The replay of the goal's actions.
@@ -664,6 +699,7 @@ impl PolicyConfig {
     pub fn kind(&self) -> &'static str {
         match self {
             PolicyConfig::Ffan(_) => "ffan",
+            PolicyConfig::Hac(_) => "hac",
             PolicyConfig::OracleFlow(_) => "oracle-flow",
             PolicyConfig::OracleReplay(_) => "oracle-replay",
             PolicyConfig::Random(_) => "random",
@@ -675,6 +711,7 @@ impl PolicyConfig {
     pub fn label(&self) -> String {
         match self {
             PolicyConfig::Ffan(c) => c.label(),
+            PolicyConfig::Hac(c) => c.label(),
             PolicyConfig::OracleFlow(c) => c.label(),
             PolicyConfig::OracleReplay(_) | PolicyConfig::Random(_) => self.kind().to_owned(),
         }
@@ -684,6 +721,7 @@ impl PolicyConfig {
     pub fn privileges(&self) -> Vec<Privilege> {
         match self {
             PolicyConfig::Ffan(c) => c.privileges(),
+            PolicyConfig::Hac(c) => c.input.privileges(),
             PolicyConfig::OracleFlow(_) => vec![Privilege::FullState, Privilege::GroundTruthFlow],
             PolicyConfig::OracleReplay(_) => vec![Privilege::GoalActions],
             // It picks a uniformly drawn particle where it lies.
@@ -695,6 +733,7 @@ impl PolicyConfig {
     pub fn to_table(&self) -> toml::Table {
         let mut table = match self {
             PolicyConfig::Ffan(c) => toml::Table::try_from(c),
+            PolicyConfig::Hac(c) => toml::Table::try_from(c),
             PolicyConfig::OracleFlow(c) => toml::Table::try_from(c),
             PolicyConfig::OracleReplay(c) => toml::Table::try_from(c),
             PolicyConfig::Random(c) => toml::Table::try_from(c),
@@ -720,6 +759,7 @@ impl PolicyConfig {
     fn from_table(kind: &str, table: &toml::Table) -> Result<Self, ConfigError> {
         let config = match kind {
             "ffan" => PolicyConfig::Ffan(typed(kind, table)?),
+            "hac" => PolicyConfig::Hac(typed(kind, table)?),
             "oracle-flow" => PolicyConfig::OracleFlow(typed(kind, table)?),
             "oracle-replay" => PolicyConfig::OracleReplay(typed(kind, table)?),
             "random" => PolicyConfig::Random(typed(kind, table)?),
@@ -728,7 +768,7 @@ impl PolicyConfig {
         match &config {
             PolicyConfig::Ffan(c) => c.validate()?,
             PolicyConfig::OracleFlow(c) => c.validate()?,
-            PolicyConfig::OracleReplay(_) | PolicyConfig::Random(_) => {}
+            PolicyConfig::Hac(_) | PolicyConfig::OracleReplay(_) | PolicyConfig::Random(_) => {}
         }
         Ok(config)
     }

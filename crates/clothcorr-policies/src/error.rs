@@ -102,6 +102,12 @@ pub enum PolicyError {
     /// Simulated lookahead over no candidates.
     #[error("no candidate actions to simulate")]
     NoCandidates,
+    /// A HAC-Cloth input or action that cannot be used.
+    #[error("{problem}")]
+    BadAction {
+        /// What is wrong and the fix.
+        problem: String,
+    },
 }
 
 impl PolicyError {

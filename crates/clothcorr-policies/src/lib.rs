@@ -3,6 +3,8 @@
 //!
 //! - [`ffan`] (`ffan`, `ffan-best`, …): FabricFlowAlignNet, thesis ch. 4, on the simulator's
 //!   particles, and on what a camera sees ([`ffan::visible`], `ffan-corrnet`);
+//! - [`hac`] (`hac-fold-gt`, `hac-smooth-none`, …): HAC-Cloth, thesis ch. 5, hybrid
+//!   actor-critic maps over the camera's visible cloud;
 //! - [`OracleFlow`] (`oracle-flow`): given the ground-truth flow (goal − current, per particle),
 //!   picks the way FabricFlowNet/FFAN would and places each pick at pick + flow;
 //! - [`OracleReplay`] (`oracle-replay`): replays the actions that made the goal;
@@ -22,6 +24,7 @@
 pub mod config;
 mod error;
 pub mod ffan;
+pub mod hac;
 mod oracle;
 mod random;
 
@@ -49,6 +52,7 @@ pub fn make_policy(config: &PolicyConfig) -> Result<Box<dyn Policy>, TaskError> 
             Box::new(ffan::visible::make_visible_ffan(c)?)
         }
         PolicyConfig::Ffan(c) => Box::new(ffan::make_ffan(c)?),
+        PolicyConfig::Hac(c) => Box::new(hac::make_hac(c, &config.label())?),
         PolicyConfig::OracleFlow(c) => Box::new(OracleFlow::new(c.params())),
         PolicyConfig::OracleReplay(_) => Box::new(OracleReplay),
         PolicyConfig::Random(_) => Box::new(RandomPolicy::new(0)),

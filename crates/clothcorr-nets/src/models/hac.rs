@@ -16,7 +16,7 @@ use crate::layers::{
 use crate::weights::SavedModel;
 
 /// Configuration of a [`PointNet2Segmentation`] (PyG's / HACMan's segmentation example).
-#[derive(Config, Debug)]
+#[derive(Config, Debug, PartialEq)]
 pub struct PointNet2Config {
     /// Feature channels per input point (6 for `[xyz, flow]`).
     #[config(default = 6)]
@@ -34,17 +34,30 @@ pub struct PointNet2Config {
     /// positions inside the set abstractions too, so that metres become values of order one.
     #[config(default = 10.0)]
     pub input_scale: f32,
+    /// Every hidden and output width of the MLPs is divided by this (1: HACMan's sizes). On two
+    /// CPU cores the full-size update is the training budget's limit, so HAC-Cloth's shipped
+    /// policies use a narrower backbone.
+    #[config(default = 1)]
+    pub width_divisor: usize,
 }
 
 impl PointNet2Config {
-    /// Per-point output channels (the last feature propagation's width).
-    pub const OUT_CHANNELS: usize = 128;
+    /// Per-point output channels (the last feature propagation's width): 128 / `width_divisor`.
+    pub fn out_channels(&self) -> usize {
+        self.width(128)
+    }
+
+    fn width(&self, full: usize) -> usize {
+        (full / self.width_divisor.max(1)).max(1)
+    }
 
     /// Builds the backbone: SA `[C+3, 64, 64, 128]`, SA `[131, 128, 128, 256]`, global SA
     /// `[259, 256, 512, 1024]`, FP `[1280, 256, 256]`, FP `[384, 256, 128]`, FP
-    /// `[128 + C, 128, 128, 128]`.
+    /// `[128 + C, 128, 128, 128]`, every width but `C` and the 3 of the positions divided by
+    /// `width_divisor`.
     pub fn init(&self, device: &Device) -> Result<PointNet2Segmentation> {
         let c = self.in_channels;
+        let w = |full: usize| self.width(full);
         let ok_ratio = self.ratios.iter().all(|r| *r > 0.0 && *r <= 1.0);
         let ok_radius = self.radii.iter().all(|r| r.is_finite() && *r > 0.0);
         if c == 0
@@ -52,25 +65,28 @@ impl PointNet2Config {
             || !ok_radius
             || self.group_size == 0
             || !self.input_scale.is_normal()
+            || self.width_divisor == 0
+            || self.width_divisor > 64
         {
             return Err(NetsError::Config {
                 model: "PointNet2Segmentation",
                 reason: format!(
-                    "need in_channels > 0, ratios in (0, 1], positive radii, group_size > 0 and a \
-                     normal input scale, got {self:?}"
+                    "need in_channels > 0, ratios in (0, 1], positive radii, group_size > 0, a \
+                     normal input scale and width_divisor in 1..=64, got {self:?}"
                 ),
             });
         }
         let sa = |channels: Vec<usize>| SetAbstractionConfig::new(channels).init(device);
         let fp = |channels: Vec<usize>| FeaturePropagationConfig::new(channels).init(device);
         Ok(PointNet2Segmentation {
-            sa1: sa(vec![c + 3, 64, 64, 128])?,
-            sa2: sa(vec![128 + 3, 128, 128, 256])?,
-            sa3: sa(vec![256 + 3, 256, 512, 1024])?,
-            fp3: fp(vec![1024 + 256, 256, 256])?,
-            fp2: fp(vec![256 + 128, 256, 128])?,
-            fp1: fp(vec![128 + c, 128, 128, Self::OUT_CHANNELS])?,
+            sa1: sa(vec![c + 3, w(64), w(64), w(128)])?,
+            sa2: sa(vec![w(128) + 3, w(128), w(128), w(256)])?,
+            sa3: sa(vec![w(256) + 3, w(256), w(512), w(1024)])?,
+            fp3: fp(vec![w(1024) + w(256), w(256), w(256)])?,
+            fp2: fp(vec![w(256) + w(128), w(256), w(128)])?,
+            fp1: fp(vec![w(128) + c, w(128), w(128), self.out_channels()])?,
             in_channels: c,
+            out_channels: self.out_channels(),
             input_scale: self.input_scale,
         })
     }
@@ -176,7 +192,7 @@ impl PointNet2Index {
 /// MLP, with skip links) back to a 128-wide feature per input point.
 ///
 /// Input: features `[B, N, C]`, positions `[B, N, 3]` (metres), the batch's index; output
-/// `[B, N, 128]`.
+/// `[B, N, 128 / width_divisor]`.
 #[derive(Module, Debug)]
 pub struct PointNet2Segmentation {
     /// First set abstraction.
@@ -192,11 +208,12 @@ pub struct PointNet2Segmentation {
     /// Level-1 → input-point propagation.
     pub fp1: FeaturePropagation,
     in_channels: usize,
+    out_channels: usize,
     input_scale: f32,
 }
 
 impl PointNet2Segmentation {
-    /// Per-point features `[B, N, 128]`.
+    /// Per-point features `[B, N, out_channels]`.
     pub fn forward(
         &self,
         features: Tensor<3>,
@@ -220,18 +237,18 @@ impl PointNet2Segmentation {
         let f2 = self.fp3.forward(x3, Some(x2), &index.fp3)?;
         let f1 = self.fp2.forward(f2, Some(x1), &index.fp2)?;
         let f0 = self.fp1.forward(f1, Some(x0), &index.fp1)?;
-        Ok(f0.reshape([b, n, PointNet2Config::OUT_CHANNELS]))
+        Ok(f0.reshape([b, n, self.out_channels]))
     }
 }
 
 /// Configuration of an [`ActorMap`] and a [`CriticMap`].
-#[derive(Config, Debug)]
+#[derive(Config, Debug, PartialEq)]
 pub struct HacMapConfig {
     /// The backbone.
     #[config(default = "PointNet2Config::new()")]
     pub backbone: PointNet2Config,
-    /// Hidden widths of the per-point heads (actor: 128 → hidden → 3; each critic:
-    /// 128 + 3 → hidden → 1).
+    /// Hidden widths of the per-point heads (actor: features → hidden → 3; each critic:
+    /// features + 3 → hidden → 1), before the backbone's `width_divisor` divides them.
     #[config(default = "vec![128, 128, 128]")]
     pub head_hidden: Vec<usize>,
 }
@@ -239,7 +256,8 @@ pub struct HacMapConfig {
 impl HacMapConfig {
     fn head(&self, d_in: usize, d_out: usize, device: &Device) -> Result<Mlp> {
         let mut widths = vec![d_in];
-        widths.extend_from_slice(&self.head_hidden);
+        let divisor = self.backbone.width_divisor.max(1);
+        widths.extend(self.head_hidden.iter().map(|w| (w / divisor).max(1)));
         widths.push(d_out);
         Ok(MlpConfig::new(widths).with_norm(MlpNorm::None).init(device)?)
     }
@@ -248,13 +266,13 @@ impl HacMapConfig {
     pub fn init_actor(&self, device: &Device) -> Result<ActorMap> {
         Ok(ActorMap {
             backbone: self.backbone.init(device)?,
-            head: self.head(PointNet2Config::OUT_CHANNELS, 3, device)?,
+            head: self.head(self.backbone.out_channels(), 3, device)?,
         })
     }
 
     /// Builds the critic.
     pub fn init_critic(&self, device: &Device) -> Result<CriticMap> {
-        let d = PointNet2Config::OUT_CHANNELS + 3;
+        let d = self.backbone.out_channels() + 3;
         Ok(CriticMap {
             backbone: self.backbone.init(device)?,
             q1: self.head(d, 1, device)?,
