@@ -103,7 +103,9 @@ impl Default for HacTrainConfig {
             checkpoint_every: 5,
             seed: 0,
             td3: Td3Config { bc_weight: 1.0, ..Td3Config::default() },
-            nets: HacMapConfig::new(),
+            nets: HacMapConfig::new().with_backbone(
+                clothcorr_nets::models::PointNet2Config::new().with_batch_norm(false),
+            ),
             corrnet: None,
         }
     }
@@ -492,6 +494,15 @@ pub fn train_hac(
         state.seconds = row.seconds;
         if state.rounds % config.checkpoint_every == 0 || state.rounds == config.rounds {
             write_checkpoint(&files.checkpoint, &agent, &replay, &state)?;
+            // Continue from what was written: burn's batch-norm running statistics of a module
+            // in memory can differ in the last bits from its record, and an interrupted run
+            // continues from the record.
+            agent = Td3::load(
+                &files.checkpoint,
+                config.td3.clone(),
+                config.nets.clone(),
+                state.updates,
+            )?;
             let nets = agent.nets();
             save_model(&nets.actor, &nets.config, &files.weights[0])
                 .map_err(|source| RlError::Net { what: "ActorMap", source })?;

@@ -49,7 +49,8 @@ fn toy_nets() -> HacMapConfig {
             .with_radii([0.08, 0.16])
             .with_group_size(8)
             .with_ratios([0.5, 0.5])
-            .with_width_divisor(8),
+            .with_width_divisor(8)
+            .with_batch_norm(false),
     )
 }
 
@@ -138,4 +139,43 @@ fn the_replay_buffer_round_trips_and_refuses_bad_files() {
     let err = ReplayBuffer::load(&path).unwrap_err().to_string();
     assert!(err.contains("replay.npz") && err.contains("npz"), "{err}");
     assert!(ReplayBuffer::new(0).is_err());
+}
+
+#[test]
+fn a_saved_and_loaded_agent_updates_as_the_original() {
+    let n = 24;
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let mut replay = ReplayBuffer::new(64).unwrap();
+    for k in 0..32 {
+        let (obs, target) = toy_obs(&mut rng, n);
+        let (next, _) = toy_obs(&mut rng, n);
+        let reward = if k % 3 == 0 { 1.0 } else { 0.0 };
+        let t = Transition {
+            obs,
+            pick: target,
+            motion: [0.3, 0.1, 0.0],
+            reward,
+            done: false,
+            next,
+            demo: k % 2 == 0,
+        };
+        replay.push(t).unwrap();
+    }
+    let config = Td3Config { bc_weight: 1.0, ..Td3Config::default() };
+    let mut a = Td3::new(config.clone(), toy_nets(), 5).unwrap();
+    let batch = |u: u64| replay.sample(8, &mut ChaCha8Rng::seed_from_u64(u));
+    a.clone_step(&batch(100), 1).unwrap();
+    a.update(&batch(0), 0).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    a.save(dir.path()).unwrap();
+    let mut b = Td3::load(dir.path(), config, toy_nets(), a.updates).unwrap();
+    // The optimisers' moments and the networks' weights come back: the updates agree. (The
+    // batch norms' running statistics of the online networks need not: the trainer continues
+    // from the checkpoint it has just written, so that a resumed run and an uninterrupted one
+    // see the same.)
+    for u in 1..6 {
+        let sa = a.update(&batch(u), u).unwrap();
+        let sb = b.update(&batch(u), u).unwrap();
+        assert_eq!(sa, sb, "update {u}");
+    }
 }

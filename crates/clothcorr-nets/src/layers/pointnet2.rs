@@ -66,6 +66,9 @@ pub struct SetAbstractionConfig {
     /// Shared MLP widths, starting with `in_channels + 3` (features then relative xyz), e.g.
     /// `[3 + 3, 64, 64, 128]` for HACMan's first level.
     pub channels: Vec<usize>,
+    /// The MLP's normalisation (PyG's: batch norm).
+    #[config(default = "MlpNorm::Batch")]
+    pub norm: MlpNorm,
 }
 
 /// PointNet++ set abstraction (PyG `PointNetConv` with max aggregation, no self-loops added):
@@ -88,7 +91,7 @@ pub struct SetAbstraction {
 impl SetAbstractionConfig {
     /// Builds the layer (PyG MLP defaults: batch norm, plain last layer).
     pub fn init(&self, device: &Device) -> Result<SetAbstraction, LayerError> {
-        let mlp = MlpConfig::new(self.channels.clone()).with_norm(MlpNorm::Batch).init(device)?;
+        let mlp = MlpConfig::new(self.channels.clone()).with_norm(self.norm).init(device)?;
         if mlp.in_channels() < 3 {
             return Err(LayerError::Config("set abstraction input must include xyz".into()));
         }
@@ -211,6 +214,9 @@ impl InterpolationIndex {
 pub struct FeaturePropagationConfig {
     /// MLP widths starting with `sparse_channels + skip_channels`, e.g. `[256 + 128, 256, 128]`.
     pub channels: Vec<usize>,
+    /// The MLP's normalisation (PyG's: batch norm).
+    #[config(default = "MlpNorm::Batch")]
+    pub norm: MlpNorm,
 }
 
 /// PointNet++ feature propagation (PyG's `FPModule`):
@@ -231,7 +237,7 @@ pub struct FeaturePropagation {
 impl FeaturePropagationConfig {
     /// Builds the layer (PyG MLP defaults: batch norm, plain last layer).
     pub fn init(&self, device: &Device) -> Result<FeaturePropagation, LayerError> {
-        let mlp = MlpConfig::new(self.channels.clone()).with_norm(MlpNorm::Batch).init(device)?;
+        let mlp = MlpConfig::new(self.channels.clone()).with_norm(self.norm).init(device)?;
         Ok(FeaturePropagation { mlp })
     }
 }

@@ -39,6 +39,11 @@ pub struct PointNet2Config {
     /// policies use a narrower backbone.
     #[config(default = 1)]
     pub width_divisor: usize,
+    /// Batch norm in the MLPs (HACMan's, PyG's). HAC-Cloth's trainer goes without: a target
+    /// network's running statistics are not parameters Polyak averaging reaches, and small
+    /// replay batches make batch statistics noisy.
+    #[config(default = true)]
+    pub batch_norm: bool,
 }
 
 impl PointNet2Config {
@@ -76,8 +81,12 @@ impl PointNet2Config {
                 ),
             });
         }
-        let sa = |channels: Vec<usize>| SetAbstractionConfig::new(channels).init(device);
-        let fp = |channels: Vec<usize>| FeaturePropagationConfig::new(channels).init(device);
+        let norm = if self.batch_norm { MlpNorm::Batch } else { MlpNorm::None };
+        let sa =
+            |channels: Vec<usize>| SetAbstractionConfig::new(channels).with_norm(norm).init(device);
+        let fp = |channels: Vec<usize>| {
+            FeaturePropagationConfig::new(channels).with_norm(norm).init(device)
+        };
         Ok(PointNet2Segmentation {
             sa1: sa(vec![c + 3, w(64), w(64), w(128)])?,
             sa2: sa(vec![w(128) + 3, w(128), w(128), w(256)])?,

@@ -6,4 +6,5 @@ pub mod policy;
 pub mod sim;
 pub mod suite;
 pub mod train;
+pub mod train_hac;
 pub mod vision;

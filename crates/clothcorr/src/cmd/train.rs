@@ -34,6 +34,9 @@ pub enum TrainCommand {
     /// label flow as input, labelled by the picked particles' observed positions (privileged,
     /// training only). Files `picknet{1,2}_visible.*` in --out.
     PicknetVisible(PickNetVisibleArgs),
+    /// HAC-Cloth (thesis ch. 5): TD3 with HACMan's hybrid update on the camera's visible cloud,
+    /// for `--task fold|smooth` with `--input gt|estimated|goal-points|none`; resumable.
+    Hac(super::train_hac::HacArgs),
     /// The pick bank `ffan:picks=bank` consults: every sample's observation, goal and picked
     /// particles, on a coarse grid of particles (`OUT/pick_bank.npz`).
     Pickbank(PickBankArgs),
@@ -338,6 +341,7 @@ pub fn run(command: TrainCommand) -> anyhow::Result<()> {
         TrainCommand::FlowError(a) => run_flow_error(a),
         TrainCommand::Pickbank(a) => run_pick_bank(a),
         TrainCommand::Corrnet(a) => run_corrnet(a),
+        TrainCommand::Hac(a) => super::train_hac::run_hac(a),
         TrainCommand::PicknetVisible(a) => run_picknet_visible(a),
         TrainCommand::CorrError(a) => run_corr_error(a),
     }
