@@ -56,16 +56,19 @@ fn main() {
         });
     }
     for divisor in [1usize, 2, 4] {
-        let nets = HacMapConfig::new()
-            .with_backbone(PointNet2Config::new().with_width_divisor(divisor).with_batch_norm(false));
+        let nets = HacMapConfig::new().with_backbone(
+            PointNet2Config::new().with_width_divisor(divisor).with_batch_norm(false),
+        );
         for batch in [16usize, 32, 64] {
             let name = format!("hac-update/d{divisor}/b{batch}");
             if !want(&name) {
                 continue;
             }
-            let mut agent = Td3::new(Td3Config { policy_delay: 1, ..Td3Config::default() }, nets.clone(), 0)
-                .expect("agent");
-            let batch_t: Vec<&Transition> = (0..batch).map(|k| &transitions[k % transitions.len()]).collect();
+            let mut agent =
+                Td3::new(Td3Config { policy_delay: 1, ..Td3Config::default() }, nets.clone(), 0)
+                    .expect("agent");
+            let batch_t: Vec<&Transition> =
+                (0..batch).map(|k| &transitions[k % transitions.len()]).collect();
             let mut seed = 0;
             let ms = median_ms(|| {
                 seed += 1;
@@ -90,13 +93,18 @@ fn main() {
             env.reset(k).expect("reset");
             k += 1;
             let obs = env.observe(&observer, 0).expect("observe");
-            let a = map.pick_place(obs.positions[0], [0.3, 0.2, 0.0], env.params()).expect("action");
+            let a =
+                map.pick_place(obs.positions[0], [0.3, 0.2, 0.0], env.params()).expect("action");
             env.step(&a).expect("step");
         });
         let reset = median_ms(|| {
             env.reset(k).expect("reset");
             k += 1;
         });
-        println!("{:<32} {:9.1} ms   (observe + pick-and-place; reset {reset:.1} ms apart)", "env-step", ms - reset);
+        println!(
+            "{:<32} {:9.1} ms   (observe + pick-and-place; reset {reset:.1} ms apart)",
+            "env-step",
+            ms - reset
+        );
     }
 }
