@@ -674,8 +674,20 @@ impl Default for HacConfig {
 }
 
 impl HacConfig {
+    /// `hac:task=T,input=I` and the other keys that differ from their defaults: the task and
+    /// the input always, since they name which policy it is.
     fn label(&self) -> String {
-        label_of("hac", self, &["task", "input", "weights", "corrnet-weights"])
+        let rest: Vec<String> = changed_keys(self, &["weights", "corrnet-weights"])
+            .iter()
+            .filter(|(k, _)| k.as_str() != "task" && k.as_str() != "input")
+            .map(|(k, v)| format!("{k}={}", display_value(v)))
+            .collect();
+        let mut label = format!("hac:task={},input={}", self.task.name(), self.input.name());
+        for part in rest {
+            label.push(',');
+            label.push_str(&part);
+        }
+        label
     }
 }
 
@@ -1049,8 +1061,21 @@ mod tests {
     #[test]
     fn presets_resolve_and_are_contracts() {
         let names: Vec<String> = presets().unwrap().into_iter().map(|p| p.name).collect();
-        for name in ["ffan", "ffan-best", "ffan-corrnet", "oracle-flow", "oracle-replay", "random"]
-        {
+        for name in [
+            "ffan",
+            "ffan-best",
+            "ffan-corrnet",
+            "hac-fold-gt",
+            "hac-fold-estimated",
+            "hac-fold-goal-points",
+            "hac-smooth-gt",
+            "hac-smooth-estimated",
+            "hac-smooth-goal-points",
+            "hac-smooth-none",
+            "oracle-flow",
+            "oracle-replay",
+            "random",
+        ] {
             assert!(names.iter().any(|n| n == name), "preset {name} is shipped");
         }
         for name in &names {

@@ -15,7 +15,10 @@ fn every_preset_and_key_is_documented() {
         );
         let config = resolve(&preset.name, &[]).unwrap().config;
         assert!(doc.contains(&format!("`{}`", config.label())), "label of {}", preset.name);
-        let kinds_with_keys = matches!(config, PolicyConfig::Ffan(_) | PolicyConfig::OracleFlow(_));
+        let kinds_with_keys = matches!(
+            config,
+            PolicyConfig::Ffan(_) | PolicyConfig::Hac(_) | PolicyConfig::OracleFlow(_)
+        );
         for key in config.to_table().keys().filter(|k| *k != "policy") {
             assert!(
                 kinds_with_keys && doc.contains(&format!("| `{key}` |")),
