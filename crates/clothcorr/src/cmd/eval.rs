@@ -44,6 +44,11 @@ pub struct EvalArgs {
     /// out/eval/SUITE_POLICY.png, the policy's label made safe for a file name).
     #[arg(long)]
     pub picture: Option<PathBuf>,
+    /// Also write each case's trajectory here as a PNG, one row per case (the first 10): the
+    /// start and the state after each action, each with the action taken from it marked, then
+    /// the goal (thesis Fig. 5.5).
+    #[arg(long)]
+    pub trajectory: Option<PathBuf>,
     /// Skip the picture.
     #[arg(long)]
     pub no_picture: bool,
@@ -85,10 +90,14 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     let options = EpisodeOptions {
         horizon: args.horizon,
         seed: args.seed,
-        keep_states: false,
+        keep_states: args.trajectory.is_some(),
         ..Default::default()
     };
     let eval = run_policy(&suite, &policy.config, &options, args.cases)?;
+    if let Some(path) = &args.trajectory {
+        write_trajectories(path, &suite, &eval, 10)?;
+        println!("wrote {}", path.display());
+    }
     print_table(&eval, args.verbose);
     if let Some(path) = &args.json {
         write_json(path, &eval)?;
@@ -195,6 +204,40 @@ pub fn write_json(path: &Path, eval: &Evaluation) -> anyhow::Result<()> {
     let text = serde_json::to_string_pretty(eval)?;
     clothcorr_io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
         .with_context(|| format!("writing {}", path.display()))
+}
+
+/// Renders the first `max_rows` cases' trajectories, one row each: every state of the episode
+/// with the action taken from it marked, then the goal. Rows of shorter episodes are padded with
+/// their last state so the grid stays rectangular.
+pub fn write_trajectories(
+    path: &Path,
+    suite: &Suite,
+    eval: &Evaluation,
+    max_rows: usize,
+) -> anyhow::Result<()> {
+    let camera = PinholeCamera::fabricflownet();
+    let longest = eval.episodes.iter().take(max_rows).map(|e| e.states.len()).max().unwrap_or(0);
+    let mut rows = Vec::new();
+    for (case, episode) in suite.cases.iter().zip(&eval.episodes).take(max_rows) {
+        let mut row = Vec::with_capacity(longest + 1);
+        for k in 0..longest {
+            let state = &episode.states[k.min(episode.states.len().saturating_sub(1))];
+            let mut img = clothcorr_vision::render_rgb(&camera, &suite.mesh, state)?;
+            if let Some(action) = episode.actions.get(k) {
+                let marks: Vec<PickPlaceMark> = action
+                    .arms
+                    .iter()
+                    .map(|arm| PickPlaceMark { pick: arm.pick, place: arm.place })
+                    .collect();
+                clothcorr_vision::draw_pick_place(&mut img, &camera, &marks);
+            }
+            row.push(img);
+        }
+        row.push(clothcorr_vision::render_rgb(&camera, &suite.mesh, &case.goal)?);
+        rows.push(row);
+    }
+    let img = clothcorr_vision::tile(&rows)?;
+    save_png(path, &img).with_context(|| format!("writing {}", path.display()))
 }
 
 /// Renders the first `max_rows` cases as rows of start (with the actions) | goal | achieved.
