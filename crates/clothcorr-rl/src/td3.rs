@@ -345,7 +345,7 @@ impl Td3 {
 
         // Actor, delayed.
         let mut actor_loss = None;
-        if self.updates % c.policy_delay as u64 == 0 {
+        if self.updates.is_multiple_of(c.policy_delay as u64) {
             let a = self.actor.forward(f.clone(), p.clone(), &idx).map_err(net("ActorMap"))?;
             let (q1, _) = self.critic.forward(f, p, a.clone(), &idx).map_err(net("CriticMap"))?;
             let mut mask = vec![0.0f32; b * n];
