@@ -41,6 +41,22 @@ pub enum TaskError {
         /// The first particle (or point) with a non-finite coordinate.
         index: usize,
     },
+    /// A smoothing case that drew no start under its suite's coverage ceiling.
+    #[error(
+        "suite `{suite}` case {case}: none of {draws} starts covers at most {ceiling} of the flat towel's area (the lowest covers {lowest}); raise the suite's max_start_coverage"
+    )]
+    StartTooFlat {
+        /// The suite.
+        suite: &'static str,
+        /// The case's id.
+        case: String,
+        /// How many starts were drawn.
+        draws: usize,
+        /// The lowest covered fraction among them.
+        lowest: f32,
+        /// The suite's ceiling.
+        ceiling: f32,
+    },
     /// A suite name that is not one of the built-in suites.
     #[error("unknown suite `{name}`; run `clothcorr suite list` for the names ({known})")]
     UnknownSuite {

@@ -29,9 +29,9 @@ pub use error::TaskError;
 pub use fold_data::{FoldData, FoldSample};
 pub use fold_generators::{FoldGenerator, wide_fold_action};
 pub use metrics::{
-    EpisodeMetrics, JudgedOn, SUCCESS_THRESHOLDS_MM, Stats, grid_symmetries,
-    particle_distance_aligned_mm, particle_distance_aligned_sym_mm, particle_distance_mm,
-    particle_distance_sym_mm,
+    EpisodeMetrics, JudgedOn, SUCCESS_THRESHOLDS_MM, Stats, covered_fraction, flat_covered_area,
+    grid_symmetries, particle_distance_aligned_mm, particle_distance_aligned_sym_mm,
+    particle_distance_mm, particle_distance_sym_mm,
 };
 pub use nearest::{NearestGoal, NearestReport, nearest_training_goals};
 pub use policy::{
@@ -39,8 +39,8 @@ pub use policy::{
     PrivilegedState, SuccessRates, Summary, case_seed, evaluate, run_episode,
 };
 pub use suite::{
-    CacheStatus, Case, GENERATOR_VERSION, SUITES, Suite, SuiteKind, SuiteSpec, default_suite_root,
-    fingerprint, fold_goal, generate_suite, load_or_generate, load_or_generate_with, load_suite,
-    save_suite, suite_spec,
+    CacheStatus, Case, GENERATOR_VERSION, MAX_START_DRAWS, SMOOTH_START_CEILING, SUITES, Suite,
+    SuiteKind, SuiteSpec, default_suite_root, fingerprint, fold_goal, generate_suite,
+    load_or_generate, load_or_generate_with, load_suite, save_suite, suite_spec,
 };
 pub mod dataset;

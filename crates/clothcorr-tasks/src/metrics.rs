@@ -176,6 +176,20 @@ pub enum JudgedOn {
     Symmetric,
 }
 
+/// The covered area of the flat towel of `mesh`, m²: the A_max of the normalized improvement
+/// and of the coverage.
+pub fn flat_covered_area(mesh: &ClothMesh) -> Result<f32, TaskError> {
+    let flat = ClothState::flat(mesh, 0.0);
+    Ok(clothcorr_vision::covered_area(&flat.positions, PARTICLE_RADIUS)?)
+}
+
+/// The covered area of `state` over the flat towel's, A / A_max, *not* clamped to 1 (a towel
+/// turned on the table can cover a little more of SoftGym's grid than the flat one).
+pub fn covered_fraction(mesh: &ClothMesh, state: &ClothState) -> Result<f32, TaskError> {
+    let area = clothcorr_vision::covered_area(&state.positions, PARTICLE_RADIUS)?;
+    Ok(area / flat_covered_area(mesh)?)
+}
+
 /// Every metric of one episode's end state.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeMetrics {
@@ -206,8 +220,7 @@ impl EpisodeMetrics {
     ) -> Result<Self, TaskError> {
         let area = clothcorr_vision::covered_area(&achieved.positions, PARTICLE_RADIUS)?;
         let start_area = clothcorr_vision::covered_area(&start.positions, PARTICLE_RADIUS)?;
-        let flat = ClothState::flat(mesh, 0.0);
-        let max_area = clothcorr_vision::covered_area(&flat.positions, PARTICLE_RADIUS)?;
+        let max_area = flat_covered_area(mesh)?;
         // The aligned fit of the identity serves both aligned columns.
         check_pair(mesh, achieved, goal)?;
         let aligned = aligned_distance_sum_m(&achieved.positions, &goal.positions)?;

@@ -15,15 +15,17 @@ use clothcorr_sim::{
     load_state_npz_with_spacing, save_state_npz, scene,
 };
 use rand::Rng;
+use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::TaskError;
 use crate::canonical::{CANONICAL_FOLDS, canonical_fold_goal};
 use crate::goals::{self, NAMED_MULTISTEP};
-use crate::metrics::JudgedOn;
+use crate::metrics::{JudgedOn, covered_fraction};
 
-/// Bumped whenever a generator changes what it makes.
+/// Bumped whenever a generator changes what it makes (a spec's fields are fingerprinted too, so a
+/// change of one suite's spec invalidates that suite's cache alone).
 pub const GENERATOR_VERSION: u32 = 1;
 
 /// What a suite's cases are.
@@ -76,7 +78,21 @@ pub struct SuiteSpec {
     pub judged_on: JudgedOn,
     /// One line on what it holds, for `clothcorr suite list`.
     pub description: &'static str,
+    /// For smoothing suites: the most a start may cover of the flat towel's area
+    /// ([`covered_fraction`], A₀ / A_max); a start above it is redrawn from the case's generator,
+    /// at most [`MAX_START_DRAWS`] times, so that the normalized improvement has room,
+    /// A_max − A₀ ≥ (1 − ceiling) · A_max. `None`: every start is kept. Serialized (and so
+    /// fingerprinted) only when set, so the suites without a ceiling keep their caches.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_start_coverage: Option<f32>,
 }
+
+/// The start-coverage ceiling of `smooth-align` and `smooth-flipped` (see
+/// [`SuiteSpec::max_start_coverage`]): at least 15 % of the flat towel's area left to recover.
+pub const SMOOTH_START_CEILING: f32 = 0.85;
+
+/// The most starts a smoothing case draws to find one under its suite's ceiling.
+pub const MAX_START_DRAWS: usize = 64;
 
 /// Every named suite.
 pub const SUITES: [SuiteSpec; 12] = [
@@ -88,6 +104,7 @@ pub const SUITES: [SuiteSpec; 12] = [
         horizon: 1,
         judged_on: JudgedOn::ParticleDistance,
         description: "40 single-step folding goals from the flat towel, same pose (FabricFlowNet's test set)",
+        max_start_coverage: None,
     },
     SuiteSpec {
         name: "fold-easy",
@@ -97,6 +114,7 @@ pub const SUITES: [SuiteSpec; 12] = [
         horizon: 1,
         judged_on: JudgedOn::Aligned,
         description: "fold-aligned's goals rotated about z by U(-5, 5) degrees",
+        max_start_coverage: None,
     },
     SuiteSpec {
         name: "fold-medium",
@@ -106,6 +124,7 @@ pub const SUITES: [SuiteSpec; 12] = [
         horizon: 1,
         judged_on: JudgedOn::Aligned,
         description: "fold-aligned's goals rotated about z by U(-45, 45) degrees",
+        max_start_coverage: None,
     },
     SuiteSpec {
         name: "fold-hard",
@@ -115,6 +134,7 @@ pub const SUITES: [SuiteSpec; 12] = [
         horizon: 1,
         judged_on: JudgedOn::Aligned,
         description: "fold-aligned's goals rotated about z by U(0, 360) degrees",
+        max_start_coverage: None,
     },
     SuiteSpec {
         name: "fold-multistep",
@@ -124,6 +144,7 @@ pub const SUITES: [SuiteSpec; 12] = [
         horizon: 5,
         judged_on: JudgedOn::ParticleDistance,
         description: "the named multi-step goals (2-4 actions each), reached without subgoals",
+        max_start_coverage: None,
     },
     SuiteSpec {
         name: "fold-canonical",
@@ -133,6 +154,7 @@ pub const SUITES: [SuiteSpec; 12] = [
         horizon: 1,
         judged_on: JudgedOn::ParticleDistance,
         description: "40 named single-step folds from the flat towel (corners in, diagonals, halves, thirds, edges in), same pose",
+        max_start_coverage: None,
     },
     SuiteSpec {
         name: "smooth-crumpled",
@@ -142,6 +164,7 @@ pub const SUITES: [SuiteSpec; 12] = [
         horizon: 5,
         judged_on: JudgedOn::Symmetric,
         description: "VCD's crumpled starts (lift a particle, drop); goal: flat at the centre",
+        max_start_coverage: None,
     },
     SuiteSpec {
         name: "smooth-flipped",
@@ -150,7 +173,8 @@ pub const SUITES: [SuiteSpec; 12] = [
         seed: 4_006,
         horizon: 5,
         judged_on: JudgedOn::Symmetric,
-        description: "random folds turned over, folds underneath; goal: flat at the centre",
+        description: "random folds turned over, folds underneath, covering at most 85 % of the flat towel's area; goal: flat at the centre",
+        max_start_coverage: Some(SMOOTH_START_CEILING),
     },
     SuiteSpec {
         name: "smooth-align",
@@ -159,7 +183,8 @@ pub const SUITES: [SuiteSpec; 12] = [
         seed: 4_007,
         horizon: 5,
         judged_on: JudgedOn::Symmetric,
-        description: "small random folds, towel displaced and rotated; goal: flat at the centre",
+        description: "small random folds, towel displaced and rotated, covering at most 85 % of the flat towel's area; goal: flat at the centre",
+        max_start_coverage: Some(SMOOTH_START_CEILING),
     },
     SuiteSpec {
         name: "fold-val",
@@ -169,6 +194,7 @@ pub const SUITES: [SuiteSpec; 12] = [
         horizon: 1,
         judged_on: JudgedOn::ParticleDistance,
         description: "200 more goals like fold-aligned's (another seed): a validation set to choose variants on, leaving the test suites alone",
+        max_start_coverage: None,
     },
     SuiteSpec {
         name: "fold-val-medium",
@@ -178,6 +204,7 @@ pub const SUITES: [SuiteSpec; 12] = [
         horizon: 1,
         judged_on: JudgedOn::Aligned,
         description: "fold-val's goals rotated about z by U(-45, 45) degrees: validation for the turned suites",
+        max_start_coverage: None,
     },
     SuiteSpec {
         name: "fold-val-hard",
@@ -187,6 +214,7 @@ pub const SUITES: [SuiteSpec; 12] = [
         horizon: 1,
         judged_on: JudgedOn::Aligned,
         description: "fold-val's goals rotated about z by U(0, 360) degrees: validation for the turned suites",
+        max_start_coverage: None,
     },
 ];
 
@@ -354,14 +382,15 @@ pub fn generate_suite(
             .into_par_iter()
             .map(|k| {
                 let mut rng = goals::rng(spec.seed, k as u64);
-                let start = match spec.kind {
+                let draw = |rng: &mut ChaCha8Rng| match spec.kind {
                     SuiteKind::SmoothCrumpled => {
                         let seed = rng.random::<u64>();
-                        scene::crumple(towel, params, seed)?
+                        Ok(scene::crumple(towel, params, seed)?)
                     }
-                    SuiteKind::SmoothFlipped => goals::flipped_start(towel, params, &mut rng)?,
-                    _ => goals::align_start(towel, params, &mut rng)?,
+                    SuiteKind::SmoothFlipped => goals::flipped_start(towel, params, rng),
+                    _ => goals::align_start(towel, params, rng),
                 };
+                let start = smoothing_start(spec, &mesh, &mut rng, &id(k), draw)?;
                 Ok(Case {
                     id: id(k),
                     start,
@@ -373,6 +402,36 @@ pub fn generate_suite(
             .collect::<Result<_, TaskError>>()?,
     };
     Ok(Suite { spec: *spec, towel: *towel, params: params.clone(), mesh, cases })
+}
+
+/// A smoothing case's start: drawn from `rng` by `draw` (the suite's recipe), and redrawn from
+/// the same `rng` while it covers more than the suite's [`SuiteSpec::max_start_coverage`].
+fn smoothing_start(
+    spec: &SuiteSpec,
+    mesh: &ClothMesh,
+    rng: &mut ChaCha8Rng,
+    case: &str,
+    draw: impl Fn(&mut ChaCha8Rng) -> Result<ClothState, TaskError>,
+) -> Result<ClothState, TaskError> {
+    let mut lowest = f32::INFINITY;
+    for _ in 0..MAX_START_DRAWS {
+        let start = draw(rng)?;
+        let Some(ceiling) = spec.max_start_coverage else {
+            return Ok(start);
+        };
+        let coverage = covered_fraction(mesh, &start)?;
+        if coverage <= ceiling {
+            return Ok(start);
+        }
+        lowest = lowest.min(coverage);
+    }
+    Err(TaskError::StartTooFlat {
+        suite: spec.name,
+        case: case.to_owned(),
+        draws: MAX_START_DRAWS,
+        lowest,
+        ceiling: spec.max_start_coverage.unwrap_or(f32::INFINITY),
+    })
 }
 
 fn fnv1a(hash: &mut u64, bytes: &[u8]) {

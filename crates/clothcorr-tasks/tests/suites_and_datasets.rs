@@ -6,8 +6,8 @@ use clothcorr_tasks::dataset::{
     DatasetKind, DatasetSpec, ShardSelection, generate_dataset, shard_path,
 };
 use clothcorr_tasks::{
-    Suite, SuiteSpec, TaskError, generate_suite, load_suite, particle_distance_mm, save_suite,
-    suite_spec,
+    SMOOTH_START_CEILING, Suite, SuiteSpec, TaskError, covered_fraction, fingerprint,
+    generate_suite, load_suite, particle_distance_mm, save_suite, suite_spec,
 };
 use ndarray::{Array1, Array2, Array3};
 use ndarray_npy::NpzReader;
@@ -69,6 +69,62 @@ fn suites_are_bitwise_identical_across_runs() {
             particle_distance_mm(&a.mesh, &c.start, &c.goal).unwrap() > 5.0,
             "{name}: start is not the goal"
         );
+    }
+}
+
+/// The covered fractions of the first `count` starts of the suite `name` (on the real towel),
+/// after checking that each lies under the suite's ceiling and is still a smoothing start, not
+/// a crumple (more than a third of the towel shows).
+fn starts_under_ceiling(name: &str, count: usize) -> Vec<f32> {
+    let spec = small(name, count);
+    assert_eq!(spec.max_start_coverage, Some(SMOOTH_START_CEILING), "{name}");
+    let suite =
+        generate_suite(&spec, &TowelParams::default(), &SimParams::default(), None).unwrap();
+    suite
+        .cases
+        .iter()
+        .map(|c| {
+            let f = covered_fraction(&suite.mesh, &c.start).unwrap();
+            assert!((0.35..=SMOOTH_START_CEILING).contains(&f), "{name} {}: covers {f}", c.id);
+            f
+        })
+        .collect()
+}
+
+#[test]
+fn smoothing_starts_leave_room_to_improve() {
+    // The first cases whose first draw covers more than the ceiling: smooth-align 000 and 001
+    // (0.98 and 1.00 of the flat area), smooth-flipped 004 (0.91); about 3 s in release.
+    starts_under_ceiling("smooth-align", 3);
+    starts_under_ceiling("smooth-flipped", 5);
+    let params = SimParams::default();
+    let towel = TowelParams::default();
+    let align = suite_spec("smooth-align").unwrap();
+    // Without the ceiling the same generator keeps a start that is nearly flat.
+    let unbounded = SuiteSpec { count: 2, max_start_coverage: None, ..*align };
+    let suite = generate_suite(&unbounded, &towel, &params, None).unwrap();
+    let first = covered_fraction(&suite.mesh, &suite.cases[0].start).unwrap();
+    assert!(first > SMOOTH_START_CEILING, "{first}");
+    // The ceiling is part of the suite's fingerprint, so a cache made without it is stale; a
+    // suite without one serializes as before and keeps its cache.
+    assert_ne!(
+        fingerprint(align, &towel, &params).unwrap(),
+        fingerprint(&SuiteSpec { max_start_coverage: None, ..*align }, &towel, &params).unwrap()
+    );
+    let crumpled = serde_json::to_string(suite_spec("smooth-crumpled").unwrap()).unwrap();
+    assert!(!crumpled.contains("max_start_coverage"), "{crumpled}");
+}
+
+/// All 20 starts of both suites (about 13 s in release on 2 busy cores):
+/// `cargo test -p clothcorr-tasks --release --test suites_and_datasets -- --ignored`.
+#[test]
+#[ignore]
+fn every_smoothing_start_is_under_the_ceiling() {
+    for name in ["smooth-align", "smooth-flipped"] {
+        let f = starts_under_ceiling(name, 20);
+        let (lo, hi) = f.iter().fold((1.0f32, 0.0f32), |(l, h), &x| (l.min(x), h.max(x)));
+        let mean = f.iter().sum::<f32>() / f.len() as f32;
+        println!("{name}: start coverage {lo:.3}..{hi:.3}, mean {mean:.3}");
     }
 }
 
