@@ -94,7 +94,7 @@ fn starts_under_ceiling(name: &str, count: usize) -> Vec<f32> {
 #[test]
 fn smoothing_starts_leave_room_to_improve() {
     // The first cases whose first draw covers more than the ceiling: smooth-align 000 and 001
-    // (0.98 and 1.00 of the flat area), smooth-flipped 004 (0.91); about 3 s in release.
+    // (0.98 and 1.07 of the flat area), smooth-flipped 004 (0.91); about 4 s in release.
     starts_under_ceiling("smooth-align", 3);
     starts_under_ceiling("smooth-flipped", 5);
     let params = SimParams::default();
@@ -115,16 +115,31 @@ fn smoothing_starts_leave_room_to_improve() {
     assert!(!crumpled.contains("max_start_coverage"), "{crumpled}");
 }
 
-/// All 20 starts of both suites (about 13 s in release on 2 busy cores):
-/// `cargo test -p clothcorr-tasks --release --test suites_and_datasets -- --ignored`.
+/// All 20 starts of both suites, and what they would cover without the ceiling (about 25 s in
+/// release on 2 busy cores):
+/// `cargo test -p clothcorr-tasks --release --test suites_and_datasets -- --ignored --nocapture`.
 #[test]
 #[ignore]
 fn every_smoothing_start_is_under_the_ceiling() {
-    for name in ["smooth-align", "smooth-flipped"] {
-        let f = starts_under_ceiling(name, 20);
-        let (lo, hi) = f.iter().fold((1.0f32, 0.0f32), |(l, h), &x| (l.min(x), h.max(x)));
+    let summary = |f: &[f32]| {
+        let (lo, hi) = f.iter().fold((f32::INFINITY, 0.0f32), |(l, h), &x| (l.min(x), h.max(x)));
         let mean = f.iter().sum::<f32>() / f.len() as f32;
-        println!("{name}: start coverage {lo:.3}..{hi:.3}, mean {mean:.3}");
+        let flat = f.iter().filter(|&&x| x >= 0.97).count();
+        format!("{lo:.3}..{hi:.3}, mean {mean:.3}, {flat} at 0.97 or more")
+    };
+    for name in ["smooth-align", "smooth-flipped"] {
+        let with = starts_under_ceiling(name, 20);
+        let spec = SuiteSpec { max_start_coverage: None, ..*suite_spec(name).unwrap() };
+        let suite =
+            generate_suite(&spec, &TowelParams::default(), &SimParams::default(), None).unwrap();
+        let without: Vec<f32> =
+            suite.cases.iter().map(|c| covered_fraction(&suite.mesh, &c.start).unwrap()).collect();
+        let redrawn = without.iter().filter(|&&x| x > SMOOTH_START_CEILING).count();
+        println!(
+            "{name}: start coverage {} ({redrawn} redrawn); without the ceiling {}",
+            summary(&with),
+            summary(&without)
+        );
     }
 }
 
