@@ -11,7 +11,9 @@ layer. An SA groups cat(x_j, p_j - p_i) over its ball and takes the max; the glo
 every cloud at the origin; an FP interpolates with normalised 1 / max(d², 1e-16) weights over the
 3 nearest sparse points (the global one is broadcast) and mixes in the skip features.
 `--width-divisor D` divides every hidden and output width of the SA/FP MLPs, the 128-wide output
-and the heads' hidden widths by D (input channels unchanged), as `PointNet2Config::width_divisor`.
+and the heads' hidden widths by D (input channels unchanged), as `PointNet2Config::width_divisor`;
+`--no-batch-norm` drops batch norm from the backbone's MLPs (`PointNet2Config::batch_norm =
+false`, what clothcorr-rl's trainer and `cargo bench -p clothcorr-rl --bench td3` use).
 
 Actor: backbone + per-point MLP [128/D, 128/D x 3, 3] (ReLU, no norm) + tanh. Critic: one
 backbone + two heads Q1, Q2 [128/D + 3, 128/D x 3, 1] on cat(feature_i, action_i).
@@ -38,7 +40,7 @@ time of this script's batched torch version of them, for reference only.
 
 Run: /work/pyref/bin/python scripts/reference/bench_hac_torch.py
          [--width-divisor 1,2,4] [--batch 16,32,64] [--threads 2] [--runs 9] [--points 400]
-         [--frozen-critic]
+         [--frozen-critic] [--no-batch-norm]
 (--width-divisor and --batch take one value or a comma-separated list; default 1 and 64.)
 """
 
@@ -154,9 +156,9 @@ def build_index(clouds, seed=0):
 
 
 class SetAbstraction(torch.nn.Module):
-    def __init__(self, widths):
+    def __init__(self, widths, norm):
         super().__init__()
-        self.mlp = PygMlp(widths)
+        self.mlp = PygMlp(widths, norm)
 
     def forward(self, x, pos, index):
         centroids, groups = index
@@ -168,9 +170,9 @@ class SetAbstraction(torch.nn.Module):
 
 
 class FeaturePropagation(torch.nn.Module):
-    def __init__(self, widths):
+    def __init__(self, widths, norm):
         super().__init__()
-        self.mlp = PygMlp(widths)
+        self.mlp = PygMlp(widths, norm)
 
     def forward(self, sparse, skip, index):
         nbr, w = index
@@ -185,15 +187,15 @@ def div(c, d):
 
 
 class PointNet2Segmentation(torch.nn.Module):
-    def __init__(self, c=IN_CHANNELS, d=1):
+    def __init__(self, c=IN_CHANNELS, d=1, norm=True):
         super().__init__()
         w = lambda x: div(x, d)
-        self.sa1 = SetAbstraction([c + 3, w(64), w(64), w(128)])
-        self.sa2 = SetAbstraction([w(128) + 3, w(128), w(128), w(256)])
-        self.sa3 = SetAbstraction([w(256) + 3, w(256), w(512), w(1024)])
-        self.fp3 = FeaturePropagation([w(1024) + w(256), w(256), w(256)])
-        self.fp2 = FeaturePropagation([w(256) + w(128), w(256), w(128)])
-        self.fp1 = FeaturePropagation([w(128) + c, w(128), w(128), w(128)])
+        self.sa1 = SetAbstraction([c + 3, w(64), w(64), w(128)], norm)
+        self.sa2 = SetAbstraction([w(128) + 3, w(128), w(128), w(256)], norm)
+        self.sa3 = SetAbstraction([w(256) + 3, w(256), w(512), w(1024)], norm)
+        self.fp3 = FeaturePropagation([w(1024) + w(256), w(256), w(256)], norm)
+        self.fp2 = FeaturePropagation([w(256) + w(128), w(256), w(128)], norm)
+        self.fp1 = FeaturePropagation([w(128) + c, w(128), w(128), w(128)], norm)
         self.out_channels = w(128)
 
     def forward(self, features, positions, index):
@@ -210,9 +212,9 @@ class PointNet2Segmentation(torch.nn.Module):
 
 
 class Actor(torch.nn.Module):
-    def __init__(self, d):
+    def __init__(self, d, norm):
         super().__init__()
-        self.backbone = PointNet2Segmentation(d=d)
+        self.backbone = PointNet2Segmentation(d=d, norm=norm)
         h = self.backbone.out_channels
         self.head = PygMlp([h, h, h, h, 3], norm=False)
 
@@ -221,9 +223,9 @@ class Actor(torch.nn.Module):
 
 
 class Critic(torch.nn.Module):
-    def __init__(self, d):
+    def __init__(self, d, norm):
         super().__init__()
-        self.backbone = PointNet2Segmentation(d=d)
+        self.backbone = PointNet2Segmentation(d=d, norm=norm)
         h = self.backbone.out_channels
         self.q1 = PygMlp([h + 3, h, h, h, 1], norm=False)
         self.q2 = PygMlp([h + 3, h, h, h, 1], norm=False)
@@ -246,8 +248,8 @@ def observation(b, n, gen):
 
 
 class Td3:
-    def __init__(self, d, frozen_critic):
-        self.actor, self.critic = Actor(d), Critic(d)
+    def __init__(self, d, frozen_critic, norm=True):
+        self.actor, self.critic = Actor(d, norm), Critic(d, norm)
         self.actor_target = copy.deepcopy(self.actor).eval()
         self.critic_target = copy.deepcopy(self.critic).eval()
         for p in [*self.actor_target.parameters(), *self.critic_target.parameters()]:
@@ -328,6 +330,7 @@ def main():
     ap.add_argument("--runs", type=int, default=9)
     ap.add_argument("--points", type=int, default=400)
     ap.add_argument("--frozen-critic", action="store_true")
+    ap.add_argument("--no-batch-norm", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -335,9 +338,11 @@ def main():
     n = args.points
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {n} points, "
           f"C = {IN_CHANNELS}, median of {args.runs} after 2 warm-ups"
-          + (", frozen critic in the actor step" if args.frozen_critic else ""))
+          + (", frozen critic in the actor step" if args.frozen_critic else "")
+          + (", no batch norm" if args.no_batch_norm else ", batch norm"))
+    norm = not args.no_batch_norm
     for d in args.width_divisor:
-        backbone = PointNet2Segmentation(d=d).eval()
+        backbone = PointNet2Segmentation(d=d, norm=norm).eval()
         params = sum(p.numel() for p in backbone.parameters())
         feats, pos = observation(1, n, gen)
         index = build_index(pos)
@@ -357,7 +362,7 @@ def main():
                 "d": (torch.rand(b, generator=gen) < 0.1).float(),
             }
             index_ms = (time.perf_counter() - t) * 1e3 / 2
-            td3 = Td3(d, args.frozen_critic)
+            td3 = Td3(d, args.frozen_critic, norm)
             ms = median_ms(lambda: td3.update(batch), args.runs)
             print(f"hac-update/d{d}/b{b}   {ms:.1f} ms")
             ms = median_ms(lambda: td3.critic_step(batch), args.runs)
