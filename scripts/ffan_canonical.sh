@@ -16,5 +16,8 @@ for s in fold-aligned fold-canonical; do
     ffan-gt:gt oracle-flow:oracle oracle-replay:replay random:random; do
     $B eval --policy "${pk%%:*}" --suite $s --no-picture --json "out/ffan/eval_${s}_${pk#*:}.json"
   done
+  # FFAN on the camera's cloud (CorrNet), with the goal's complete cloud and with its view.
+  $B eval --policy ffan-corrnet --suite $s --no-picture --json "out/ffan/eval_${s}_corrnet.json"
+  $B eval --policy ffan-corrnet --set goal=visible --suite $s --no-picture --json "out/ffan/eval_${s}_corrnet_visible.json"
   $B suite nearest --suite $s --data "$D" --json "out/ffan/nearest_${s}.json"
 done
