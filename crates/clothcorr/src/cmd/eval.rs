@@ -84,7 +84,38 @@ pub fn file_safe(label: &str) -> String {
         .collect()
 }
 
+/// The most actions an episode may be asked for (`--horizon`).
+pub const MAX_HORIZON: usize = 1000;
+
+/// Refuses settings that would give an empty or meaningless evaluation, or files of another
+/// kind than their name says.
+pub fn check_args(args: &EvalArgs) -> anyhow::Result<()> {
+    if args.cases == Some(0) {
+        anyhow::bail!(
+            "--cases 0 evaluates nothing; pass --cases 1 or more, or leave it out for every case"
+        );
+    }
+    if let Some(h) = args.horizon
+        && !(1..=MAX_HORIZON).contains(&h)
+    {
+        anyhow::bail!("--horizon {h}: pass 1 to {MAX_HORIZON} actions per episode");
+    }
+    for (flag, path) in [("--picture", &args.picture), ("--trajectory", &args.trajectory)] {
+        if let Some(path) = path {
+            let png = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("png"));
+            if !png {
+                anyhow::bail!(
+                    "{flag} {}: the picture is a PNG; give a path ending in .png",
+                    path.display()
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
+    check_args(&args)?;
     let policy = super::policy::resolve_args(&args.policy, &overrides(&args))?;
     let suite = super::suite::load(&args.data, &args.suite)?;
     let options = EpisodeOptions {
@@ -276,4 +307,37 @@ pub fn write_picture(
     let mesh: &ClothMesh = &suite.mesh;
     let img = render_report(&camera, mesh, &rows)?;
     save_png(path, &img).with_context(|| format!("writing {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        eval: EvalArgs,
+    }
+
+    fn check(extra: &[&str]) -> anyhow::Result<()> {
+        let mut argv = vec!["eval", "--policy", "random", "--suite", "fold-aligned"];
+        argv.extend_from_slice(extra);
+        check_args(&Cli::try_parse_from(argv)?.eval)
+    }
+
+    #[test]
+    fn meaningless_settings_are_refused_before_anything_runs() {
+        assert!(check(&[]).is_ok());
+        assert!(check(&["--cases", "3", "--horizon", "5", "--picture", "a.PNG"]).is_ok());
+        let err = check(&["--cases", "0"]).unwrap_err().to_string();
+        assert!(err.contains("--cases 1 or more"), "{err}");
+        let err = check(&["--horizon", "0"]).unwrap_err().to_string();
+        assert!(err.contains("1 to 1000"), "{err}");
+        assert!(check(&["--horizon", "1001"]).is_err());
+        let err = check(&["--picture", "x.txt"]).unwrap_err().to_string();
+        assert!(err.contains(".png"), "{err}");
+        assert!(check(&["--trajectory", "t"]).is_err());
+    }
 }
