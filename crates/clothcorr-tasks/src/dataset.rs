@@ -105,8 +105,22 @@ impl DatasetSpec {
         if self.count == 0 {
             return bad("--count must be at least 1");
         }
+        if self.count > MAX_SAMPLES {
+            return bad(&format!(
+                "--count {} is more than {MAX_SAMPLES} samples (weeks of simulation and terabytes); \
+                 make the dataset in parts with --shard I/K or ask for fewer",
+                self.count
+            ));
+        }
         if self.shard_size == 0 {
             return bad("the shard size must be at least 1");
+        }
+        if self.shard_size > MAX_SHARD_SIZE {
+            return bad(&format!(
+                "--shard-size {} is more than {MAX_SHARD_SIZE} samples, which one shard file \
+                 holds in memory while it is written; pass a smaller one",
+                self.shard_size
+            ));
         }
         if !(0.0..=1.0).contains(&self.rotate_fraction) {
             return bad("the rotate fraction must be between 0 and 1");
@@ -130,6 +144,12 @@ impl DatasetSpec {
         Ok(())
     }
 }
+
+/// The most samples one dataset may ask for (`--count`).
+pub const MAX_SAMPLES: usize = 100_000_000;
+
+/// The most samples one shard may hold (`--shard-size`).
+pub const MAX_SHARD_SIZE: usize = 65_536;
 
 /// One (observation, goal, action) sample.
 #[derive(Debug, Clone, PartialEq)]

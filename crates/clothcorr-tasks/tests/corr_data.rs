@@ -149,3 +149,17 @@ fn bad_corr_requests_are_errors() {
     assert!(run(&fold).to_string().contains("--kind corr"));
     assert!(!dir.path().join("manifest.json").exists(), "nothing written for a bad request");
 }
+
+#[test]
+fn absurd_counts_and_shard_sizes_are_refused_before_anything_is_written() {
+    let dir = tempfile::tempdir().unwrap();
+    for (count, shard) in [(usize::MAX, 256), (1 << 40, 256), (16, usize::MAX), (16, 1 << 20)] {
+        let mut spec = DatasetSpec::new(DatasetKind::Fold, count, 0);
+        spec.shard_size = shard;
+        let err = generate_dataset(dir.path(), &spec, ShardSelection::default(), None, &|| {})
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("more than"), "{count} / {shard}: {err}");
+    }
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "nothing written");
+}
