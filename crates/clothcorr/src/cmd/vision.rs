@@ -151,6 +151,7 @@ fn parse_point(s: &str) -> Result<Point3<f32>, String> {
 }
 
 fn load(path: &Path, spacing: f32) -> anyhow::Result<(ClothMesh, ClothState)> {
+    check_spacing(spacing)?;
     load_state_npz_with_spacing(path, spacing)
         .with_context(|| format!("loading state file {}", path.display()))
 }
@@ -251,9 +252,29 @@ pub fn run_coverage(args: CoverageArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// `--spacing` must be a particle spacing a towel can have.
+fn check_spacing(spacing: f32) -> anyhow::Result<()> {
+    if !(spacing.is_finite() && spacing > 1e-4 && spacing < 1.0) {
+        anyhow::bail!(
+            "--spacing {spacing}: pass the towel's rest particle spacing in metres, between 1e-4 \
+             and 1 (the default towel's is 0.00625)"
+        );
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn spacing_must_be_a_towels() {
+        assert!(check_spacing(0.00625).is_ok());
+        for bad in [f32::NAN, -0.01, 0.0, f32::INFINITY, 2.0] {
+            let err = check_spacing(bad).unwrap_err().to_string();
+            assert!(err.contains("--spacing"), "{err}");
+        }
+    }
 
     #[test]
     fn parses_points() {
