@@ -527,9 +527,8 @@ impl Policy for HacPolicy {
         let hac = self.observer.observe(obs.camera, p.mesh, p.state, p.goal, 0)?;
         let greedy = self.nets.greedy(&hac, &self.device)?;
         // A robot knows its towel's size; the reach is the towel's diagonal.
-        let map = *self.map.get_or_insert_with(|| {
-            ActionMap::for_towel((p.towel.cols.max(p.towel.rows) - 1) as f32 * p.towel.spacing)
-        });
+        let map =
+            *self.map.get_or_insert_with(|| ActionMap::for_towel(crate::ffan::towel_side(p.mesh)));
         Ok(Decision::Act(map.pick_place(hac.positions[greedy.point], greedy.motion, obs.params)?))
     }
 

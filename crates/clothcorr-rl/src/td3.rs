@@ -211,6 +211,27 @@ fn polyak<M: Module>(target: M, online: &M, tau: f32) -> M {
     target.map(&mut Polyak { online: collect.0.into_iter(), tau })
 }
 
+/// The behaviour-cloning term `Σ_k ‖π(s_k)_i − a_k‖² / |rows|` over the transitions `rows` of
+/// `batch`, `i` the point each picked and `a` its motion; `actions` `[B, N, 3]` from the actor.
+fn cloning_loss(
+    actions: Tensor<3>,
+    batch: &[&Transition],
+    rows: &[usize],
+    dev: &Device,
+) -> Tensor<1> {
+    let [b, n, _] = actions.dims();
+    let mut want = vec![0.0f32; b * n * 3];
+    let mut sel = vec![0.0f32; b * n * 3];
+    for &k in rows {
+        let base = (k * n + batch[k].pick.min(n - 1)) * 3;
+        want[base..base + 3].copy_from_slice(&batch[k].motion.map(|v| v.clamp(-1.0, 1.0)));
+        sel[base..base + 3].fill(1.0);
+    }
+    let want = Tensor::<3>::from_data(TensorData::new(want, [b, n, 3]), dev);
+    let sel = Tensor::<3>::from_data(TensorData::new(sel, [b, n, 3]), dev);
+    ((actions - want) * sel).powf_scalar(2.0).sum() / (rows.len() as f32)
+}
+
 fn read(t: Tensor<2>) -> Result<Vec<f32>, RlError> {
     t.into_data()
         .convert::<f32>()
@@ -359,17 +380,7 @@ impl Td3 {
             let mut loss = -(w * q1).sum_dim(1).mean();
             let demos: Vec<usize> = (0..b).filter(|&k| batch[k].demo).collect();
             if c.bc_weight > 0.0 && !demos.is_empty() {
-                let mut want = vec![0.0f32; b * n * 3];
-                let mut sel = vec![0.0f32; b * n * 3];
-                for &k in &demos {
-                    let base = (k * n + batch[k].pick) * 3;
-                    want[base..base + 3]
-                        .copy_from_slice(&batch[k].motion.map(|v| v.clamp(-1.0, 1.0)));
-                    sel[base..base + 3].fill(1.0);
-                }
-                let want = Tensor::<3>::from_data(TensorData::new(want, [b, n, 3]), dev);
-                let sel = Tensor::<3>::from_data(TensorData::new(sel, [b, n, 3]), dev);
-                let bc = ((a - want) * sel).powf_scalar(2.0).sum() / (demos.len() as f32);
+                let bc = cloning_loss(a, batch, &demos, dev);
                 loss = loss + bc * c.bc_weight;
             }
             let value = read(loss.clone().reshape([1, 1]))?[0];
@@ -393,20 +404,10 @@ impl Td3 {
             return Err(RlError::Config("behaviour cloning needs a non-empty batch".into()));
         }
         let obs: Vec<&HacObservation> = batch.iter().map(|t| &t.obs).collect();
-        let (b, n) = (batch.len(), obs[0].len());
         let (f, p, idx) = batch_inputs(&self.nets, &obs, seed, &self.device)?;
         let a = self.actor.forward(f, p, &idx).map_err(net("ActorMap"))?;
-        let mut want = vec![0.0f32; b * n * 3];
-        let mut sel = vec![0.0f32; b * n * 3];
-        for (k, t) in batch.iter().enumerate() {
-            let base = (k * n + t.pick.min(n - 1)) * 3;
-            want[base..base + 3].copy_from_slice(&t.motion.map(|v| v.clamp(-1.0, 1.0)));
-            sel[base..base + 3].fill(1.0);
-        }
-        let dev = &self.device;
-        let want = Tensor::<3>::from_data(TensorData::new(want, [b, n, 3]), dev);
-        let sel = Tensor::<3>::from_data(TensorData::new(sel, [b, n, 3]), dev);
-        let loss = ((a - want) * sel).powf_scalar(2.0).sum() / (b as f32);
+        let all: Vec<usize> = (0..batch.len()).collect();
+        let loss = cloning_loss(a, batch, &all, &self.device);
         let value = read(loss.clone().reshape([1, 1]))?[0];
         let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
         self.actor = self.actor_optim.step(self.config.actor_lr, self.actor.clone(), grads);

@@ -17,6 +17,7 @@ use std::time::Instant;
 use clothcorr_nets::models::HacMapConfig;
 use clothcorr_nets::weights::save_model;
 use clothcorr_policies::OracleFlow;
+use clothcorr_policies::ffan::towel_side;
 use clothcorr_policies::hac::{
     ActionMap, HacInput, HacObservation, HacObserver, HacTask, hac_paths,
 };
@@ -267,7 +268,7 @@ fn demo_action(
     let state = env.state();
     let flow: Vec<Vector3<f32>> =
         env.goal().positions.iter().zip(&state.positions).map(|(g, p)| g - p).collect();
-    let side = (env.towel().cols.max(env.towel().rows) - 1) as f32 * env.towel().spacing;
+    let side = towel_side(env.mesh());
     let action = OracleFlow::default().pick_place_from_flow(&state.positions, &flow, side)?;
     let arm = action.arms.first()?;
     let point = (0..obs.pickable).min_by(|&a, &b| {
@@ -308,7 +309,7 @@ pub fn validate(
         .map(|k| mix(config.seed ^ 0x5641_4c49_4441_5445, k, 0))
         .collect();
     envs.reset(&seeds)?;
-    let map = ActionMap::for_towel(side(&envs.envs[0]));
+    let map = ActionMap::for_towel(towel_side(envs.envs[0].mesh()));
     let mut ret = 0.0f32;
     for _ in 0..config.env.horizon {
         let obs = envs.observe(observer, 0)?;
@@ -328,10 +329,6 @@ pub fn validate(
         ni += m.ni;
     }
     Ok((dist / n, ni / n, ret / n))
-}
-
-fn side(env: &crate::env::ClothEnv) -> f32 {
-    (env.towel().cols.max(env.towel().rows) - 1) as f32 * env.towel().spacing
 }
 
 /// Runs (or resumes) the run of `config` in `out` to `config.rounds`.
@@ -382,7 +379,7 @@ pub fn train_hac(
         ),
     };
     let mut envs = VecEnv::new(&config.env, config.envs)?;
-    let map = ActionMap::for_towel(side(&envs.envs[0]));
+    let map = ActionMap::for_towel(towel_side(envs.envs[0].mesh()));
     let device = burn::tensor::Device::default();
     let started = Instant::now();
     let base_seconds = state.seconds;
