@@ -78,11 +78,24 @@ pub enum TaskError {
     },
     /// A suite cache, dataset manifest or pick-bank file that cannot be parsed or disagrees with
     /// itself.
-    #[error("malformed {path}: {problem}; delete it and it is regenerated")]
+    #[error("malformed {path}: {problem}")]
     Malformed {
         /// The file.
         path: PathBuf,
         /// What is wrong with it.
+        problem: String,
+    },
+    /// A suite cache whose index is current but whose files are not what it says (missing,
+    /// changed, malformed, or named outside the folder), or one that must be regenerated in a
+    /// folder holding someone else's files.
+    #[error(
+        "the suite cache {dir} is damaged: {problem}; restore the files, or remove the folder \
+         and clothcorr generates the suite again"
+    )]
+    SuiteDamaged {
+        /// The suite's folder.
+        dir: PathBuf,
+        /// What is wrong.
         problem: String,
     },
     /// A policy that failed to plan (its own error, boxed).

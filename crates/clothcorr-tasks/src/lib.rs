@@ -40,7 +40,8 @@ pub use policy::{
 };
 pub use suite::{
     CacheStatus, Case, GENERATOR_VERSION, MAX_START_DRAWS, SMOOTH_START_CEILING, SUITES, Suite,
-    SuiteKind, SuiteSpec, default_suite_root, fingerprint, fold_goal, generate_suite,
-    load_or_generate, load_or_generate_with, load_suite, save_suite, suite_spec,
+    SuiteKind, SuiteOnDisk, SuiteSpec, default_suite_root, fingerprint, fold_goal, generate_suite,
+    load_or_generate, load_or_generate_with, load_suite, read_suite, save_suite, suite_spec,
+    valid_case_id,
 };
 pub mod dataset;

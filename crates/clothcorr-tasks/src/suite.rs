@@ -6,7 +6,9 @@
 //! `positions`, `velocities` (N,3) f32 in m and m/s, `faces`, `rows`, `cols`). `index.json` is
 //! written last, so a folder without it is incomplete; its fingerprint hashes the generator
 //! version, the suite spec, the parameters and the bits of a small probe simulation, so a cache
-//! made by an older generator or simulator is regenerated instead of being used.
+//! made by an older generator or simulator is regenerated instead of being used. The index also
+//! holds each case file's SHA-256, and case files are always the suite's own names in its own
+//! folder, so a changed, foreign or out-of-folder file is refused rather than evaluated.
 
 use std::path::{Path, PathBuf};
 
@@ -477,6 +479,10 @@ struct IndexCase {
     id: String,
     start: String,
     goal: String,
+    /// SHA-256 of the start state file, hex: a case file changed after it was written (by hand,
+    /// by a bad disk) is refused instead of being evaluated without notice.
+    start_sha256: String,
+    goal_sha256: String,
     goal_actions: Vec<PickPlace>,
     goal_rotation_deg: f32,
 }
@@ -490,17 +496,46 @@ struct Index {
     cases: Vec<IndexCase>,
 }
 
+/// The most cases an index may list; far above any suite's, so that a tampered index cannot make
+/// the loader open millions of files.
+const MAX_INDEX_CASES: usize = 10_000;
+
+/// Whether `id` can name a case: 1 to 64 ASCII letters, digits, `-` or `_`. Case ids become
+/// parts of file names (state files here, pictures in `suite render`), so anything that could
+/// leave a folder (`..`, `/`, a drive letter) is refused.
+pub fn valid_case_id(id: &str) -> bool {
+    (1..=64).contains(&id.len())
+        && id.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+}
+
+fn case_file_names(id: &str) -> (String, String) {
+    (format!("{id}_start.npz"), format!("{id}_goal.npz"))
+}
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
 /// Writes `suite` into `dir` (the state files, then `index.json`), atomically file by file.
 pub fn save_suite(dir: &Path, suite: &Suite) -> Result<(), TaskError> {
     let mut cases = Vec::with_capacity(suite.cases.len());
     for c in &suite.cases {
-        let (start, goal) = (format!("{}_start.npz", c.id), format!("{}_goal.npz", c.id));
-        save_state_npz(&dir.join(&start), &suite.mesh, &c.start)?;
-        save_state_npz(&dir.join(&goal), &suite.mesh, &c.goal)?;
+        if !valid_case_id(&c.id) {
+            return Err(TaskError::Malformed {
+                path: dir.to_owned(),
+                problem: format!("case id {:?} is not 1–64 letters, digits, - or _", c.id),
+            });
+        }
+        let (start, goal) = case_file_names(&c.id);
+        let start_sha256 = sha256_hex(&write_state(&dir.join(&start), &suite.mesh, &c.start)?);
+        let goal_sha256 = sha256_hex(&write_state(&dir.join(&goal), &suite.mesh, &c.goal)?);
         cases.push(IndexCase {
             id: c.id.clone(),
             start,
             goal,
+            start_sha256,
+            goal_sha256,
             goal_actions: c.goal_actions.clone(),
             goal_rotation_deg: c.goal_rotation_deg,
         });
@@ -519,59 +554,163 @@ pub fn save_suite(dir: &Path, suite: &Suite) -> Result<(), TaskError> {
         .map_err(|e| TaskError::io("write", &path, e))
 }
 
-/// Reads the suite `spec` from `dir`; `Ok(None)` when the folder holds no suite or one made with
-/// another fingerprint (a stale cache), an error when its files are malformed.
+/// Writes a state file and returns the bytes written (read back, so the checksum is of what is
+/// on disk).
+fn write_state(path: &Path, mesh: &ClothMesh, state: &ClothState) -> Result<Vec<u8>, TaskError> {
+    save_state_npz(path, mesh, state)?;
+    std::fs::read(path).map_err(|e| TaskError::io("read", path, e))
+}
+
+/// What a suite folder holds, as [`read_suite`] found it.
+#[derive(Debug)]
+pub enum SuiteOnDisk {
+    /// A current, intact copy.
+    Current(Box<Suite>),
+    /// No `index.json`: nothing there, or a generation that did not finish.
+    Absent,
+    /// A copy made by another generator, simulator or parameters (or by a build that did not
+    /// checksum its case files).
+    Stale {
+        /// Why it is not current.
+        why: String,
+    },
+}
+
+/// Reads the suite `spec` from `dir`; `Ok(None)` when the folder holds no suite or a stale one
+/// (see [`read_suite`]), an error when its files are malformed, missing or changed.
 pub fn load_suite(
     dir: &Path,
     spec: &SuiteSpec,
     towel: &TowelParams,
     params: &SimParams,
 ) -> Result<Option<Suite>, TaskError> {
+    Ok(match read_suite(dir, spec, towel, params)? {
+        SuiteOnDisk::Current(s) => Some(*s),
+        SuiteOnDisk::Absent | SuiteOnDisk::Stale { .. } => None,
+    })
+}
+
+fn damaged(dir: &Path, problem: String) -> TaskError {
+    TaskError::SuiteDamaged { dir: dir.to_owned(), problem }
+}
+
+/// Reads the suite `spec` from `dir`, telling an absent or stale copy from a current one. A
+/// current index whose case files are missing, changed since they were written (checksums),
+/// malformed, or named outside the folder (`..`, absolute paths, symbolic links) is
+/// [`TaskError::SuiteDamaged`]: nothing is regenerated over files that may be someone's.
+pub fn read_suite(
+    dir: &Path,
+    spec: &SuiteSpec,
+    towel: &TowelParams,
+    params: &SimParams,
+) -> Result<SuiteOnDisk, TaskError> {
     let path = dir.join("index.json");
     let text = match std::fs::read_to_string(&path) {
         Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(SuiteOnDisk::Absent),
         Err(e) => return Err(TaskError::io("read", &path, e)),
     };
-    let index: Index = serde_json::from_str(&text)
-        .map_err(|e| TaskError::Malformed { path: path.clone(), problem: e.to_string() })?;
-    if index.name != spec.name || index.fingerprint != fingerprint(spec, towel, params)? {
-        return Ok(None);
+    let value: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| damaged(dir, format!("index.json is not JSON ({e})")))?;
+    let found = value.get("fingerprint").and_then(|f| f.as_str()).unwrap_or("none").to_owned();
+    let current = fingerprint(spec, towel, params)?;
+    if value.get("name").and_then(|n| n.as_str()) != Some(spec.name) {
+        return Ok(SuiteOnDisk::Stale { why: format!("index.json is not of suite {}", spec.name) });
     }
-    let mesh = towel.mesh()?;
-    let cases = index
-        .cases
-        .into_iter()
-        .map(|c| {
-            let (_, start) = load_state_npz_with_spacing(&dir.join(&c.start), towel.spacing)?;
-            let (_, goal) = load_state_npz_with_spacing(&dir.join(&c.goal), towel.spacing)?;
-            start.validate(&mesh)?;
-            goal.validate(&mesh)?;
-            Ok(Case {
-                id: c.id,
-                start,
-                goal,
-                goal_actions: c.goal_actions,
-                goal_rotation_deg: c.goal_rotation_deg,
-            })
-        })
-        .collect::<Result<Vec<_>, TaskError>>()?;
-    if cases.len() != spec.count {
-        return Err(TaskError::Malformed {
-            path,
-            problem: format!("{} cases, the suite has {}", cases.len(), spec.count),
+    if found != current {
+        return Ok(SuiteOnDisk::Stale {
+            why: format!(
+                "its fingerprint {found} is not this build's {current} (another generator, \
+                 simulator or parameters)"
+            ),
         });
     }
-    Ok(Some(Suite { spec: *spec, towel: *towel, params: params.clone(), mesh, cases }))
+    let checksummed = value["cases"]
+        .as_array()
+        .is_some_and(|cases| cases.iter().all(|c| c.get("start_sha256").is_some()));
+    if !checksummed {
+        // A current fingerprint in the index format of a build without case checksums.
+        return Ok(SuiteOnDisk::Stale {
+            why: "its index has no case checksums (an older format)".to_owned(),
+        });
+    }
+    let index: Index =
+        serde_json::from_value(value).map_err(|e| damaged(dir, format!("index.json: {e}")))?;
+    if index.cases.len() != spec.count || index.cases.len() > MAX_INDEX_CASES {
+        return Err(damaged(
+            dir,
+            format!("index.json lists {} cases, the suite has {}", index.cases.len(), spec.count),
+        ));
+    }
+    let mesh = towel.mesh()?;
+    let mut cases = Vec::with_capacity(index.cases.len());
+    for c in index.cases {
+        if !valid_case_id(&c.id) {
+            return Err(damaged(dir, format!("case id {:?} is not a plain name", c.id)));
+        }
+        let names = case_file_names(&c.id);
+        if (c.start.as_str(), c.goal.as_str()) != (names.0.as_str(), names.1.as_str()) {
+            return Err(damaged(
+                dir,
+                format!(
+                    "case {} names files {:?} and {:?}; a suite's case files are {} and {} in \
+                     its own folder",
+                    c.id, c.start, c.goal, names.0, names.1
+                ),
+            ));
+        }
+        let start = read_case_state(dir, &c.start, &c.start_sha256, towel, &mesh)?;
+        let goal = read_case_state(dir, &c.goal, &c.goal_sha256, towel, &mesh)?;
+        cases.push(Case {
+            id: c.id,
+            start,
+            goal,
+            goal_actions: c.goal_actions,
+            goal_rotation_deg: c.goal_rotation_deg,
+        });
+    }
+    Ok(SuiteOnDisk::Current(Box::new(Suite {
+        spec: *spec,
+        towel: *towel,
+        params: params.clone(),
+        mesh,
+        cases,
+    })))
 }
 
-/// Whether [`load_or_generate`] found the suite on disk.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+fn read_case_state(
+    dir: &Path,
+    name: &str,
+    sha256: &str,
+    towel: &TowelParams,
+    mesh: &ClothMesh,
+) -> Result<ClothState, TaskError> {
+    let path = dir.join(name);
+    match std::fs::symlink_metadata(&path) {
+        Ok(m) if m.file_type().is_file() => {}
+        Ok(_) => return Err(damaged(dir, format!("{name} is not a regular file (a link?)"))),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(damaged(dir, format!("case file {name} is missing")));
+        }
+        Err(e) => return Err(TaskError::io("read", &path, e)),
+    }
+    let bytes = std::fs::read(&path).map_err(|e| TaskError::io("read", &path, e))?;
+    if sha256_hex(&bytes) != sha256 {
+        return Err(damaged(dir, format!("{name} changed since the suite was written (checksum)")));
+    }
+    let loaded = load_state_npz_with_spacing(&path, towel.spacing)
+        .and_then(|(_, state)| state.validate(mesh).map(|()| state));
+    loaded.map_err(|e| damaged(dir, format!("{name}: {e}")))
+}
+
+/// Why [`load_or_generate`] generated a suite instead of reading it.
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub enum CacheStatus {
     /// A current copy was read from disk.
     Loaded,
-    /// No current copy was there; the suite was generated and written.
-    Generated,
+    /// No current copy was there; the suite was generated and written. The reason says why
+    /// (none there, or a stale copy and what made it stale).
+    Generated(String),
 }
 
 /// The default cache root, relative to the working directory.
@@ -586,6 +725,12 @@ pub fn load_or_generate(root: &Path, name: &str) -> Result<(Suite, CacheStatus),
 }
 
 /// [`load_or_generate`] for a given towel and parameters.
+///
+/// Processes sharing `root` take turns on a suite (an advisory lock on `root/.NAME.lock`), so
+/// two evaluations generating the same suite at once write it once and read it once. A
+/// regenerated suite is built in a fresh folder and swapped in; a folder holding files that are
+/// not a suite's own (names other than `index.json` and `ID_start.npz`/`ID_goal.npz`) is left
+/// alone and reported instead.
 pub fn load_or_generate_with(
     root: &Path,
     name: &str,
@@ -594,11 +739,12 @@ pub fn load_or_generate_with(
 ) -> Result<(Suite, CacheStatus), TaskError> {
     let spec = suite_spec(name)?;
     let dir = root.join(name);
-    match load_suite(&dir, spec, towel, params) {
-        Ok(Some(s)) => return Ok((s, CacheStatus::Loaded)),
-        Ok(None) | Err(TaskError::Malformed { .. }) | Err(TaskError::Sim(_)) => {}
-        Err(e) => return Err(e),
-    }
+    let _lock = SuiteLock::take(root, name)?;
+    let why = match read_suite(&dir, spec, towel, params)? {
+        SuiteOnDisk::Current(s) => return Ok((*s, CacheStatus::Loaded)),
+        SuiteOnDisk::Absent => format!("no copy in {}", dir.display()),
+        SuiteOnDisk::Stale { why } => format!("the copy in {} is stale: {why}", dir.display()),
+    };
     let aligned = match spec.kind {
         SuiteKind::FoldRotated { .. } | SuiteKind::ValRotated { .. } => {
             Some(load_or_generate_with(root, base_of(spec), towel, params)?.0)
@@ -606,6 +752,91 @@ pub fn load_or_generate_with(
         _ => None,
     };
     let suite = generate_suite(spec, towel, params, aligned.as_ref())?;
-    save_suite(&dir, &suite)?;
-    Ok((suite, CacheStatus::Generated))
+    replace_suite_folder(root, name, &suite)?;
+    Ok((suite, CacheStatus::Generated(why)))
+}
+
+/// An advisory lock on one suite's cache, released when dropped (or when the process dies).
+struct SuiteLock(Option<std::fs::File>);
+
+impl SuiteLock {
+    fn take(root: &Path, name: &str) -> Result<Self, TaskError> {
+        let path = root.join(format!(".{name}.lock"));
+        if let Err(e) = std::fs::create_dir_all(root) {
+            return Err(TaskError::io("create", root, e));
+        }
+        let file = match std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+        {
+            Ok(f) => f,
+            // A read-only cache can still be read; only one that needs writing needs the lock.
+            Err(e) if e.kind() == std::io::ErrorKind::PermissionDenied => return Ok(Self(None)),
+            Err(e) => return Err(TaskError::io("open", &path, e)),
+        };
+        file.lock().map_err(|e| TaskError::io("lock", &path, e))?;
+        Ok(Self(Some(file)))
+    }
+}
+
+impl Drop for SuiteLock {
+    fn drop(&mut self) {
+        if let Some(f) = &self.0 {
+            // Closing the file releases the lock as well; this only makes it prompt.
+            let _ = f.unlock();
+        }
+    }
+}
+
+/// Whether a file in a suite folder is one that clothcorr writes there.
+fn is_suite_file(name: &str) -> bool {
+    name == "index.json"
+        || (name.starts_with(".clothcorr-") && name.ends_with(".tmp"))
+        || ["_start.npz", "_goal.npz"]
+            .iter()
+            .any(|s| name.strip_suffix(s).is_some_and(valid_case_id))
+}
+
+/// Writes `suite` into a fresh folder beside `root/NAME` and swaps it in, so a half-written
+/// regeneration never mixes with an old copy.
+fn replace_suite_folder(root: &Path, name: &str, suite: &Suite) -> Result<(), TaskError> {
+    let dir = root.join(name);
+    let foreign: Vec<String> = match std::fs::read_dir(&dir) {
+        Ok(entries) => entries
+            .filter_map(|e| e.ok())
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| !is_suite_file(n))
+            .collect(),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
+        Err(e) => return Err(TaskError::io("read", &dir, e)),
+    };
+    if !foreign.is_empty() {
+        return Err(damaged(
+            &dir,
+            format!(
+                "the suite must be regenerated, but the folder holds files that are not a \
+                 suite's ({}); move them away or give another --data folder",
+                foreign.join(", ")
+            ),
+        ));
+    }
+    let pid = std::process::id();
+    let fresh = root.join(format!(".{name}.new-{pid}"));
+    let old = root.join(format!(".{name}.old-{pid}"));
+    for leftover in [&fresh, &old] {
+        if leftover.exists() {
+            std::fs::remove_dir_all(leftover).map_err(|e| TaskError::io("remove", leftover, e))?;
+        }
+    }
+    save_suite(&fresh, suite)?;
+    if dir.exists() {
+        std::fs::rename(&dir, &old).map_err(|e| TaskError::io("move", &dir, e))?;
+    }
+    std::fs::rename(&fresh, &dir).map_err(|e| TaskError::io("move", &fresh, e))?;
+    if old.exists() {
+        std::fs::remove_dir_all(&old).map_err(|e| TaskError::io("remove", &old, e))?;
+    }
+    Ok(())
 }

@@ -182,7 +182,7 @@ fn suite_cache_round_trip_and_staleness() {
     // A broken index is an error naming the file, not a panic.
     std::fs::write(dir.path().join("index.json"), "{ not json").unwrap();
     let err = load_suite(dir.path(), &spec, &SMALL_TOWEL, &params).unwrap_err();
-    assert!(matches!(err, TaskError::Malformed { .. }), "{err}");
+    assert!(matches!(err, TaskError::SuiteDamaged { .. }), "{err}");
     assert!(suite_spec("fold-sideways").is_err());
 }
 

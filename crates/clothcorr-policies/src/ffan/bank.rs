@@ -79,6 +79,11 @@ pub fn even_indices(n: usize, m: usize) -> Vec<usize> {
 }
 
 fn bank_err(path: &Path, problem: String) -> TaskError {
+    // The bank is made by a command, not regenerated on the fly: the fix names that command.
+    let problem = format!(
+        "{problem}; rebuild it with `clothcorr train pickbank --data DATA --out FOLDER` \
+         (it writes FOLDER/pick_bank.npz)"
+    );
     TaskError::Malformed { path: path.to_owned(), problem }
 }
 

@@ -72,9 +72,9 @@ pub fn load(data: &std::path::Path, name: &str) -> anyhow::Result<Suite> {
     let t = std::time::Instant::now();
     let (suite, status) = load_or_generate(data, name)
         .with_context(|| format!("loading suite {name} from {}", data.display()))?;
-    if status == CacheStatus::Generated {
+    if let CacheStatus::Generated(why) = &status {
         eprintln!(
-            "generated suite {name} ({} cases) in {:.1} s, cached in {}",
+            "generated suite {name} ({why}): {} cases in {:.1} s, cached in {}",
             suite.cases.len(),
             t.elapsed().as_secs_f64(),
             data.join(name).display()
