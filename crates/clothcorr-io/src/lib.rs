@@ -19,5 +19,5 @@ pub mod isa;
 mod npz;
 
 pub use atomic::write_atomic;
-pub use error::IoError;
-pub use npz::{NpzArrays, write_npz_atomic};
+pub use error::{IoError, NpzError};
+pub use npz::{MAX_NPY_HEADER_BYTES, MAX_NPZ_ENTRIES, NpzArrays, open_npz, write_npz_atomic};

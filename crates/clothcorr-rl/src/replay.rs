@@ -13,7 +13,6 @@ use std::path::Path;
 use clothcorr_policies::hac::HacObservation;
 use nalgebra::Point3;
 use ndarray::{Array1, Array2, Array3};
-use ndarray_npy::NpzReader;
 use rand::Rng;
 
 use crate::RlError;
@@ -148,11 +147,9 @@ impl ReplayBuffer {
 
     /// Reads a buffer [`Self::save`] wrote; a malformed file is an error naming the key.
     pub fn load(path: &Path) -> Result<Self, RlError> {
-        let file = std::fs::File::open(path).map_err(|e| RlError::io(path, e))?;
-        let mut npz = NpzReader::new(file).map_err(|e| RlError::Replay {
-            path: path.to_owned(),
-            problem: format!("not an .npz archive ({e})"),
-        })?;
+        std::fs::File::open(path).map_err(|e| RlError::io(path, e))?;
+        let mut npz = clothcorr_io::open_npz(path)
+            .map_err(|e| RlError::Replay { path: path.to_owned(), problem: e.problem() })?;
         let bad = |key: &str, problem: String| RlError::Replay {
             path: path.to_owned(),
             problem: format!("{key}: {problem}"),

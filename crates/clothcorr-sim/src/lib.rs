@@ -34,7 +34,7 @@ pub use npz::{load_state_npz, load_state_npz_with_spacing, save_state_npz};
 pub use params::{FREE_FALL_DAMPING, SimParams, TowelParams};
 pub use pick_place::{Arm, PickPlace, PickPlaceReport};
 pub use solver::{ClothSim, MAX_PICKERS};
-pub use state::ClothState;
+pub use state::{ClothState, MAX_EDGE_STRETCH, MIN_EDGE_RATIO};
 
 /// SoftGym's particle radius and grid spacing of the towel, metres. A picker grasps the particles
 /// within `picker_radius + PARTICLE_RADIUS` of it; the covered area marks this radius around
@@ -69,6 +69,12 @@ pub enum SimError {
         what: String,
         /// Its coordinates, m.
         value: [f32; 3],
+    },
+    /// A finite state no cloth can be in (far outside the workspace, torn or collapsed).
+    #[error("the state cannot be simulated: {problem}; start from a state clothcorr made")]
+    Implausible {
+        /// What is wrong with it.
+        problem: String,
     },
     /// A point outside the pickers' workspace.
     #[error(

@@ -5,12 +5,10 @@
 //! (i, j) is row `i * cols + j`. The rest spacing is not stored: it is SoftGym's 0.00625 m unless
 //! loaded with [`load_state_npz_with_spacing`].
 
-use std::fs::File;
 use std::path::Path;
 
 use nalgebra::{Point3, Vector3};
 use ndarray::{Array0, Array2};
-use ndarray_npy::NpzReader;
 
 use crate::{ClothMesh, ClothState, PARTICLE_RADIUS, SimError};
 
@@ -46,12 +44,12 @@ pub fn load_state_npz_with_spacing(
     spacing: f32,
 ) -> Result<(ClothMesh, ClothState), SimError> {
     let bad = |problem: String| SimError::MalformedStateFile { path: path.to_owned(), problem };
-    let file = File::open(path).map_err(|source| SimError::Io {
-        action: "open",
-        path: path.to_owned(),
-        source,
+    let mut npz = clothcorr_io::open_npz(path).map_err(|e| match e {
+        clothcorr_io::NpzError::Io { source, .. } => {
+            SimError::Io { action: "open", path: path.to_owned(), source }
+        }
+        other => bad(other.problem()),
     })?;
-    let mut npz = NpzReader::new(file).map_err(|e| bad(format!("not an .npz archive ({e})")))?;
     let mut scalar = |name: &str| -> Result<usize, SimError> {
         let a: Array0<i32> = npz
             .by_name(name)

@@ -235,3 +235,31 @@ fn bad_actions_are_errors_not_panics() {
             .is_err()
     );
 }
+
+#[test]
+fn states_no_cloth_can_be_in_are_refused() {
+    let mut sim = flat_sim();
+    let flat = sim.state();
+    let refused = |sim: &mut ClothSim, state: &clothcorr_sim::ClothState, what: &str| {
+        let e = sim.set_state(state).unwrap_err().to_string();
+        assert!(e.contains("cannot be simulated") && e.contains(what), "{e}");
+    };
+    // Absurd but finite positions.
+    let mut far = flat.clone();
+    far.positions[10].x = 1e30;
+    refused(&mut sim, &far, "outside the workspace");
+    // Every particle at one point.
+    let mut collapsed = flat.clone();
+    collapsed.positions.iter_mut().for_each(|p| *p = Point3::new(0.0, 0.0, 0.01));
+    refused(&mut sim, &collapsed, "collapsed");
+    // One particle pulled 20 rest lengths off its neighbours.
+    let mut torn = flat.clone();
+    torn.positions[0].z += 20.0 * SPACING;
+    refused(&mut sim, &torn, "torn");
+    // A state the simulator made is accepted, and a refused one left the state alone.
+    assert_eq!(sim.state(), flat);
+    let towel = TowelParams::default();
+    sim.pick_place(&scene::random_corner_fold(&towel.mesh().unwrap(), &flat, 3)).unwrap();
+    let folded = sim.state();
+    assert!(sim.set_state(&folded).is_ok());
+}

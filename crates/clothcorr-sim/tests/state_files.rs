@@ -112,7 +112,7 @@ fn malformed_files_give_clear_errors() {
     }
     let garbage = dir.path().join("garbage.npz");
     std::fs::write(&garbage, b"not a zip").unwrap();
-    assert!(load_state_npz(&garbage).unwrap_err().to_string().contains("not an .npz"));
+    assert!(load_state_npz(&garbage).unwrap_err().to_string().contains("not a zip archive"));
     assert!(matches!(
         load_state_npz(&dir.path().join("missing.npz")).unwrap_err(),
         SimError::Io { .. }
@@ -121,4 +121,22 @@ fn malformed_files_give_clear_errors() {
     let short = ClothState { positions: vec![], velocities: vec![] };
     assert!(save_state_npz(&dir.path().join("x.npz"), &mesh, &short).is_err());
     assert!(!dir.path().join("x.npz").exists());
+}
+
+#[test]
+fn a_compressed_state_file_is_named_as_such() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("s.npz");
+    let mesh = ClothMesh::grid(4, 4, 0.00625).unwrap();
+    save_state_npz(&path, &mesh, &scene::flat(&mesh, &Default::default())).unwrap();
+    // What np.savez_compressed writes differs in each entry's method field (8, deflate): set
+    // it in the first entry's local and central headers.
+    let mut bytes = std::fs::read(&path).unwrap();
+    for (sig, at) in [(b"PK\x03\x04", 8), (b"PK\x01\x02", 10)] {
+        let k = bytes.windows(4).position(|w| w == sig).unwrap();
+        bytes[k + at] = 8;
+    }
+    std::fs::write(&path, &bytes).unwrap();
+    let e = load_state_npz(&path).unwrap_err().to_string();
+    assert!(e.contains("np.savez_compressed") && !e.contains("`rows`"), "{e}");
 }

@@ -33,7 +33,6 @@ use clothcorr_sim::{ClothMesh, ClothSim, ClothState, PickPlace, SimParams, scene
 use clothcorr_vision::{CloudSource, ObserveOptions, PinholeCamera, VisiblePointCloud, observe};
 use nalgebra::{Point3, Vector3};
 use ndarray::{Array0, Array1, Array2, Array3};
-use ndarray_npy::NpzReader;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -419,8 +418,7 @@ fn read_corr_shard(
     out: &mut Vec<CorrSample>,
 ) -> Result<(), TaskError> {
     let bad = |problem: String| TaskError::Data { path: path.to_owned(), problem };
-    let file = std::fs::File::open(path).map_err(|e| bad(e.to_string()))?;
-    let mut npz = NpzReader::new(file).map_err(|e| bad(e.to_string()))?;
+    let mut npz = clothcorr_io::open_npz(path).map_err(|e| bad(e.problem()))?;
     macro_rules! read {
         ($name:literal) => {
             npz.by_name($name).map_err(|e| bad(format!("{}: {e}", $name)))?

@@ -23,7 +23,6 @@ use std::path::{Path, PathBuf};
 use clothcorr_sim::{ClothMesh, ClothSim, ClothState, SimParams, TowelParams, scene};
 use clothcorr_vision::{PinholeCamera, VisibilityRule, render_depth, visible_particles};
 use ndarray::{Array0, Array1, Array2, Array3};
-use ndarray_npy::NpzReader;
 use rand::Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -299,8 +298,7 @@ fn write_shard(
 
 /// The sample indices stored in a shard file (`None` if it is missing or unreadable).
 pub fn read_shard_indices(path: &Path) -> Option<Vec<i64>> {
-    let file = std::fs::File::open(path).ok()?;
-    let mut npz = NpzReader::new(file).ok()?;
+    let mut npz = clothcorr_io::open_npz(path).ok()?;
     let a: Array1<i64> = npz.by_name("sample_index").ok()?;
     Some(a.to_vec())
 }

@@ -32,9 +32,7 @@ pub enum TaskError {
         what: &'static str,
     },
     /// A state, cloud or flow with a NaN or infinite coordinate.
-    #[error(
-        "{what} holds a non-finite coordinate at particle {index}; check the simulation that made it"
-    )]
+    #[error("{what} holds a non-finite coordinate at particle {index}; {}", not_finite_fix(what))]
     NotFinite {
         /// What held it.
         what: &'static str,
@@ -152,5 +150,30 @@ pub enum TaskError {
 impl TaskError {
     pub(crate) fn io(action: &'static str, path: &std::path::Path, source: std::io::Error) -> Self {
         Self::Io { action, path: path.to_owned(), source }
+    }
+}
+
+/// Where a non-finite value came from, by what held it: a network's output points at its
+/// weights, a cloud at its source, a state at the simulation or file.
+fn not_finite_fix(what: &str) -> &'static str {
+    if what.starts_with("estimated") {
+        "a network produced it: check its weights file for NaN or Inf (retrain it) and its input"
+    } else if what.contains("cloud") {
+        "check the observation or state file it came from"
+    } else {
+        "check the state file, or the simulation that made it"
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_non_finite_value_is_blamed_on_what_made_it() {
+        let msg = |what| TaskError::NotFinite { what, index: 3 }.to_string();
+        assert!(msg("estimated flow").contains("weights file"), "{}", msg("estimated flow"));
+        assert!(msg("goal cloud").contains("observation"), "{}", msg("goal cloud"));
+        assert!(msg("state").contains("simulation"), "{}", msg("state"));
     }
 }

@@ -7,7 +7,6 @@ use crate::dataset::DatasetSpec;
 use clothcorr_sim::ClothMesh;
 use nalgebra::{Matrix2, Vector2, Vector3};
 use ndarray::{Array1, Array2, Array3};
-use ndarray_npy::NpzReader;
 
 use crate::TaskError;
 
@@ -157,8 +156,7 @@ impl FoldData {
 
 fn read_shard(path: &Path, n: usize, out: &mut Vec<FoldSample>) -> Result<(), TaskError> {
     let bad = |problem: String| TaskError::Data { path: path.to_owned(), problem };
-    let file = std::fs::File::open(path).map_err(|e| bad(e.to_string()))?;
-    let mut npz = NpzReader::new(file).map_err(|e| bad(e.to_string()))?;
+    let mut npz = clothcorr_io::open_npz(path).map_err(|e| bad(e.problem()))?;
     let obs: Array3<f32> =
         npz.by_name("obs_positions").map_err(|e| bad(format!("obs_positions: {e}")))?;
     let goal: Array3<f32> =

@@ -74,7 +74,7 @@ pub fn estimate_pick_flows_cached(
     let key = pick_flow_key(data, flow_net)?;
     let (count, n) = (data.samples.len(), data.mesh.len());
     let cached = (|| -> Option<Array3<f32>> {
-        let mut npz = ndarray_npy::NpzReader::new(std::fs::File::open(cache).ok()?).ok()?;
+        let mut npz = clothcorr_io::open_npz(cache).ok()?;
         let k: Array1<u64> = npz.by_name("key").ok()?;
         let flow: Array3<f32> = npz.by_name("flow").ok()?;
         (k.as_slice()? == key && flow.dim() == (count, n, 3)).then_some(flow)

@@ -14,6 +14,7 @@ use std::path::{Path, PathBuf};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
+use clothcorr_nets::NetsError;
 use clothcorr_nets::models::{PickOutput, VisiblePickNet, VisiblePickNetConfig, knn_graph};
 use clothcorr_nets::weights::{load_model, save_model};
 use clothcorr_policies::ffan::features::{PICK_SIGMA_M, first_pick_channel, pick_features};
@@ -403,10 +404,24 @@ pub fn load_visible_picknets(dir: &Path) -> Result<(VisiblePickNet, VisiblePickN
     let device = Device::default();
     let [w1, ..] = run_files(dir, "picknet1_visible");
     let [w2, ..] = run_files(dir, "picknet2_visible");
-    Ok((
-        load_model::<VisiblePickNet>(&w1, &device)?.0,
-        load_model::<VisiblePickNet>(&w2, &device)?.0,
-    ))
+    let (net1, config1) = load_model::<VisiblePickNet>(&w1, &device)?;
+    let (net2, config2) = load_model::<VisiblePickNet>(&w2, &device)?;
+    // PickNet1 reads `[xyz, flow]`, PickNet2 also the Gaussian at the first pick: swapped files
+    // are refused here rather than failing inside burn at the first forward pass.
+    for (path, config, channels) in [(&w1, &config1, 6), (&w2, &config2, 7)] {
+        if config.net.in_channels != channels {
+            return Err(NetsError::WeightsMismatch {
+                path: path.clone(),
+                details: format!(
+                    "the net takes {} input channels, this file's role takes {channels} \
+                     (picknet1_visible and picknet2_visible swapped?)",
+                    config.net.in_channels
+                ),
+            }
+            .into());
+        }
+    }
+    Ok((net1, net2))
 }
 
 /// The held-out pairs of `data` as [`train_picknet_visible`] splits them at `fraction`.
@@ -419,6 +434,27 @@ pub fn visible_pick_val(data: &CorrData, fraction: f32) -> Vec<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn swapped_visible_pick_net_files_are_refused_at_loading() {
+        let device = Device::default();
+        let dir = tempfile::tempdir().unwrap();
+        let (c1, c2) = visible_pick_configs(&VisiblePickNetConfig::new(
+            clothcorr_nets::models::PickNet3dConfig::picknet1(),
+        ));
+        let [w1, ..] = run_files(dir.path(), "picknet1_visible");
+        let [w2, ..] = run_files(dir.path(), "picknet2_visible");
+        let save = |path: &Path, config: &VisiblePickNetConfig| {
+            save_model(&config.init(&device).unwrap(), config, path).unwrap();
+        };
+        save(&w1, &c1);
+        save(&w2, &c2);
+        assert!(load_visible_picknets(dir.path()).is_ok());
+        save(&w1, &c2);
+        save(&w2, &c1);
+        let e = load_visible_picknets(dir.path()).err().unwrap().to_string();
+        assert!(e.contains("picknet1_visible") && e.contains("takes 7 input channels"), "{e}");
+    }
 
     #[test]
     fn labels_peak_at_the_picked_particle_and_the_second_target_is_the_far_pick() {

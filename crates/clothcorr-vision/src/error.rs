@@ -88,9 +88,13 @@ pub enum VisionError {
         "the point cloud is empty (the camera sees no cloth); check the camera pose and the state"
     )]
     EmptyCloud,
-    /// A resample to 0 points.
-    #[error("cannot resample to 0 points; pass n >= 1")]
-    InvalidSampleCount,
+    /// A resample to 0 points, or to more than [`crate::MAX_RESAMPLED_POINTS`].
+    #[error(
+        "cannot resample to {0} points; pass 1 to {max} (a camera sees at most a few tens of \
+         thousands; more would only repeat points)",
+        max = crate::MAX_RESAMPLED_POINTS
+    )]
+    InvalidSampleCount(usize),
     /// A depth tolerance (metres) for visibility that is negative or not finite.
     #[error("invalid depth tolerance {0} m; pass a finite value >= 0")]
     InvalidTolerance(f32),

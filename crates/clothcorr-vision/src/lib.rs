@@ -25,6 +25,11 @@ mod observation;
 mod render;
 mod visibility;
 
+/// The most points a cloud may be resampled to (2²⁰): the camera sees about 12 000 points of the
+/// default towel, so a larger `n` would only repeat them (and `observe --n 10⁸` would write
+/// gigabytes).
+pub const MAX_RESAMPLED_POINTS: usize = 1 << 20;
+
 pub use camera::{CameraFile, CameraPreset, PinholeCamera, intrinsics_from_fov};
 pub use coverage::{
     COVERAGE_GRID, covered_area, normalized_coverage, normalized_improvement, softgym_flatten_area,

@@ -174,12 +174,12 @@ impl VisiblePointCloud {
         self.points.is_empty()
     }
 
-    /// Exactly `n` points: farthest point sampling when there are more than `n` (start chosen
+    /// Exactly `n` points (1 to [`crate::MAX_RESAMPLED_POINTS`]): farthest point sampling when there are more than `n` (start chosen
     /// by `seed`), all points plus `n − len` repeats drawn uniformly with replacement (by `seed`)
     /// when there are fewer, the cloud unchanged when there are `n`. Deterministic for a seed.
     pub fn resample(&self, n: usize, seed: u64) -> Result<Self, VisionError> {
-        if n == 0 {
-            return Err(VisionError::InvalidSampleCount);
+        if n == 0 || n > crate::MAX_RESAMPLED_POINTS {
+            return Err(VisionError::InvalidSampleCount(n));
         }
         if self.is_empty() {
             return Err(VisionError::EmptyCloud);
@@ -270,7 +270,11 @@ mod tests {
         assert_eq!(up.points[..cloud.len()], cloud.points[..]);
         let empty = VisiblePointCloud { points: vec![], particle: vec![] };
         assert!(matches!(empty.resample(10, 0), Err(VisionError::EmptyCloud)));
-        assert!(matches!(cloud.resample(0, 0), Err(VisionError::InvalidSampleCount)));
+        assert!(matches!(cloud.resample(0, 0), Err(VisionError::InvalidSampleCount(0))));
+        let huge = crate::MAX_RESAMPLED_POINTS + 1;
+        assert!(
+            matches!(cloud.resample(huge, 0), Err(VisionError::InvalidSampleCount(n)) if n == huge)
+        );
     }
 
     #[test]

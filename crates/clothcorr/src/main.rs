@@ -98,6 +98,33 @@ mod tests {
     }
 
     #[test]
+    fn non_finite_numbers_are_refused_while_parsing() {
+        for argv in [
+            &["clothcorr", "sim", "scene", "flat", "--out", "s.npz", "--rotate", "NaN"][..],
+            &["clothcorr", "sim", "scene", "flat", "--out", "s.npz", "--rotate", "inf"],
+            &["clothcorr", "observe", "s.npz", "--out", "o.npz", "--spacing", "nan"],
+            &["clothcorr", "gen", "--out", "d", "--rotate-fraction", "NaN"],
+        ] {
+            let e = Cli::try_parse_from(argv).err().map(|e| e.to_string()).unwrap_or_default();
+            assert!(e.contains("not a finite number"), "{argv:?}: {e}");
+        }
+        assert!(
+            Cli::try_parse_from([
+                "clothcorr",
+                "sim",
+                "scene",
+                "flat",
+                "--out",
+                "s",
+                "--rotate",
+                "-30"
+            ])
+            .is_ok()
+        );
+        assert_eq!(cmd::finite_f32("1e39").err().unwrap(), "1e39 is beyond f32's range");
+    }
+
+    #[test]
     fn the_definitions_are_consistent() {
         Cli::command().debug_assert();
     }

@@ -68,6 +68,33 @@ fn load_pick_net(path: &Path) -> Result<PickNet3d, TaskError> {
     })
 }
 
+/// An error unless a pick net's input channels are one of `expected`.
+fn check_pick_inputs(
+    path: &Path,
+    what: &'static str,
+    channels: usize,
+    expected: &[usize],
+) -> Result<(), TaskError> {
+    if expected.contains(&channels) {
+        return Ok(());
+    }
+    let wanted: Vec<String> = expected.iter().map(|c| c.to_string()).collect();
+    Err(PolicyError::Weights {
+        what,
+        path: path.to_owned(),
+        source: NetsError::WeightsMismatch {
+            path: path.to_owned(),
+            details: format!(
+                "the net takes {channels} input channels, {what} here takes {} (picknet1 and \
+                 picknet2 files swapped, or a pair from different trainings?)",
+                wanted.join(" or ")
+            ),
+        },
+        fix: "keep picknet1*/picknet2* files of one `clothcorr train picknet` run together",
+    }
+    .at("ffan"))
+}
+
 fn net_err(net: &'static str) -> impl Fn(NetsError) -> TaskError {
     move |source| PolicyError::Net { net, source }.at("ffan")
 }
@@ -207,7 +234,12 @@ impl NetPicks {
         if !(p1.is_file() && p2.is_file()) {
             return Ok(None);
         }
-        Ok(Some(Self::from_nets(load_pick_net(&p1)?, load_pick_net(&p2)?)))
+        let (net1, net2) = (load_pick_net(&p1)?, load_pick_net(&p2)?);
+        // PickNet1 reads `[xyz, flow]` (6) or `[xyz, flow, goal layers]` (8); PickNet2 the same
+        // plus the Gaussian at the first pick. Swapped or mixed files fail here, not in burn.
+        check_pick_inputs(&p1, "3DPickNet1", net1.in_channels(), &[6, 8])?;
+        check_pick_inputs(&p2, "3DPickNet2", net2.in_channels(), &[net1.in_channels() + 1])?;
+        Ok(Some(Self::from_nets(net1, net2)))
     }
 
     /// 3DPickNet1 and 3DPickNet2 as they are, with the loading defaults.
@@ -439,6 +471,17 @@ impl NetPicks {
             let mut total = vec![0.0f32; x.n];
             for net in &nets {
                 let c = net.in_channels();
+                if feats.len() != x.n * c {
+                    return Err(PolicyError::Output {
+                        net: "3DPickNet",
+                        problem: format!(
+                            "{} features for {} points, the net takes {c} channels a point",
+                            feats.len(),
+                            x.n
+                        ),
+                    }
+                    .at("ffan"));
+                }
                 let t = Tensor::<3>::from_data(
                     TensorData::new(feats.clone(), [1, x.n, c]),
                     &self.device,
@@ -601,6 +644,33 @@ mod tests {
         save_model(&net(8, 3), &config(8), &m2[0]).unwrap();
         let mut picks = NetPicks::from_nets(net(6, 1), net(7, 2));
         assert!(picks.add_member_files(m2).is_err());
+    }
+
+    #[test]
+    fn swapped_or_mixed_pick_net_files_are_refused_at_loading() {
+        let device = Device::default();
+        let config = |channels| PickNet3dConfig::picknet1().with_in_channels(channels);
+        let dir = tempfile::tempdir().unwrap();
+        let [p1, p2] = picknet_paths(dir.path());
+        let save = |path: &Path, channels| {
+            let net = config(channels).init_seeded(&device, 1).unwrap();
+            save_model(&net, &config(channels), path).unwrap();
+        };
+        save(&p1, 6);
+        save(&p2, 7);
+        assert!(NetPicks::load(dir.path()).unwrap().is_some());
+        // picknet1 ↔ picknet2.
+        save(&p1, 7);
+        save(&p2, 6);
+        let e = NetPicks::load(dir.path()).err().unwrap().to_string();
+        assert!(e.contains("picknet1.safetensors") && e.contains("7 input channels"), "{e}");
+        // A plain PickNet1 with the PickNet2 of a goal-layer pair.
+        save(&p1, 6);
+        save(&p2, 9);
+        let e = NetPicks::load(dir.path()).err().unwrap().to_string();
+        assert!(e.contains("picknet2.safetensors") && e.contains("takes 7"), "{e}");
+        save(&p1, 8);
+        assert!(NetPicks::load(dir.path()).unwrap().is_some());
     }
 
     #[test]

@@ -70,6 +70,9 @@ pub struct ClothSim {
     counters: SimCounters,
 }
 
+/// How far outside the workspace (m) a particle of a state given to the simulation may be.
+const STATE_MARGIN: f32 = 1.0;
+
 impl ClothSim {
     /// A simulation of `mesh` in `state` with the given total mass (kg).
     pub fn new(
@@ -126,6 +129,8 @@ impl ClothSim {
     /// Replaces the particle state; releases both pickers.
     pub fn set_state(&mut self, state: &ClothState) -> Result<(), SimError> {
         state.validate(&self.mesh)?;
+        let workspace = (self.params.workspace_min, self.params.workspace_max);
+        state.check_plausible(&self.mesh, workspace, STATE_MARGIN)?;
         for k in 0..MAX_PICKERS {
             self.pickers[k].grasped.clear();
             self.pickers[k].anchor = None;

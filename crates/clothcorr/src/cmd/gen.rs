@@ -72,7 +72,7 @@ pub struct GenArgs {
     #[arg(long, default_value_t = 256)]
     pub shard_size: usize,
     /// Share of samples whose goal is turned about z (U(0, 360)°) and moved (±0.05 m).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = super::finite_f32)]
     pub rotate_fraction: f32,
 }
 

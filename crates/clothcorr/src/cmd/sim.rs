@@ -28,7 +28,7 @@ pub enum SimCommand {
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Rotate the result about the vertical axis through its centre, degrees.
-        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true, value_parser = super::finite_f32)]
         rotate: f32,
         /// State file to write (.npz).
         #[arg(long)]

@@ -80,14 +80,14 @@ pub struct CommonTrainArgs {
     #[arg(long, default_value_t = 1)]
     pub batch: usize,
     /// Adam learning rate (the thesis: 1e-3).
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = 1e-3, value_parser = super::finite_f64)]
     pub lr: f64,
     /// Learning rate at the last step, reached along a half cosine from --lr (default: constant
     /// --lr, as the thesis trains).
-    #[arg(long)]
+    #[arg(long, value_parser = super::finite_f64)]
     pub lr_end: Option<f64>,
     /// Share of samples held out for validation (the last ones).
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = 0.1, value_parser = super::finite_f32)]
     pub val_fraction: f32,
     /// Validation samples scored at each checkpoint.
     #[arg(long, default_value_t = 16)]
@@ -136,7 +136,7 @@ pub struct TrainArgs {
     #[arg(long, default_value = "flownet")]
     pub name: String,
     /// Loss weight of the ground-truth pick particles.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, value_parser = super::finite_f32)]
     pub pick_weight: f32,
     /// 3DFlowNet's attention block (flownet only): `cross` (one cross-attention, the thesis'
     /// `T`) or `full` (DCP's block, with self-attention over both clouds).
@@ -257,7 +257,7 @@ pub struct PickNetVisibleArgs {
     #[arg(long, value_enum, default_value_t = PickLossArg::Bce)]
     pub pick_loss: PickLossArg,
     /// BCE weight of the labelled points (`--pick-loss bce`).
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, value_parser = super::finite_f32)]
     pub pick_weight: f32,
     /// Map each training pair by one of the eight axis-keeping turns and mirrors of the plane.
     #[arg(long)]
@@ -276,7 +276,7 @@ pub struct CorrErrorArgs {
     #[arg(long, default_value_t = 200)]
     pub samples: usize,
     /// Share of pairs held out (the last ones); 1 scores the whole folder (a test set).
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = 0.1, value_parser = super::finite_f32)]
     pub val_fraction: f32,
     /// Also write the report as JSON here (keys `mse`, `mean_l2_mm`, `l2_quantiles_mm`,
     /// `zero_flow_mse`, `families`, ...).
@@ -326,7 +326,7 @@ pub struct FlowErrorArgs {
     #[arg(long, default_value_t = 32)]
     pub samples: usize,
     /// Share of samples held out for validation (the last ones).
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = 0.1, value_parser = super::finite_f32)]
     pub val_fraction: f32,
     /// Also write the rows as JSON here (`{"rows": [{"k", "mse_m2", "mean_mm"}], ...}`), e.g.
     /// for `scripts/figures/ffan_figures.py`.

@@ -75,7 +75,7 @@ pub struct HacArgs {
     #[arg(long, default_value_t = 200)]
     pub bc_updates: usize,
     /// Weight of the behaviour-cloning term in the actor's TD3 loss (0: none).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = super::finite_f32)]
     pub bc_weight: f32,
     /// TD3 updates after each vector step.
     #[arg(long, default_value_t = 2)]
@@ -90,10 +90,10 @@ pub struct HacArgs {
     #[arg(long, default_value_t = 4000)]
     pub replay_capacity: usize,
     /// Discount.
-    #[arg(long, default_value_t = 0.9)]
+    #[arg(long, default_value_t = 0.9, value_parser = super::finite_f32)]
     pub gamma: f32,
     /// Adam's learning rate of the actor and the critic.
-    #[arg(long, default_value_t = 1e-4)]
+    #[arg(long, default_value_t = 1e-4, value_parser = super::finite_f64)]
     pub lr: f64,
     /// Divides every width of the PointNet++ backbones and heads (1: HACMan's sizes).
     #[arg(long, default_value_t = 4)]

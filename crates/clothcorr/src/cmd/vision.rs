@@ -84,10 +84,10 @@ pub struct ObserveArgs {
     #[arg(long, value_enum, default_value = "own-surface")]
     visibility: VisibilityArg,
     /// Visibility depth tolerance, metres (SoftGym: 0.01).
-    #[arg(long, default_value_t = 0.01)]
+    #[arg(long, default_value_t = 0.01, value_parser = super::finite_f32)]
     tolerance: f32,
     /// Rest spacing of the towel in the state file, metres.
-    #[arg(long, default_value_t = clothcorr_sim::PARTICLE_RADIUS)]
+    #[arg(long, default_value_t = clothcorr_sim::PARTICLE_RADIUS, value_parser = super::finite_f32)]
     spacing: f32,
     #[command(flatten)]
     camera: CameraArgs,
@@ -113,7 +113,7 @@ pub struct RenderArgs {
     #[arg(long, default_value_t = 250)]
     frame_ms: u32,
     /// Rest spacing of the towel in the state files, metres.
-    #[arg(long, default_value_t = clothcorr_sim::PARTICLE_RADIUS)]
+    #[arg(long, default_value_t = clothcorr_sim::PARTICLE_RADIUS, value_parser = super::finite_f32)]
     spacing: f32,
     #[command(flatten)]
     camera: CameraArgs,
@@ -131,10 +131,10 @@ pub struct CoverageArgs {
     #[arg(long, requires = "goal")]
     start: Option<PathBuf>,
     /// Particle radius, metres (SoftGym: 0.00625).
-    #[arg(long, default_value_t = clothcorr_sim::PARTICLE_RADIUS)]
+    #[arg(long, default_value_t = clothcorr_sim::PARTICLE_RADIUS, value_parser = super::finite_f32)]
     radius: f32,
     /// Rest spacing of the towel in the state files, metres.
-    #[arg(long, default_value_t = clothcorr_sim::PARTICLE_RADIUS)]
+    #[arg(long, default_value_t = clothcorr_sim::PARTICLE_RADIUS, value_parser = super::finite_f32)]
     spacing: f32,
 }
 
