@@ -451,6 +451,16 @@ pub fn fingerprint(
     towel: &TowelParams,
     params: &SimParams,
 ) -> Result<String, TaskError> {
+    // The probe simulation costs milliseconds and its result is fixed for a build: remember it
+    // per (spec, towel, params), so that reading a cache (or fuzzing its reader) does not rerun it.
+    static MEMO: std::sync::Mutex<Vec<(String, String)>> = std::sync::Mutex::new(Vec::new());
+    let key = format!("{}|{}|{}", json(spec), json(towel), json(params));
+    let memo = |m: &std::sync::Mutex<Vec<(String, String)>>| {
+        m.lock().ok().and_then(|v| v.iter().find(|(k, _)| *k == key).map(|(_, f)| f.clone()))
+    };
+    if let Some(f) = memo(&MEMO) {
+        return Ok(f);
+    }
     let mut h = 0xcbf2_9ce4_8422_2325u64;
     fnv1a(&mut h, &GENERATOR_VERSION.to_le_bytes());
     fnv1a(&mut h, json(spec).as_bytes());
@@ -466,7 +476,14 @@ pub fn fingerprint(
             fnv1a(&mut h, &c.to_le_bytes());
         }
     }
-    Ok(format!("{h:016x}"))
+    let f = format!("{h:016x}");
+    if let Ok(mut v) = MEMO.lock() {
+        // A handful of distinct settings per process; bounded anyway.
+        if v.len() < 256 {
+            v.push((key, f.clone()));
+        }
+    }
+    Ok(f)
 }
 
 fn json<T: Serialize>(value: &T) -> String {
