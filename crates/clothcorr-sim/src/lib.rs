@@ -25,6 +25,7 @@ mod pick_place;
 pub mod scene;
 #[allow(unsafe_code)]
 mod simd;
+pub mod soak;
 mod solver;
 mod state;
 

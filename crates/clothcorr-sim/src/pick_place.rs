@@ -89,6 +89,18 @@ impl ClothSim {
     /// early once the towel sleeps). Pickers move at most `picker_step` per step, both arms
     /// together. Free-air travel above a sleeping towel is not simulated.
     pub fn pick_place(&mut self, action: &PickPlace) -> Result<PickPlaceReport, SimError> {
+        self.pick_place_observed(action, |_| {})
+    }
+
+    /// [`pick_place`](Self::pick_place), calling `on_step` with the simulation after every
+    /// simulated step (not after skipped ones, which change nothing but the pickers): to watch
+    /// the towel during the action, as [`crate::soak`] does. `on_step` only reads, so the
+    /// result is the same bits as `pick_place`'s.
+    pub fn pick_place_observed(
+        &mut self,
+        action: &PickPlace,
+        mut on_step: impl FnMut(&ClothSim),
+    ) -> Result<PickPlaceReport, SimError> {
         action.validate(&self.params)?;
         let arms = &action.arms;
         let p = self.params.clone();
@@ -110,34 +122,35 @@ impl ClothSim {
             self.set_picker_position(k, at(arm.pick, p.hover_height.max(arm.pick.z)))?;
         }
         let picks: Vec<_> = arms.iter().map(|a| a.pick).collect();
-        self.move_pickers(&picks, Motion::SkipWhileAsleep, &mut report)?;
+        self.move_pickers(&picks, Motion::SkipWhileAsleep, &mut report, &mut on_step)?;
         for k in 0..arms.len() {
             report.grasped.push(self.grasp(k)?);
         }
         let lifted: Vec<_> = arms.iter().map(|a| at(a.pick, p.lift_height.max(a.pick.z))).collect();
-        self.move_pickers(&lifted, Motion::Simulate, &mut report)?;
+        self.move_pickers(&lifted, Motion::Simulate, &mut report, &mut on_step)?;
         let carried: Vec<_> =
             arms.iter().zip(&lifted).map(|(a, l)| at(a.place, l.z.max(a.place.z))).collect();
-        self.move_pickers(&carried, Motion::Simulate, &mut report)?;
+        self.move_pickers(&carried, Motion::Simulate, &mut report, &mut on_step)?;
         let lowered: Vec<_> = arms
             .iter()
             .enumerate()
             .map(|(k, a)| at(a.place, self.drop_height(k, a.place, carried[k].z)))
             .collect();
-        self.move_pickers(&lowered, Motion::Simulate, &mut report)?;
+        self.move_pickers(&lowered, Motion::Simulate, &mut report, &mut on_step)?;
         for k in 0..arms.len() {
             report.release_z.push(self.picker_position(k)?.z);
             self.release(k)?;
         }
         let risen: Vec<_> =
             arms.iter().map(|a| at(a.place, p.hover_height.max(a.place.z))).collect();
-        self.move_pickers(&risen, Motion::SkipWhileAsleep, &mut report)?;
+        self.move_pickers(&risen, Motion::SkipWhileAsleep, &mut report, &mut on_step)?;
         for _ in 0..p.settle_steps {
             if self.is_asleep() {
                 report.steps_skipped += 1;
                 continue;
             }
             self.step();
+            on_step(self);
             report.steps_simulated += 1;
             report.settle_steps += 1;
         }
@@ -184,6 +197,7 @@ impl ClothSim {
         targets: &[Point3<f32>],
         motion: Motion,
         report: &mut PickPlaceReport,
+        on_step: &mut impl FnMut(&ClothSim),
     ) -> Result<(), SimError> {
         let starts: Vec<_> =
             (0..targets.len()).map(|k| self.picker_position(k)).collect::<Result<_, _>>()?;
@@ -204,6 +218,7 @@ impl ClothSim {
                 report.steps_skipped += 1;
             } else {
                 self.step();
+                on_step(self);
                 report.steps_simulated += 1;
             }
         }
