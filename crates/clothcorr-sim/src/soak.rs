@@ -566,6 +566,8 @@ pub struct ActionRecord {
     pub index: usize,
     /// Its kind.
     pub kind: ActionKind,
+    /// The action itself (to replay it: the same seed gives the same actions).
+    pub action: PickPlace,
     /// The worst measures over its simulated steps (no pair distance: it is measured at the
     /// end only).
     pub during: Measures,
@@ -610,8 +612,11 @@ pub struct SoakReport {
     pub action_kinds: BTreeMap<ActionKind, usize>,
     /// Actions in which no arm grasped anything.
     pub empty_grasps: usize,
-    /// Steps simulated in all.
+    /// Steps simulated in all (the waits for an airborne towel to land included).
     pub steps_simulated: u64,
+    /// Steps spent letting an airborne towel land before the next action
+    /// ([`MAX_AIRBORNE_WAIT`]).
+    pub airborne_wait_steps: u64,
     /// Self-collision pair list rebuilds in all.
     pub pair_list_rebuilds: u64,
     /// [`state_hash`] of the final state, as 16 hex digits.
@@ -663,6 +668,7 @@ pub fn soak(
         action_kinds: ActionKind::ALL.iter().map(|&k| (k, 0)).collect(),
         empty_grasps: 0,
         steps_simulated: 0,
+        airborne_wait_steps: 0,
         pair_list_rebuilds: 0,
         final_state_hash: String::new(),
         seconds: 0.0,
@@ -671,9 +677,31 @@ pub fn soak(
     };
     let mut state = sim.state();
     for index in 0..config.actions {
+        // A towel released at the workspace's ceiling is still falling (at most ~0.22 m/s) when
+        // the 20 settle steps end. Acting on it then grasps other particles than the ones
+        // planned (it falls while the pickers come down), and two arms could then pull apart
+        // particles closer along the cloth than their place points: a torn towel, the
+        // generator's fault. So the soak lets an airborne towel land first (checked as part of
+        // the next action).
+        let mut during = Measures::EMPTY;
+        let mut waited = 0;
+        while waited < MAX_AIRBORNE_WAIT && airborne(&sim) {
+            sim.step();
+            during = during.merge(measure_cheap(
+                sim.mesh(),
+                sim.x.len(),
+                |i| xyz(&sim.x[i]),
+                |i| xyz(&sim.v[i]),
+            ));
+            waited += 1;
+        }
+        if waited > 0 {
+            state = sim.state();
+            report.airborne_wait_steps += waited as u64;
+            report.steps_simulated += waited as u64;
+        }
         let (kind, action) = generator.next(sim.mesh(), &state);
         *report.action_kinds.entry(kind).or_default() += 1;
-        let mut during = Measures::EMPTY;
         let mut first_grasped = None;
         let result = sim.pick_place_observed(&action, |s| {
             let n = s.x.len();
@@ -733,6 +761,7 @@ pub fn soak(
         let record = ActionRecord {
             index,
             kind,
+            action,
             during,
             after,
             steps_simulated: steps,
@@ -747,6 +776,18 @@ pub fn soak(
     report.seconds = t.elapsed().as_secs_f64();
     report.actions_per_s = config.actions as f64 / report.seconds.max(1e-9);
     Ok(report)
+}
+
+/// The most steps (3 s) the soak waits for an airborne towel (no particle within a layer of the
+/// table) to land before the next action; VCD's crumple waits as long for a dropped towel.
+pub const MAX_AIRBORNE_WAIT: usize = 300;
+
+/// Whether no particle lies within one layer (`collision_distance`) of its table contact
+/// height: the towel is in the air.
+fn airborne(sim: &ClothSim) -> bool {
+    let p = &sim.params;
+    let floor = p.table_offset + p.collision_distance;
+    sim.x.iter().all(|x| x[2] > floor)
 }
 
 fn xyz(p: &[f32; 4]) -> [f32; 3] {
