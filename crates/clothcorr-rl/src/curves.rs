@@ -66,7 +66,18 @@ pub fn write_curves(csv: &Path, png: &Path, rows: &[CurveRow]) -> Result<(), RlE
     }
     clothcorr_io::write_atomic(csv, |f| std::io::Write::write_all(f, text.as_bytes()))
         .map_err(|e| RlError::io(csv, e))?;
-    let img = draw(rows);
+    write_png(png, &draw(rows))
+}
+
+/// Writes `panels` as one PNG atomically, two panels per row (320 × 200 pixels each): each
+/// panel holds up to two lines of (x, y) points, blue then red, on linear axes spanning the
+/// panel's own points; no text (keep the numbers beside it). The learning curves and
+/// `clothcorr sim soak`'s worst values are drawn with it.
+pub fn write_panels_png(png: &Path, panels: &[Vec<Vec<(f64, f64)>>]) -> Result<(), RlError> {
+    write_png(png, &panels_image(panels))
+}
+
+fn write_png(png: &Path, img: &RgbImage) -> Result<(), RlError> {
     clothcorr_io::write_atomic(png, |f| {
         img.write_to(f, image::ImageFormat::Png).map_err(std::io::Error::other)
     })
@@ -81,7 +92,6 @@ const M: u32 = 16;
 /// critic loss (blue); mean Q (blue). Linear y from each panel's own range; no text (the CSV
 /// holds the numbers).
 fn draw(rows: &[CurveRow]) -> RgbImage {
-    let mut img = RgbImage::from_pixel(2 * PANEL_W, 2 * PANEL_H, Rgb([255, 255, 255]));
     let series: [Vec<Vec<(f64, f64)>>; 4] = [
         vec![rows.iter().map(|r| (r.round as f64, r.train_return as f64)).collect()],
         vec![
@@ -95,7 +105,14 @@ fn draw(rows: &[CurveRow]) -> RgbImage {
         ],
         vec![rows.iter().filter_map(|r| r.q_mean.map(|v| (r.round as f64, v as f64))).collect()],
     ];
-    for (p, lines) in series.iter().enumerate() {
+    panels_image(&series)
+}
+
+/// The panels two per row, as [`write_panels_png`] draws them.
+fn panels_image(panels: &[Vec<Vec<(f64, f64)>>]) -> RgbImage {
+    let rows = panels.len().div_ceil(2).max(1) as u32;
+    let mut img = RgbImage::from_pixel(2 * PANEL_W, rows * PANEL_H, Rgb([255, 255, 255]));
+    for (p, lines) in panels.iter().enumerate() {
         let (ox, oy) = ((p as u32 % 2) * PANEL_W, (p as u32 / 2) * PANEL_H);
         panel(&mut img, ox, oy, lines);
     }
@@ -141,5 +158,29 @@ fn panel(img: &mut RgbImage, ox: u32, oy: u32, lines: &[Vec<(f64, f64)>]) {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn panels_are_drawn_two_per_row() {
+        let line: Vec<(f64, f64)> = (0..50).map(|i| (i as f64, (i as f64).sin())).collect();
+        let other: Vec<(f64, f64)> = line.iter().map(|&(x, y)| (x, 2.0 + y)).collect();
+        let three = vec![vec![line.clone()], vec![line.clone(), other], vec![line]];
+        let img = panels_image(&three);
+        assert_eq!((img.width(), img.height()), (2 * PANEL_W, 2 * PANEL_H));
+        // Blue and red ink in the second panel, nothing in the empty fourth one.
+        let ink = |x0: u32, y0: u32, c: Rgb<u8>| {
+            (x0..x0 + PANEL_W).any(|x| (y0..y0 + PANEL_H).any(|y| *img.get_pixel(x, y) == c))
+        };
+        assert!(ink(PANEL_W, 0, Rgb([40, 90, 200])) && ink(PANEL_W, 0, Rgb([210, 50, 40])));
+        assert!(!ink(PANEL_W, PANEL_H, Rgb([40, 90, 200])));
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.png");
+        write_panels_png(&path, &three).unwrap();
+        assert!(std::fs::metadata(&path).unwrap().len() > 100);
     }
 }
