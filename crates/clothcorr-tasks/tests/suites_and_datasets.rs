@@ -267,3 +267,29 @@ fn bad_dataset_requests_are_errors() {
             .is_err()
     );
 }
+
+#[test]
+fn gen_and_suites_give_the_same_bits_on_one_and_two_threads() {
+    // Samples and cases are made in parallel (rayon), each with its own seeded simulation, so
+    // the pool's size must not change a byte of the shards or a bit of the cases.
+    let mut spec = DatasetSpec::new(DatasetKind::Fold, 4, 7);
+    spec.shard_size = 2;
+    spec.towel = SMALL_TOWEL;
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let dir = tempfile::tempdir().unwrap();
+            generate_dataset(dir.path(), &spec, ShardSelection::default(), None, &|| {}).unwrap();
+            let suite = generate_suite(
+                &small("fold-aligned", 3),
+                &SMALL_TOWEL,
+                &SimParams::default(),
+                None,
+            )
+            .unwrap();
+            (read_all(dir.path(), 2), suite_bits(&suite))
+        })
+    };
+    let one = run(1);
+    assert_eq!(one, run(2));
+}
