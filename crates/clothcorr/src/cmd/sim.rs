@@ -5,9 +5,13 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::{Subcommand, ValueEnum};
+use clothcorr_sim::soak::{
+    Measures, SoakConfig, SoakReport, ViolationKind, Worst, WorstValues, combined_hash, soak,
+};
 use clothcorr_sim::{
     Arm, ClothSim, PickPlace, SimParams, TowelParams, load_state_npz, save_state_npz, scene,
 };
+use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::Point3;
 use rayon::prelude::*;
 use serde_json::json;
@@ -50,6 +54,11 @@ pub enum SimCommand {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Soak the simulator: seeded random one- and two-arm pick-and-places (the extremes
+    /// included) on one towel after another, every step and every action's end checked
+    /// (NaN/Inf, below the table, speed, edge stretch, interpenetration). Exits non-zero on any
+    /// violation, after writing the report.
+    Soak(SoakArgs),
     /// Benchmark the 48 x 48 corner-to-opposite-corner fold.
     Bench {
         /// Also measure this many environments stepped in parallel with rayon.
@@ -59,6 +68,31 @@ pub enum SimCommand {
         #[arg(long, default_value_t = 20)]
         runs: usize,
     },
+}
+
+#[derive(clap::Args)]
+pub struct SoakArgs {
+    /// Pick-and-places in all, split evenly among the towels (the first towels take the
+    /// remainder); each towel runs its share on itself, one action after another.
+    #[arg(long, default_value_t = 10000)]
+    actions: usize,
+    /// Seed of the action generator (each towel's generator starts from it).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Particle rows of the one towel to soak (with --cols); without, 48 x 48, 40 x 40 and
+    /// 48 x 32 towels, in parallel (rayon), each on one thread.
+    #[arg(long, requires = "cols")]
+    rows: Option<usize>,
+    /// Particle columns of the one towel to soak (with --rows).
+    #[arg(long, requires = "rows")]
+    cols: Option<usize>,
+    /// Write the report (JSON) here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Write a PNG of the worst values per action here: panels max speed, max edge stretch,
+    /// closest non-neighbour pair, lowest particle; blue during the action, red after it.
+    #[arg(long)]
+    plot: Option<PathBuf>,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -94,8 +128,222 @@ pub fn run(command: SimCommand) -> anyhow::Result<()> {
         SimCommand::PickPlace { from, pick, place, out } => {
             pick_place_cmd(from.as_deref(), &pick, &place, &out)
         }
+        SimCommand::Soak(args) => soak_cmd(&args),
         SimCommand::Bench { envs, runs } => bench_cmd(envs, runs),
     }
+}
+
+fn soak_cmd(args: &SoakArgs) -> anyhow::Result<()> {
+    let sizes = match (args.rows, args.cols) {
+        (Some(r), Some(c)) => vec![(r, c)],
+        _ => vec![(48, 48), (40, 40), (48, 32)],
+    };
+    if args.actions < sizes.len() {
+        bail!("--actions {}: give at least one action per towel ({})", args.actions, sizes.len());
+    }
+    let configs: Vec<SoakConfig> = sizes
+        .iter()
+        .enumerate()
+        .map(|(k, &(rows, cols))| {
+            let share = args.actions / sizes.len() + usize::from(k < args.actions % sizes.len());
+            SoakConfig {
+                towel: TowelParams { rows, cols, ..TowelParams::default() },
+                params: SimParams::default(),
+                actions: share,
+                seed: args.seed,
+            }
+        })
+        .collect();
+    for c in &configs {
+        c.towel.mesh().with_context(|| format!("towel {} x {}", c.towel.rows, c.towel.cols))?;
+    }
+    let isa = clothcorr_io::isa::isa();
+    tracing::info!(actions = args.actions, seed = args.seed, ?sizes, ?isa, "soak starting");
+    let bar = ProgressBar::new(args.actions as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} actions, {per_sec}, eta {eta} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let t = Instant::now();
+    let reports: Vec<SoakReport> = configs
+        .par_iter()
+        .map(|config| {
+            let (rows, cols) = (config.towel.rows, config.towel.cols);
+            let report = soak(config, |record| {
+                bar.inc(1);
+                for v in &record.violations {
+                    tracing::debug!(
+                        rows, cols, action = v.action, kind = ?v.kind, value = v.value,
+                        bound = v.bound, arms = ?record.action.arms, "violation"
+                    );
+                }
+            });
+            if let Ok(r) = &report {
+                tracing::info!(
+                    rows, cols, actions = r.actions, violations = r.violation_count(),
+                    hash = %r.final_state_hash, seconds = r.seconds, "towel soaked"
+                );
+            }
+            report
+        })
+        .collect::<Result<_, _>>()
+        .context("soaking")?;
+    bar.finish_and_clear();
+    let seconds = t.elapsed().as_secs_f64();
+    let sum = |pick: fn(&SoakReport) -> &std::collections::BTreeMap<ViolationKind, usize>| {
+        let mut total: std::collections::BTreeMap<ViolationKind, usize> =
+            ViolationKind::ALL.iter().map(|&k| (k, 0)).collect();
+        for r in &reports {
+            for (k, n) in pick(r) {
+                *total.entry(*k).or_default() += n;
+            }
+        }
+        total
+    };
+    let (violations, at_rest) = (sum(|r| &r.violations), sum(|r| &r.violations_at_rest));
+    let total: usize = violations.values().sum();
+    let hash = combined_hash(&reports);
+    let summary = json!({
+        "actions": args.actions,
+        "seed": args.seed,
+        "towels": sizes.iter().map(|&(r, c)| format!("{r}x{c}")).collect::<Vec<_>>(),
+        "split": "actions split evenly among the towels, each towel soaked on one thread",
+        "threads": rayon::current_num_threads(),
+        "isa": format!("{isa:?}"),
+        "violations": violations,
+        "violations_at_rest": at_rest,
+        "worst": worst_over(&reports, |r| &r.worst),
+        "worst_at_rest": worst_over(&reports, |r| &r.worst_at_rest),
+        "quantiles": quantiles(&reports),
+        "final_state_hash": hash,
+        "seconds": seconds,
+        "actions_per_s": args.actions as f64 / seconds.max(1e-9),
+        "per_towel": reports,
+    });
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(&summary)?;
+        clothcorr_io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    if let Some(path) = &args.plot {
+        clothcorr_rl::curves::write_panels_png(path, &worst_panels(&reports))
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    println!(
+        "{}",
+        json!({
+            "actions": args.actions,
+            "seed": args.seed,
+            "violations": summary["violations"],
+            "violations_at_rest": summary["violations_at_rest"],
+            "worst": summary["worst"],
+            "quantiles": summary["quantiles"],
+            "final_state_hash": hash,
+            "seconds": seconds,
+            "actions_per_s": summary["actions_per_s"],
+        })
+    );
+    if total > 0 {
+        bail!(
+            "the soak found {total} violations ({}); see the report",
+            violations
+                .iter()
+                .filter(|(_, n)| **n > 0)
+                .map(|(k, n)| format!("{n} {k:?}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    Ok(())
+}
+
+/// Median, 99th percentile and maximum (minimum for the lower-is-worse quantities) over all
+/// actions of each quantity, during the actions and in the states they left.
+fn quantiles(reports: &[SoakReport]) -> serde_json::Value {
+    let of = |phase: usize, get: fn(&Measures) -> Option<f32>, lower_is_worse: bool| {
+        let mut v: Vec<f32> = reports
+            .iter()
+            .flat_map(|r| &r.series)
+            .filter_map(|(d, a)| get(if phase == 0 { d } else { a }))
+            .collect();
+        v.sort_by(|a, b| if lower_is_worse { b.total_cmp(a) } else { a.total_cmp(b) });
+        let at = |q: f64| v.get(((v.len() as f64 - 1.0) * q).round() as usize).copied();
+        json!({"median": at(0.5), "p99": at(0.99), "worst": v.last()})
+    };
+    let phase = |p: usize| {
+        json!({
+            "max_speed_m_per_s": of(p, |m| Some(m.max_speed), false),
+            "max_stretch": of(p, |m| Some(m.max_stretch), false),
+            "min_z_m": of(p, |m| Some(m.min_z), true),
+            "min_pair_distance_m": of(p, |m| m.min_pair_distance, true),
+        })
+    };
+    json!({"during": phase(0), "at_rest": phase(1)})
+}
+
+/// The worst value of each quantity over the towels, with the towel and action.
+fn worst_over(reports: &[SoakReport], pick: fn(&SoakReport) -> &WorstValues) -> serde_json::Value {
+    let at = |r: &SoakReport, w: &Worst| json!({"value": w.value, "towel": format!("{}x{}", r.rows, r.cols), "action": w.action});
+    let best = |better: fn(f32, f32) -> bool, get: fn(&WorstValues) -> Option<Worst>| {
+        let mut out: Option<(&SoakReport, Worst)> = None;
+        for r in reports {
+            if let Some(w) = get(pick(r))
+                && out.is_none_or(|(_, o)| better(w.value, o.value))
+            {
+                out = Some((r, w));
+            }
+        }
+        out.map(|(r, w)| at(r, &w))
+    };
+    let lower = |a: f32, b: f32| a < b || a.is_nan();
+    let higher = |a: f32, b: f32| a > b || a.is_nan();
+    json!({
+        "min_z_m": best(lower, |w| Some(w.min_z)),
+        "max_speed_m_per_s": best(higher, |w| Some(w.max_speed)),
+        "max_stretch": best(higher, |w| Some(w.max_stretch)),
+        "min_pair_distance_m": best(lower, |w| w.min_pair_distance),
+        "non_finite": best(higher, |w| Some(w.non_finite)),
+    })
+}
+
+/// Panels of the worst values over time, the towels one after another, each point the worst of
+/// a window of actions (about 200 windows in all): max speed (m/s), max edge stretch, closest
+/// non-neighbour pair (m; the search radius, `collision_distance`, where none was closer) and
+/// lowest particle (m); during the actions (blue) and after them (red).
+fn worst_panels(reports: &[SoakReport]) -> Vec<Vec<Vec<(f64, f64)>>> {
+    let radius = SimParams::default().collision_distance;
+    /// A quantity of a measure (the search radius given) and whether higher is worse.
+    type Quantity = (fn(&Measures, f32) -> f32, bool);
+    let quantities: [Quantity; 4] = [
+        (|m, _| m.max_speed, true),
+        (|m, _| m.max_stretch, true),
+        (|m, r| m.min_pair_distance.unwrap_or(r), false),
+        (|m, _| m.min_z, false),
+    ];
+    let all: Vec<&(Measures, Measures)> = reports.iter().flat_map(|r| &r.series).collect();
+    let window = all.len().div_ceil(200).max(1);
+    quantities
+        .iter()
+        .enumerate()
+        .map(|(q, &(get, higher))| {
+            let worst = |a: f32, b: f32| if higher { a.max(b) } else { a.min(b) };
+            let mut during = Vec::new();
+            let mut after = Vec::new();
+            for (w, chunk) in all.chunks(window).enumerate() {
+                let x = (w * window + chunk.len()) as f64;
+                let d = chunk.iter().map(|m| get(&m.0, radius)).reduce(worst);
+                let a = chunk.iter().map(|m| get(&m.1, radius)).reduce(worst);
+                // The pair distance is measured after the actions only.
+                if let Some(d) = d.filter(|_| q != 2) {
+                    during.push((x, d as f64));
+                }
+                if let Some(a) = a {
+                    after.push((x, a as f64));
+                }
+            }
+            vec![during, after]
+        })
+        .collect()
 }
 
 fn scene_cmd(
@@ -268,4 +516,43 @@ fn bench_cmd(envs: Option<usize>, runs: usize) -> anyhow::Result<()> {
         println!("{r}");
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn soak_writes_its_report_and_plot_and_repeats_its_hash() {
+        let dir = tempfile::tempdir().unwrap();
+        let args = |name: &str| SoakArgs {
+            actions: 4,
+            seed: 3,
+            rows: Some(10),
+            cols: Some(10),
+            json: Some(dir.path().join(format!("{name}.json"))),
+            plot: Some(dir.path().join(format!("{name}.png"))),
+        };
+        // The simulator breaks the speed and stretch bounds (docs/reliability.md): the command
+        // then fails, after writing the report.
+        let outcome = soak_cmd(&args("a"));
+        let _ = soak_cmd(&args("b"));
+        let read = |name: &str| -> serde_json::Value {
+            let text = std::fs::read_to_string(dir.path().join(format!("{name}.json"))).unwrap();
+            serde_json::from_str(&text).unwrap()
+        };
+        let (a, b) = (read("a"), read("b"));
+        let total: u64 =
+            a["violations"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
+        assert_eq!(outcome.is_err(), total > 0, "exit status follows the violations");
+        assert_eq!(a["final_state_hash"], b["final_state_hash"]);
+        assert_eq!(a["final_state_hash"].as_str().unwrap().len(), 16);
+        assert_eq!(a["towels"], json!(["10x10"]));
+        assert_eq!(a["per_towel"][0]["actions"], 4);
+        assert!(dir.path().join("a.png").exists());
+        // Too few actions for the towels is refused before anything runs.
+        let few = SoakArgs { actions: 2, rows: None, cols: None, ..args("c") };
+        assert!(soak_cmd(&few).is_err());
+        assert!(!dir.path().join("c.json").exists());
+    }
 }
