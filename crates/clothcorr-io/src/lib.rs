@@ -1,5 +1,7 @@
 //! What every clothcorr crate shares below its own job: files written atomically
-//! ([`write_atomic`]), `.npz` archives written through it ([`write_npz_atomic`]), and the
+//! ([`write_atomic`]) and the temporary files of killed writes cleaned up
+//! ([`remove_stale_temps`]), `.npz` archives written through it ([`write_npz_atomic`]) and
+//! checked whole ([`verify_npz`]), the stop request the long loops check ([`Cancel`]), and the
 //! run-time choice of instruction set for hot loops ([`dispatched!`], [`isa`]).
 //!
 //! ```
@@ -13,11 +15,13 @@
 //! ```
 
 mod atomic;
+mod cancel;
 mod error;
 #[allow(unsafe_code)]
 pub mod isa;
 mod npz;
 
-pub use atomic::write_atomic;
+pub use atomic::{remove_stale_temps, write_atomic};
+pub use cancel::{Cancel, Cancelled};
 pub use error::IoError;
-pub use npz::{NpzArrays, write_npz_atomic};
+pub use npz::{NpzArrays, verify_npz, write_npz_atomic};

@@ -40,6 +40,27 @@ pub fn write_npz_atomic(
     })
 }
 
+/// Reads every entry of the `.npz` at `path` to its end, which checks each entry's CRC-32
+/// against the archive's, and returns the entry names (`x.npy`). An error says what is wrong:
+/// the file is missing or truncated (no readable directory), or an entry's bytes differ from
+/// what was written. This is what a resume trusts before it skips a file.
+pub fn verify_npz(path: &Path) -> io::Result<Vec<String>> {
+    let invalid = |what: String| io::Error::new(io::ErrorKind::InvalidData, what);
+    let file = File::open(path)?;
+    let mut archive = zip::ZipArchive::new(io::BufReader::new(file))
+        .map_err(|e| invalid(format!("not a readable .npz archive ({e})")))?;
+    let mut names = Vec::with_capacity(archive.len());
+    for i in 0..archive.len() {
+        let mut entry =
+            archive.by_index(i).map_err(|e| invalid(format!("entry {i} unreadable ({e})")))?;
+        let name = entry.name().map(|n| n.into_owned()).unwrap_or_else(|_| format!("#{i}"));
+        io::copy(&mut entry, &mut io::sink())
+            .map_err(|e| invalid(format!("entry `{name}`: {e} (its bytes are corrupt)")))?;
+        names.push(name);
+    }
+    Ok(names)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -60,6 +81,26 @@ mod tests {
         assert_eq!(npz.by_name::<ndarray::OwnedRepr<f32>, ndarray::Ix2>("a").unwrap(), a);
         let n: Array0<i32> = npz.by_name("n").unwrap();
         assert_eq!(n.into_scalar(), 7);
+    }
+
+    #[test]
+    fn verify_finds_flipped_bytes_and_truncation() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.npz");
+        let a = Array2::from_shape_fn((20, 30), |(i, j)| (i * 30 + j) as f32);
+        write_npz_atomic(&path, |npz| npz.add("a", &a)).unwrap();
+        assert_eq!(verify_npz(&path).unwrap(), ["a.npy"]);
+        let good = std::fs::read(&path).unwrap();
+        // A byte of the array's data flipped: the CRC-32 no longer matches.
+        let mut bad = good.clone();
+        bad[good.len() / 2] ^= 0x40;
+        std::fs::write(&path, &bad).unwrap();
+        let err = verify_npz(&path).unwrap_err().to_string();
+        assert!(err.contains("`a.npy`") && err.contains("corrupt"), "{err}");
+        // Cut short: no directory at the end.
+        std::fs::write(&path, &good[..good.len() - 10]).unwrap();
+        assert!(verify_npz(&path).is_err());
+        assert!(verify_npz(&dir.path().join("missing.npz")).is_err());
     }
 
     #[test]
