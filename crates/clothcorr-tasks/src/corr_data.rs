@@ -249,6 +249,22 @@ pub fn make_pair(spec: &DatasetSpec, index: usize) -> Result<CorrPair, TaskError
     })
 }
 
+/// The keys of a corr shard, as [`write_corr_shard`] writes them.
+pub(crate) const PAIR_KEYS: [&str; 12] = [
+    "obs_points",
+    "obs_particle",
+    "flow",
+    "goal_points",
+    "obs_positions",
+    "family",
+    "pick_index",
+    "place_positions",
+    "sample_index",
+    "rows",
+    "cols",
+    "points",
+];
+
 /// Writes pairs `first ..` as a shard file, atomically.
 pub(crate) fn write_corr_shard(
     path: &Path,

@@ -3,8 +3,12 @@
 //!
 //! Sample `i` is a pure function of (settings, seed, i), and shard `k` holds samples
 //! `k·S .. min((k+1)·S, count)` (S = shard size) in a file `shard_KKKKK.npz` written
-//! atomically; so an interrupted run resumes by skipping the shards that exist, and the result is
-//! the same bits as one uninterrupted run. `manifest.json` records the settings; a folder made
+//! atomically; so an interrupted run resumes by skipping the shards that are complete, and the
+//! result is the same bits as one uninterrupted run. A shard counts as complete only when every
+//! entry's CRC-32 checks ([`clothcorr_io::verify_npz`]), its keys are those of its kind and its
+//! `sample_index` is the shard's range; any other is regenerated with a warning naming it and
+//! why. A resume also removes the temporary files a killed run's writes left in the folder
+//! ([`clothcorr_io::remove_stale_temps`]). `manifest.json` records the settings; a folder made
 //! with other settings is refused.
 //!
 //! Keys of a shard (B samples, N particles, E mesh edges):
@@ -20,6 +24,7 @@
 
 use std::path::{Path, PathBuf};
 
+use clothcorr_io::Cancel;
 use clothcorr_sim::{ClothMesh, ClothSim, ClothState, SimParams, TowelParams, scene};
 use clothcorr_vision::{PinholeCamera, VisibilityRule, render_depth, visible_particles};
 use ndarray::{Array0, Array1, Array2, Array3};
@@ -297,6 +302,59 @@ fn write_shard(
     .map_err(|e| TaskError::io("write", path, e))
 }
 
+/// The keys of a fold or smooth shard, as [`write_shard`] writes them.
+const SAMPLE_KEYS: [&str; 13] = [
+    "obs_positions",
+    "obs_visible",
+    "goal_positions",
+    "goal_visible",
+    "pick_index",
+    "pick_positions",
+    "place_positions",
+    "arms",
+    "goal_rotation_deg",
+    "sample_index",
+    "edges",
+    "rows",
+    "cols",
+];
+
+/// Whether shard `path` of `spec` holding samples `range` can be skipped by a resume: `Ok(())`
+/// when it is complete, else why not (`None`: there is no file; `Some(reason)`: a file that is
+/// corrupt or not the shard's).
+fn check_shard(
+    path: &Path,
+    kind: DatasetKind,
+    range: std::ops::Range<usize>,
+) -> Result<(), Option<String>> {
+    if !path.exists() {
+        return Err(None);
+    }
+    let names = clothcorr_io::verify_npz(path).map_err(|e| Some(e.to_string()))?;
+    let mut keys: Vec<&str> = names.iter().map(|n| n.strip_suffix(".npy").unwrap_or(n)).collect();
+    keys.sort_unstable();
+    let mut want: Vec<&str> = match kind {
+        DatasetKind::Corr => crate::corr_data::PAIR_KEYS.to_vec(),
+        _ => SAMPLE_KEYS.to_vec(),
+    };
+    want.sort_unstable();
+    if keys != want {
+        return Err(Some(format!("its keys {keys:?} are not a {kind:?} shard's {want:?}")));
+    }
+    let expected: Vec<i64> = range.clone().map(|i| i as i64).collect();
+    match read_shard_indices(path) {
+        Some(found) if found == expected => Ok(()),
+        Some(found) => Err(Some(format!(
+            "it holds samples {:?}..{:?}, not {}..{}",
+            found.first(),
+            found.last(),
+            range.start,
+            range.end
+        ))),
+        None => Err(Some("its sample_index cannot be read".into())),
+    }
+}
+
 /// The sample indices stored in a shard file (`None` if it is missing or unreadable).
 pub fn read_shard_indices(path: &Path) -> Option<Vec<i64>> {
     let file = std::fs::File::open(path).ok()?;
@@ -312,6 +370,11 @@ pub struct GenReport {
     pub shards_written: usize,
     /// Shards found complete and skipped.
     pub shards_skipped: usize,
+    /// Shards found corrupt or not the shard's (and so written again; each logged as a
+    /// warning with the reason).
+    pub shards_regenerated: usize,
+    /// Temporary files of killed writes removed from the folder.
+    pub temps_removed: usize,
     /// Samples made by this run.
     pub samples_made: usize,
     /// Wall-clock time of the run, seconds.
@@ -336,12 +399,27 @@ impl Default for ShardSelection {
 /// Writes the dataset `spec` into `dir`: the manifest, then this process's shards that are not
 /// complete yet, each shard's samples made in parallel. `max_shards` stops after writing that
 /// many (to simulate an interruption in tests); `on_sample` is called once per sample made.
+/// [`generate_dataset_until`] without a stop request.
 pub fn generate_dataset(
     dir: &Path,
     spec: &DatasetSpec,
     selection: ShardSelection,
     max_shards: Option<usize>,
     on_sample: &(dyn Fn() + Sync),
+) -> Result<GenReport, TaskError> {
+    generate_dataset_until(dir, spec, selection, max_shards, on_sample, &Cancel::never())
+}
+
+/// [`generate_dataset`] that stops when `cancel` is set: before each sample, so the shard being
+/// made is abandoned (no file of it is written) and [`TaskError::Cancelled`] returned; every
+/// shard written before is complete, and a rerun resumes from them.
+pub fn generate_dataset_until(
+    dir: &Path,
+    spec: &DatasetSpec,
+    selection: ShardSelection,
+    max_shards: Option<usize>,
+    on_sample: &(dyn Fn() + Sync),
+    cancel: &Cancel,
 ) -> Result<GenReport, TaskError> {
     spec.validate()?;
     if selection.of == 0 || selection.index >= selection.of {
@@ -376,28 +454,52 @@ pub fn generate_dataset(
         }
         Err(e) => return Err(TaskError::io("read", &manifest, e)),
     }
+    // A killed run's write leaves its temporary file beside the shards; only ours (by name)
+    // of writers that are gone are removed, so a live `--shard I/K` process keeps its own.
+    let removed =
+        clothcorr_io::remove_stale_temps(dir).map_err(|e| TaskError::io("clean", dir, e))?;
+    for path in &removed {
+        tracing::warn!("removed {}, the temporary file of a write cut short", path.display());
+    }
     let mesh = spec.towel.mesh()?;
-    let mut report =
-        GenReport { shards_written: 0, shards_skipped: 0, samples_made: 0, seconds: 0.0 };
+    let mut report = GenReport {
+        shards_written: 0,
+        shards_skipped: 0,
+        shards_regenerated: 0,
+        samples_made: 0,
+        temps_removed: removed.len(),
+        seconds: 0.0,
+    };
     for k in (0..spec.shards()).filter(|k| k % selection.of == selection.index) {
+        cancel.check()?;
         let range = spec.shard_range(k);
         let path = shard_path(dir, k);
-        let expected: Vec<i64> = range.clone().map(|i| i as i64).collect();
-        if read_shard_indices(&path).as_deref() == Some(&expected[..]) {
-            report.shards_skipped += 1;
-            continue;
-        }
+        let corrupt = match check_shard(&path, spec.kind, range.clone()) {
+            Ok(()) => {
+                report.shards_skipped += 1;
+                continue;
+            }
+            Err(why) => why,
+        };
         if max_shards.is_some_and(|m| report.shards_written >= m) {
             break;
+        }
+        if let Some(why) = &corrupt {
+            tracing::warn!("{} is not a complete shard ({why}); regenerating it", path.display());
+            report.shards_regenerated += 1;
         }
         fn make_all<S: Send>(
             range: std::ops::Range<usize>,
             make: impl Fn(usize) -> Result<S, TaskError> + Sync,
             on_sample: &(dyn Fn() + Sync),
+            cancel: &Cancel,
         ) -> Result<Vec<S>, TaskError> {
             range
                 .into_par_iter()
                 .map(|i| {
+                    // Checked per sample so a stop request abandons the shard within a sample's
+                    // time; the error short-cuts the other threads' remaining samples.
+                    cancel.check()?;
                     let s = make(i);
                     on_sample();
                     s
@@ -405,11 +507,13 @@ pub fn generate_dataset(
                 .collect()
         }
         let made = if spec.kind == DatasetKind::Corr {
-            let pairs = make_all(range.clone(), |i| make_pair(spec, i), on_sample)?;
+            let pairs = make_all(range.clone(), |i| make_pair(spec, i), on_sample, cancel)?;
+            cancel.check()?;
             write_corr_shard(&path, &mesh, range.start, &pairs)?;
             pairs.len()
         } else {
-            let samples = make_all(range.clone(), |i| make_sample(spec, i), on_sample)?;
+            let samples = make_all(range.clone(), |i| make_sample(spec, i), on_sample, cancel)?;
+            cancel.check()?;
             write_shard(&path, &mesh, range.start, &samples)?;
             samples.len()
         };

@@ -117,6 +117,9 @@ pub enum TaskError {
         /// What is wrong with it.
         problem: String,
     },
+    /// The job was asked to stop ([`clothcorr_io::Cancel`]) and did at a unit boundary.
+    #[error(transparent)]
+    Cancelled(#[from] clothcorr_io::Cancelled),
     /// A dataset request that cannot make a dataset (no samples, a zero shard size, a rotate fraction
     /// outside 0 to 1, a shard index not below the shard count).
     #[error("invalid dataset request: {problem}")]

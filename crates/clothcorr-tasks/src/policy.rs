@@ -173,11 +173,20 @@ pub struct EpisodeOptions {
     pub camera: PinholeCamera,
     /// Keep the state after every action (for pictures and GIFs).
     pub keep_states: bool,
+    /// A stop request [`evaluate`] checks before each case: once set, the cases not yet begun
+    /// are skipped and it returns [`TaskError::Cancelled`] (default: never).
+    pub cancel: clothcorr_io::Cancel,
 }
 
 impl Default for EpisodeOptions {
     fn default() -> Self {
-        Self { horizon: None, seed: 0, camera: PinholeCamera::fabricflownet(), keep_states: false }
+        Self {
+            horizon: None,
+            seed: 0,
+            camera: PinholeCamera::fabricflownet(),
+            keep_states: false,
+            cancel: clothcorr_io::Cancel::never(),
+        }
     }
 }
 
@@ -407,6 +416,7 @@ pub fn evaluate(
         .par_iter()
         .enumerate()
         .map(|(k, case)| {
+            options.cancel.check()?;
             let mut policy = make_policy()?;
             run_episode(suite, case, policy.as_mut(), horizon, case_seed(options.seed, k), options)
         })

@@ -3,7 +3,7 @@
 
 use clothcorr_sim::{ClothState, SimParams, TowelParams};
 use clothcorr_tasks::dataset::{
-    DatasetKind, DatasetSpec, ShardSelection, generate_dataset, shard_path,
+    DatasetKind, DatasetSpec, ShardSelection, generate_dataset, generate_dataset_until, shard_path,
 };
 use clothcorr_tasks::{
     SMOOTH_START_CEILING, Suite, SuiteSpec, TaskError, covered_fraction, fingerprint,
@@ -251,6 +251,92 @@ fn gen_resumed_after_a_kill_gives_the_same_samples() {
     assert_eq!(pos[[0, 0, 0]], obs[[0, k, 0]]);
     assert_eq!(pos[[0, 0, 1]], obs[[0, k, 1]]);
     assert_eq!(pos[[0, 0, 2]], obs[[0, k, 2]].max(0.0));
+}
+
+/// Defect 7 of the reliability issue: a resume trusted any shard whose `sample_index` read
+/// back, so one with corrupt bytes elsewhere counted as complete (and training failed on its
+/// checksum later), and the temporary files of killed writes were never removed.
+#[test]
+fn a_resume_regenerates_corrupt_shards_and_removes_stale_temporary_files() {
+    let mut spec = DatasetSpec::new(DatasetKind::Fold, 4, 7);
+    spec.shard_size = 1;
+    spec.towel = SMALL_TOWEL;
+    let whole = tempfile::tempdir().unwrap();
+    generate_dataset(whole.path(), &spec, ShardSelection::default(), None, &|| {}).unwrap();
+    let want = read_all(whole.path(), 4);
+
+    let dir = tempfile::tempdir().unwrap();
+    generate_dataset(dir.path(), &spec, ShardSelection::default(), None, &|| {}).unwrap();
+    // Shard 1: one byte of obs_positions (the first entry, after its header) flipped; its
+    // sample_index still reads back as the shard's.
+    let mut bytes = want[1].clone();
+    bytes[200] ^= 0x10;
+    std::fs::write(shard_path(dir.path(), 1), &bytes).unwrap();
+    assert!(clothcorr_tasks::dataset::read_shard_indices(&shard_path(dir.path(), 1)).is_some());
+    // Shard 2: cut short. Shard 3: another shard's file.
+    std::fs::write(shard_path(dir.path(), 2), &want[2][..want[2].len() / 2]).unwrap();
+    std::fs::write(shard_path(dir.path(), 3), &want[0]).unwrap();
+    // A killed write's temporary file (its writer, an exited process, is gone) and files of
+    // the user's that look alike.
+    let mut child = std::process::Command::new("true").spawn().unwrap();
+    let dead = child.id();
+    child.wait().unwrap();
+    let stale = dir.path().join(format!(".clothcorr-{dead}-Ab12Cd.tmp"));
+    std::fs::write(&stale, b"half a shard").unwrap();
+    let mine = [dir.path().join("notes.tmp"), dir.path().join(".clothcorr-notes.tmp")];
+    for p in &mine {
+        std::fs::write(p, b"keep").unwrap();
+    }
+    let r = generate_dataset(dir.path(), &spec, ShardSelection::default(), None, &|| {}).unwrap();
+    assert_eq!((r.shards_skipped, r.shards_regenerated, r.shards_written), (1, 3, 3));
+    assert_eq!(r.temps_removed, 1);
+    assert_eq!(read_all(dir.path(), 4), want);
+    assert!(!stale.exists());
+    assert!(mine.iter().all(|p| p.exists()));
+    // Now complete: nothing is regenerated.
+    let r = generate_dataset(dir.path(), &spec, ShardSelection::default(), None, &|| {}).unwrap();
+    assert_eq!((r.shards_skipped, r.shards_regenerated, r.temps_removed), (4, 0, 0));
+}
+
+#[test]
+fn a_stop_request_abandons_the_shard_being_made_and_a_rerun_resumes() {
+    let mut spec = DatasetSpec::new(DatasetKind::Smooth, 6, 3);
+    spec.shard_size = 2;
+    spec.towel = SMALL_TOWEL;
+    let whole = tempfile::tempdir().unwrap();
+    generate_dataset(whole.path(), &spec, ShardSelection::default(), None, &|| {}).unwrap();
+
+    let dir = tempfile::tempdir().unwrap();
+    let cancel = clothcorr_io::Cancel::new();
+    let made = std::sync::atomic::AtomicUsize::new(0);
+    // The request comes during the third sample (shard 1's first).
+    let on_sample = || {
+        if made.fetch_add(1, std::sync::atomic::Ordering::SeqCst) == 2 {
+            cancel.cancel();
+        }
+    };
+    let err = generate_dataset_until(
+        dir.path(),
+        &spec,
+        ShardSelection::default(),
+        None,
+        &on_sample,
+        &cancel,
+    )
+    .unwrap_err();
+    assert!(matches!(err, TaskError::Cancelled(_)), "{err}");
+    assert!(err.to_string().contains("rerun the same command"), "{err}");
+    // Shard 0 is whole, shard 1 was abandoned: no file of it, no temporary file.
+    let names: Vec<String> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    let mut names = names;
+    names.sort();
+    assert_eq!(names, ["manifest.json", "shard_00000.npz"]);
+    let r = generate_dataset(dir.path(), &spec, ShardSelection::default(), None, &|| {}).unwrap();
+    assert_eq!((r.shards_skipped, r.shards_written), (1, 2));
+    assert_eq!(read_all(dir.path(), 3), read_all(whole.path(), 3));
 }
 
 #[test]
