@@ -29,6 +29,10 @@ pub enum RlError {
     /// A setting out of range or inconsistent.
     #[error("{0}")]
     Config(String),
+    /// The run was asked to stop ([`HacTrainConfig::cancel`]) and did; its files are those of
+    /// the last checkpoint.
+    #[error(transparent)]
+    Cancelled(#[from] clothcorr_io::Cancelled),
     /// The simulator, the camera or a policy failed.
     #[error(transparent)]
     Task(#[from] clothcorr_tasks::TaskError),

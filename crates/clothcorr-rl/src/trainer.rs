@@ -80,6 +80,12 @@ pub struct HacTrainConfig {
     pub nets: HacMapConfig,
     /// CorrNet's weights for the `estimated` input.
     pub corrnet: Option<PathBuf>,
+    /// Not a setting: the stop request the loop checks before each round and each vector
+    /// step ([`clothcorr_io::Cancel`]); once set, the round under way is abandoned and the run
+    /// returns [`RlError::Cancelled`], its files those of the last checkpoint. Never stored,
+    /// and equal to every other, so it does not bar a resume.
+    #[serde(skip)]
+    pub cancel: clothcorr_io::Cancel,
 }
 
 impl Default for HacTrainConfig {
@@ -108,6 +114,7 @@ impl Default for HacTrainConfig {
                 clothcorr_nets::models::PointNet2Config::new().with_batch_norm(false),
             ),
             corrnet: None,
+            cancel: clothcorr_io::Cancel::never(),
         }
     }
 }
@@ -340,6 +347,13 @@ pub fn train_hac(
     config.validate()?;
     std::fs::create_dir_all(out).map_err(|e| RlError::io(out, e))?;
     let files = RunFiles::new(out, config);
+    // The temporary files a killed run's writes left (only ours, of writers that are gone); a
+    // cut-short checkpoint folder (`.new`) is replaced by the next checkpoint.
+    for dir in [out.to_path_buf(), files.checkpoint.clone()] {
+        for path in clothcorr_io::remove_stale_temps(&dir).map_err(|e| RlError::io(&dir, e))? {
+            tracing::warn!("removed {}, the temporary file of a write cut short", path.display());
+        }
+    }
     let observer = HacObserver::new(config.input, config.points, config.corrnet.as_deref())?;
     let (mut state, mut agent, mut replay) = match read_checkpoint(&files.checkpoint)? {
         Some((saved, dir)) => {
@@ -383,7 +397,11 @@ pub fn train_hac(
     let device = burn::tensor::Device::default();
     let started = Instant::now();
     let base_seconds = state.seconds;
+    let mut exported = false;
     while state.rounds < config.rounds {
+        // A stop request abandons the round under way (here and before each vector step): what
+        // is on disk is the last checkpoint, and a rerun resumes from it with the same bits.
+        config.cancel.check()?;
         let r = state.rounds as u64;
         let seeds: Vec<u64> = (0..config.envs as u64).map(|k| mix(config.seed, r, k)).collect();
         envs.reset(&seeds)?;
@@ -391,6 +409,7 @@ pub fn train_hac(
         let (mut ret, mut closs, mut aloss, mut qsum, mut nupd) =
             (0.0f32, 0.0f32, 0.0f32, 0.0f32, 0usize);
         for step in 0..config.env.horizon {
+            config.cancel.check()?;
             let obs = envs.observe(&observer, mix(config.seed, r, 1000 + step as u64))?;
             let nets = (!demo).then(|| agent.nets());
             let mut choices = Vec::with_capacity(obs.len());
@@ -500,12 +519,8 @@ pub fn train_hac(
                 config.nets.clone(),
                 state.updates,
             )?;
-            let nets = agent.nets();
-            save_model(&nets.actor, &nets.config, &files.weights[0])
-                .map_err(|source| RlError::Net { what: "ActorMap", source })?;
-            save_model(&nets.critic, &nets.config, &files.weights[1])
-                .map_err(|source| RlError::Net { what: "CriticMap", source })?;
-            write_curves(&files.csv, &files.png, &state.curve)?;
+            export(&agent, &files, &state)?;
+            exported = true;
             tracing::info!(
                 round = state.rounds,
                 env_steps = state.env_steps,
@@ -517,7 +532,24 @@ pub fn train_hac(
         }
         on_round(&RoundReport { rounds: state.rounds, total: config.rounds, row: &row });
     }
+    // A run killed between its last checkpoint and the export after it resumes with every
+    // round done: the shipped weights and curves are then written from the checkpoint here,
+    // or they would stay those of an earlier checkpoint (or be missing).
+    if !exported && state.rounds > 0 {
+        export(&agent, &files, &state)?;
+    }
     Ok(state)
+}
+
+/// Writes the shipped actor and critic (what `--policy hac-…` loads) and the curves from the
+/// agent of the checkpoint just written or loaded.
+fn export(agent: &Td3, files: &RunFiles, state: &HacTrainState) -> Result<(), RlError> {
+    let nets = agent.nets();
+    save_model(&nets.actor, &nets.config, &files.weights[0])
+        .map_err(|source| RlError::Net { what: "ActorMap", source })?;
+    save_model(&nets.critic, &nets.config, &files.weights[1])
+        .map_err(|source| RlError::Net { what: "CriticMap", source })?;
+    write_curves(&files.csv, &files.png, &state.curve)
 }
 
 fn clone_actor(

@@ -95,3 +95,61 @@ fn bad_settings_and_weights_are_clear_errors() {
     let err = load_hac_nets(&paths, HacInput::GoalPoints, &device).err().unwrap().to_string();
     assert!(err.contains("goal-points") && err.contains("channels"), "{err}");
 }
+
+/// The tensors of a safetensors file by name, with their dtype, shape and bytes. (The files'
+/// bytes differ between identical runs: the header's metadata is written in hash order.)
+fn tensors(path: &std::path::Path) -> Vec<(String, String, String)> {
+    let data = std::fs::read(path).unwrap();
+    let n = u64::from_le_bytes(data[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_slice(&data[8..8 + n]).unwrap();
+    let body = &data[8 + n..];
+    let mut out: Vec<(String, String, String)> = header
+        .iter()
+        .filter(|(k, _)| *k != "__metadata__")
+        .map(|(k, v)| {
+            let [a, b] = [0, 1].map(|i| v["data_offsets"][i].as_u64().unwrap() as usize);
+            let bits = format!("{} {:?}", v["dtype"], &body[a..b]);
+            (k.clone(), v["shape"].to_string(), bits)
+        })
+        .collect();
+    out.sort();
+    out
+}
+
+/// The reliability issue's "killing the long jobs": a stop request abandons the round under
+/// way and the rerun gives the uninterrupted bits; a run killed after its last checkpoint but
+/// before the shipped weights were written got them back on the rerun (it had returned at
+/// once, every round being done, leaving them stale or missing).
+#[test]
+fn a_stopped_run_resumes_to_the_same_bits_and_the_shipped_weights_follow_the_checkpoint() {
+    let straight = tempfile::tempdir().unwrap();
+    train_hac(&tiny(2), straight.path(), &mut |_| {}).unwrap();
+    let config = tiny(2);
+    let shipped = hac_paths(straight.path(), config.task, config.input);
+    let want: Vec<_> = shipped.iter().map(|p| tensors(p)).collect();
+
+    let stopped = tempfile::tempdir().unwrap();
+    let cancel = clothcorr_io::Cancel::new();
+    let asked = HacTrainConfig { cancel: cancel.clone(), ..tiny(2) };
+    let err = train_hac(&asked, stopped.path(), &mut |r| {
+        if r.rounds == 1 {
+            cancel.cancel();
+        }
+    })
+    .unwrap_err();
+    assert!(matches!(err, clothcorr_rl::RlError::Cancelled(_)), "{err}");
+    let b = train_hac(&tiny(2), stopped.path(), &mut |_| {}).unwrap();
+    assert_eq!(b.rounds, 2);
+    let paths = hac_paths(stopped.path(), config.task, config.input);
+    let got: Vec<_> = paths.iter().map(|p| tensors(p)).collect();
+    assert!(got == want, "the resumed run's shipped weights are not the uninterrupted bits");
+
+    // Killed between the last checkpoint and the export: the shipped weights are missing.
+    for p in &paths {
+        std::fs::remove_file(p).unwrap();
+    }
+    train_hac(&tiny(2), stopped.path(), &mut |_| {}).unwrap();
+    let got: Vec<_> = paths.iter().map(|p| tensors(p)).collect();
+    assert!(got == want, "the rerun did not write the checkpoint's weights");
+}

@@ -1,5 +1,6 @@
 //! A run's files: weights, the state a resume starts from, the loss curve as CSV and PNG.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -40,6 +41,10 @@ pub struct TrainState {
     pub curve: Vec<LossRow>,
     /// Seconds of training up to the last checkpoint, summed over resumes.
     pub seconds: f64,
+    /// CRC-32 of each weight file of the checkpoint, by file name (states written before the
+    /// field, and runs without [`crate::SupervisedRun::weights`], have none).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub weights_crc: BTreeMap<String, u32>,
 }
 
 /// The paths of a run's files in `out`: weights, state, CSV, PNG.
@@ -131,5 +136,93 @@ pub(crate) fn resume_or_start(
         val_samples: val,
         curve: Vec::new(),
         seconds: 0.0,
+        weights_crc: BTreeMap::new(),
     })
+}
+
+/// `FILE.prev`: where a checkpoint keeps the previous version of weight file `FILE`.
+fn previous(path: &Path) -> PathBuf {
+    let mut name = path.as_os_str().to_owned();
+    name.push(".prev");
+    PathBuf::from(name)
+}
+
+fn file_key(path: &Path) -> String {
+    path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+}
+
+fn crc_of(path: &Path) -> std::io::Result<u32> {
+    Ok(crc32fast::hash(&std::fs::read(path)?))
+}
+
+/// CRC-32 of each of `files`, by file name.
+pub(crate) fn weights_crc(files: &[PathBuf]) -> Result<BTreeMap<String, u32>, TrainError> {
+    files.iter().map(|f| Ok((file_key(f), crc_of(f).map_err(write_err(f))?))).collect()
+}
+
+/// Keeps each existing weight file as `FILE.prev` (a hard link, so nothing is copied; the
+/// atomic write then renames the new file over `FILE`, leaving the link on the old one).
+pub(crate) fn keep_previous_weights(files: &[PathBuf]) -> Result<(), TrainError> {
+    for f in files.iter().filter(|f| f.is_file()) {
+        let prev = previous(f);
+        match std::fs::remove_file(&prev) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(write_err(&prev)(e)),
+        }
+        // A file system without hard links gets a copy.
+        if std::fs::hard_link(f, &prev).is_err() {
+            std::fs::copy(f, &prev).map_err(write_err(&prev))?;
+        }
+    }
+    Ok(())
+}
+
+/// Removes the `FILE.prev` copies once the state that goes with the new weights is written.
+pub(crate) fn drop_previous_weights(files: &[PathBuf]) -> Result<(), TrainError> {
+    for prev in files.iter().map(|f| previous(f)) {
+        match std::fs::remove_file(&prev) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(write_err(&prev)(e)),
+        }
+    }
+    Ok(())
+}
+
+/// Makes the weight files those `state` recorded: a file whose CRC-32 is not the state's (the
+/// run was killed after writing it, before the state) is replaced by its `FILE.prev` when
+/// that is the state's; then the `.prev` copies go. A state without CRCs is taken as it is.
+pub(crate) fn restore_checkpoint_weights(
+    state: &TrainState,
+    files: &[PathBuf],
+    state_path: &Path,
+) -> Result<(), TrainError> {
+    for f in files {
+        let Some(&want) = state.weights_crc.get(&file_key(f)) else { continue };
+        if crc_of(f).ok() == Some(want) {
+            continue;
+        }
+        let prev = previous(f);
+        if crc_of(&prev).ok() != Some(want) {
+            return Err(TrainError::Checkpoint {
+                path: state_path.to_owned(),
+                problem: format!(
+                    "{} is not the weights of step {} and no copy of those is left",
+                    f.display(),
+                    state.step
+                ),
+            });
+        }
+        tracing::warn!(
+            "{} is newer than {} (a run stopped between the two); resuming from step {} with \
+             its weights, {}",
+            f.display(),
+            state_path.display(),
+            state.step,
+            prev.display()
+        );
+        std::fs::rename(&prev, f).map_err(write_err(f))?;
+    }
+    drop_previous_weights(files)
 }

@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use clothcorr_io::Cancel;
 use serde::{Deserialize, Serialize};
 
 use crate::TrainError;
@@ -64,6 +65,11 @@ pub struct TrainConfig {
     /// as generated.
     #[serde(default)]
     pub augment: bool,
+    /// Not a setting: the stop request the loop checks before each step ([`Cancel`]); once it
+    /// is set the run returns [`TrainError::Cancelled`], its files those of the last
+    /// checkpoint. Never stored, and equal to every other, so it does not bar a resume.
+    #[serde(skip)]
+    pub cancel: Cancel,
 }
 
 impl Default for TrainConfig {
@@ -84,6 +90,7 @@ impl Default for TrainConfig {
             goal_layers: false,
             init: None,
             augment: false,
+            cancel: Cancel::never(),
         }
     }
 }

@@ -137,8 +137,16 @@ pub fn train_corrnet(
     on_step: &mut dyn FnMut(&Progress),
 ) -> Result<TrainState, TrainError> {
     let (train, val) = data.split(config.val_fraction);
-    let run = SupervisedRun { out, name, config, data: &data.dir, train, val };
     let [weights, ..] = run_files(out, name);
+    let run = SupervisedRun {
+        out,
+        name,
+        config,
+        data: &data.dir,
+        train,
+        val,
+        weights: vec![weights.clone()],
+    };
     train_supervised(
         &run,
         |start| CorrTrainer::start(data, config, model_config, weights, start),

@@ -91,8 +91,11 @@ pub fn train_flownet_as(
     model_config: &FlowNet3dConfig,
     on_step: &mut dyn FnMut(&Progress),
 ) -> Result<TrainState, TrainError> {
-    let run = SupervisedRun::fold(data, out, name, config);
     let [weights, ..] = run_files(out, name);
+    let run = SupervisedRun {
+        weights: vec![weights.clone()],
+        ..SupervisedRun::fold(data, out, name, config)
+    };
     train_supervised(
         &run,
         |start| FlowTrainer::start(data, config, model_config, weights, start),

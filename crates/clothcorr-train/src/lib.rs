@@ -90,6 +90,10 @@ pub enum TrainError {
     /// A network's output could not be read back as `f32`s.
     #[error("reading a network's output: {0}")]
     Tensor(String),
+    /// The run was asked to stop ([`TrainConfig::cancel`]) and did before a step; its files
+    /// are those of the last checkpoint.
+    #[error(transparent)]
+    Cancelled(#[from] clothcorr_io::Cancelled),
     /// A run's state cannot be read or was made by another run.
     #[error("checkpoint {path}: {problem}; delete the output folder to start afresh")]
     Checkpoint {

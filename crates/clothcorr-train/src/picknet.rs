@@ -99,9 +99,12 @@ pub fn train_picknet(
     model_config: &PickNet3dConfig,
     on_step: &mut dyn FnMut(&Progress),
 ) -> Result<TrainState, TrainError> {
-    let run = SupervisedRun::fold(data, out, "picknet", config);
     let [w1, ..] = run_files(out, "picknet1");
     let [w2, ..] = run_files(out, "picknet2");
+    let run = SupervisedRun {
+        weights: vec![w1.clone(), w2.clone()],
+        ..SupervisedRun::fold(data, out, "picknet", config)
+    };
     train_supervised(
         &run,
         |start| PickTrainer::start(data, config, model_config, [w1, w2], start),

@@ -123,9 +123,17 @@ pub fn train_picknet_visible(
         });
     }
     let (train, val) = split(usable.len(), config.val_fraction);
-    let run = SupervisedRun { out, name: VISIBLE_PICK_RUN, config, data: &data.dir, train, val };
     let [w1, ..] = run_files(out, "picknet1_visible");
     let [w2, ..] = run_files(out, "picknet2_visible");
+    let run = SupervisedRun {
+        out,
+        name: VISIBLE_PICK_RUN,
+        config,
+        data: &data.dir,
+        train,
+        val,
+        weights: vec![w1.clone(), w2.clone()],
+    };
     train_supervised(
         &run,
         |start| {

@@ -7,14 +7,17 @@
 //! is what makes every trainer's files, curves and resumes read the same.
 
 use std::ops::Range;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use clothcorr_tasks::FoldData;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::checkpoint::{record_checkpoint, resume_or_start};
+use crate::checkpoint::{
+    drop_previous_weights, keep_previous_weights, record_checkpoint, restore_checkpoint_weights,
+    resume_or_start, weights_crc,
+};
 use crate::{LossRow, TrainConfig, TrainError, TrainState, run_files, write_err};
 
 /// A network, or networks trained together, as [`train_supervised`] drives it.
@@ -48,13 +51,19 @@ pub struct SupervisedRun<'a> {
     pub train: Range<usize>,
     /// The held-out samples; validation scores the first [`TrainConfig::val_samples`].
     pub val: Range<usize>,
+    /// The weight files [`SupervisedTask::save`] writes. A checkpoint keeps each one's previous
+    /// version (`FILE.prev`, a hard link) until the state that counts the new one's steps is
+    /// written, and the state records each file's CRC-32; so a run killed between the weights
+    /// and the state resumes from the previous checkpoint's weights, the pair that matches.
+    /// Empty: no such pairing (weights and state may then disagree after such a kill).
+    pub weights: Vec<PathBuf>,
 }
 
 impl<'a> SupervisedRun<'a> {
     /// A run on fold data, split by [`FoldData::split`] at [`TrainConfig::val_fraction`].
     pub fn fold(data: &'a FoldData, out: &'a Path, name: &'a str, config: &'a TrainConfig) -> Self {
         let (train, val) = data.split(config.val_fraction);
-        Self { out, name, config, data: &data.dir, train, val }
+        Self { out, name, config, data: &data.dir, train, val, weights: Vec::new() }
     }
 }
 
@@ -84,7 +93,8 @@ pub struct Progress {
 /// Runs `run` to [`TrainConfig::steps`]: resumes its state when there is one, builds the task
 /// with `start`, then steps it on seeded batches, validating, saving and recording a row of
 /// the curve every [`TrainConfig::checkpoint_every`] steps and at the last; `on_step` hears of
-/// every step. Returns the final state.
+/// every step. Returns the final state, or [`TrainError::Cancelled`] when
+/// [`TrainConfig::cancel`] is set before a step.
 pub fn train_supervised<T: SupervisedTask>(
     run: &SupervisedRun<'_>,
     start: impl FnOnce(&TaskStart) -> Result<T, TrainError>,
@@ -98,14 +108,24 @@ pub fn train_supervised<T: SupervisedTask>(
         )));
     }
     std::fs::create_dir_all(run.out).map_err(write_err(run.out))?;
+    // The temporary files a killed run's writes left (only ours, of writers that are gone).
+    for path in clothcorr_io::remove_stale_temps(run.out).map_err(write_err(run.out))? {
+        tracing::warn!("removed {}, the temporary file of a write cut short", path.display());
+    }
     let [_, state_path, csv_path, png_path] = run_files(run.out, name);
     let mut state = resume_or_start(&state_path, config, run.data, run.train.len(), run.val.len())?;
+    // The weights that go with the state: a kill between a checkpoint's two writes leaves the
+    // newer weights beside the older state.
+    restore_checkpoint_weights(&state, &run.weights, &state_path)?;
     let val = run.val.clone().take(config.val_samples).collect();
     let mut task = start(&TaskStart { resumed: state.step > 0, train: run.train.clone(), val })?;
     let started = Instant::now();
     let base_seconds = state.seconds;
     let (mut sum, mut count) = (0.0f64, 0usize);
     while state.step < config.steps {
+        // A stop request abandons the steps since the last checkpoint: what is on disk is a
+        // whole checkpoint, and a rerun resumes from it.
+        config.cancel.check()?;
         let batch = step_samples(config.seed, state.step, config.batch, &run.train);
         let loss = task.step(&batch, config.learning_rate(state.step))?;
         if !loss.is_finite() {
@@ -128,8 +148,11 @@ pub fn train_supervised<T: SupervisedTask>(
                 seconds: base_seconds + started.elapsed().as_secs_f64(),
             };
             (sum, count) = (0.0, 0);
+            keep_previous_weights(&run.weights)?;
             task.save()?;
+            state.weights_crc = weights_crc(&run.weights)?;
             record_checkpoint(name, &mut state, row, &state_path, &csv_path, &png_path)?;
+            drop_previous_weights(&run.weights)?;
             last = Some(row);
         }
         on_step(&Progress { step: state.step, steps: config.steps, loss, last });
@@ -167,6 +190,8 @@ mod tests {
         calls: &'a RefCell<Vec<Call>>,
         done: usize,
         nan_at: Option<usize>,
+        /// Where `save` writes the steps done.
+        weights: PathBuf,
     }
 
     impl SupervisedTask for Counting<'_> {
@@ -181,7 +206,11 @@ mod tests {
         }
         fn save(&self) -> Result<(), TrainError> {
             self.calls.borrow_mut().push(Call::Save);
-            Ok(())
+            let text = self.done.to_string();
+            clothcorr_io::write_atomic(&self.weights, |f| {
+                std::io::Write::write_all(f, text.as_bytes())
+            })
+            .map_err(crate::write_err(&self.weights))
         }
     }
 
@@ -193,6 +222,7 @@ mod tests {
             data: Path::new("/data"),
             train: 0..8,
             val: 8..12,
+            weights: vec![out.join("fake.safetensors")],
         }
     }
 
@@ -209,7 +239,7 @@ mod tests {
             &run(out, config),
             |s| {
                 calls.borrow_mut().push(Call::Start { resumed: s.resumed, val: s.val.clone() });
-                Ok(Counting { calls: &calls, done, nan_at })
+                Ok(Counting { calls: &calls, done, nan_at, weights: out.join("fake.safetensors") })
             },
             &mut |p| progress.push(Progress { ..*p }),
         );
@@ -294,6 +324,75 @@ mod tests {
         assert_eq!(calls.iter().filter(|c| **c == Call::Save).count(), 1);
         assert_eq!(progress.len(), 3);
         assert_eq!(load_state_steps(&run_files(tmp.path(), "fake")[1]), 2);
+    }
+
+    /// The reliability issue's "killing the long jobs": a kill after a checkpoint's weights
+    /// and before its state left the newer weights beside the older state, and the resume
+    /// trained on from the state's step with them.
+    #[test]
+    fn a_kill_between_the_weights_and_the_state_resumes_from_the_pair_that_matches() {
+        let tmp = tempfile::tempdir().unwrap();
+        let out = tmp.path().join("run");
+        let config =
+            TrainConfig { steps: 2, checkpoint_every: 2, val_samples: 1, ..Default::default() };
+        train(&out, &config, 0, None).0.unwrap();
+        let w = out.join("fake.safetensors");
+        let prev = out.join("fake.safetensors.prev");
+        assert_eq!(std::fs::read_to_string(&w).unwrap(), "2");
+        assert!(!prev.exists(), "the previous weights are dropped once the state is written");
+        // What such a kill leaves: step 4's weights, the link to step 2's, step 2's state.
+        // (The new weights replace the file, as the atomic write's rename does, so the link
+        // keeps the old bytes.)
+        std::fs::hard_link(&w, &prev).unwrap();
+        std::fs::remove_file(&w).unwrap();
+        std::fs::write(&w, "4").unwrap();
+        // The resume (nothing to do at 2 steps) puts step 2's weights back.
+        let (state, calls, _) = train(&out, &config, 2, None);
+        assert_eq!(state.unwrap().step, 2);
+        assert!(!calls.contains(&Call::Save));
+        assert_eq!(std::fs::read_to_string(&w).unwrap(), "2");
+        assert!(!prev.exists());
+        // Weights that match neither, with no copy left: an error, not a silent mix.
+        std::fs::write(&w, "9").unwrap();
+        let (result, _, _) = train(&out, &config, 2, None);
+        let err = result.unwrap_err().to_string();
+        assert!(err.contains("not the weights of step 2"), "{err}");
+    }
+
+    #[test]
+    fn a_stop_request_ends_the_run_before_the_next_step_with_the_last_checkpoint_on_disk() {
+        let tmp = tempfile::tempdir().unwrap();
+        let cancel = clothcorr_io::Cancel::new();
+        let config = TrainConfig {
+            steps: 6,
+            checkpoint_every: 2,
+            val_samples: 1,
+            cancel: cancel.clone(),
+            ..Default::default()
+        };
+        let calls = RefCell::new(Vec::new());
+        let out = tmp.path();
+        let result = train_supervised(
+            &run(out, &config),
+            |_| {
+                Ok(Counting {
+                    calls: &calls,
+                    done: 0,
+                    nan_at: None,
+                    weights: out.join("fake.safetensors"),
+                })
+            },
+            &mut |p| {
+                if p.step == 3 {
+                    cancel.cancel();
+                }
+            },
+        );
+        assert!(matches!(result, Err(TrainError::Cancelled(_))), "{result:?}");
+        // Step 4 was never taken; step 3 is abandoned, the checkpoint of step 2 stays.
+        assert_eq!(calls.borrow().iter().filter(|c| matches!(c, Call::Step { .. })).count(), 3);
+        assert_eq!(load_state_steps(&run_files(out, "fake")[1]), 2);
+        assert_eq!(std::fs::read_to_string(out.join("fake.safetensors")).unwrap(), "2");
     }
 
     fn load_state_steps(path: &Path) -> usize {
