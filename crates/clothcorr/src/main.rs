@@ -62,7 +62,26 @@ fn main() -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    match cli.command {
+    // The long jobs stop cleanly on SIGINT; what a rerun does is theirs to say.
+    let resume = match &cli.command {
+        Command::Gen(_) => Some(
+            "every shard on disk is complete and nothing partial was written; rerun the same \
+             command to resume (complete shards are skipped)",
+        ),
+        Command::Train(_) => Some(
+            "the output folder holds the last checkpoint, whole; rerun the same command to \
+             resume from it",
+        ),
+        Command::Eval(_) => Some(
+            "nothing was written (eval writes its JSON and pictures at the end, atomically) and \
+             eval does not resume: rerun the same command to evaluate again",
+        ),
+        _ => None,
+    };
+    if resume.is_some() {
+        cmd::interrupt::on_sigint();
+    }
+    let result = match cli.command {
         Command::Sim(c) => cmd::sim::run(c),
         Command::Observe(a) => cmd::vision::run_observe(a),
         Command::Render(a) => cmd::vision::run_render(a),
@@ -77,7 +96,27 @@ fn main() -> anyhow::Result<()> {
             print!("{}", cli_doc::markdown(&Cli::command()));
             Ok(())
         }
+    };
+    if let (true, Some(resume)) = (cmd::interrupt::interrupted(), resume) {
+        if let Err(e) = &result {
+            // The stop itself is not news; any other error on the way out is.
+            let cancelled = e.chain().any(is_cancelled);
+            if !cancelled {
+                eprintln!("Error: {e:#}");
+            }
+        }
+        eprintln!("clothcorr: interrupted by SIGINT; {resume}.");
+        std::process::exit(cmd::interrupt::EXIT_INTERRUPTED);
     }
+    result
+}
+
+/// Whether `e` is a library's "stopped on request" error (which `main` reports itself).
+fn is_cancelled(e: &(dyn std::error::Error + 'static)) -> bool {
+    e.is::<clothcorr_io::Cancelled>()
+        || matches!(e.downcast_ref(), Some(clothcorr_tasks::TaskError::Cancelled(_)))
+        || matches!(e.downcast_ref(), Some(clothcorr_train::TrainError::Cancelled(_)))
+        || matches!(e.downcast_ref(), Some(clothcorr_rl::RlError::Cancelled(_)))
 }
 
 #[cfg(test)]

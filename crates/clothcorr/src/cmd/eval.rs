@@ -118,13 +118,27 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     check_args(&args)?;
     let policy = super::policy::resolve_args(&args.policy, &overrides(&args))?;
     let suite = super::suite::load(&args.data, &args.suite)?;
+    let cancel = super::interrupt::on_sigint();
+    // The temporary files of a killed run's writes: the suite cache's, the JSON's, the
+    // pictures'.
+    let outputs = [args.json.as_ref(), args.picture.as_ref(), args.trajectory.as_ref()];
+    let folders = outputs.into_iter().flatten().map(|p| match p.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    });
+    for dir in folders.chain([args.data.join(&args.suite)]) {
+        super::interrupt::clean_stale_temps(&dir);
+    }
     let options = EpisodeOptions {
         horizon: args.horizon,
         seed: args.seed,
         keep_states: args.trajectory.is_some(),
+        cancel: cancel.clone(),
         ..Default::default()
     };
     let eval = run_policy(&suite, &policy.config, &options, args.cases)?;
+    // Stopped after the last case: still nothing written, as promised.
+    cancel.check()?;
     if let Some(path) = &args.trajectory {
         write_trajectories(path, &suite, &eval, 10)?;
         println!("wrote {}", path.display());

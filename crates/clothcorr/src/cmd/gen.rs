@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
-use clothcorr_tasks::dataset::{DatasetKind, DatasetSpec, ShardSelection, generate_dataset};
+use clothcorr_tasks::dataset::{DatasetKind, DatasetSpec, ShardSelection, generate_dataset_until};
 use clothcorr_tasks::{CorrGoals, CorrSpec, FoldGenerator};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -122,11 +122,18 @@ pub fn run(args: GenArgs) -> anyhow::Result<()> {
         ProgressStyle::with_template("{bar:40} {pos}/{len} samples, {per_sec}, eta {eta}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    let report = generate_dataset(&args.out, &spec, selection, None, &|| bar.inc(1))
+    let cancel = super::interrupt::on_sigint();
+    let report = generate_dataset_until(&args.out, &spec, selection, None, &|| bar.inc(1), &cancel)
         .with_context(|| format!("generating into {}", args.out.display()))?;
     bar.finish_and_clear();
+    let repaired = match (report.shards_regenerated, report.temps_removed) {
+        (0, 0) => String::new(),
+        (s, t) => format!(
+            " ({s} of them found corrupt and regenerated, {t} stale temporary files removed)"
+        ),
+    };
     println!(
-        "{}: {} shards written, {} already complete (skipped); {} samples in {:.1} s = {:.2} samples/s on {} threads",
+        "{}: {} shards written{repaired}, {} already complete (skipped); {} samples in {:.1} s = {:.2} samples/s on {} threads",
         args.out.display(),
         report.shards_written,
         report.shards_skipped,

@@ -2,6 +2,7 @@
 pub mod demo;
 pub mod eval;
 pub mod r#gen;
+pub mod interrupt;
 pub mod policy;
 pub mod sim;
 pub mod suite;

@@ -121,6 +121,7 @@ impl CommonTrainArgs {
             seed: self.seed,
             limit: self.limit,
             init: self.init.clone(),
+            cancel: super::interrupt::on_sigint(),
             ..TrainConfig::default()
         }
     }
@@ -378,6 +379,8 @@ fn run_pick_bank(args: PickBankArgs) -> anyhow::Result<()> {
     let bank = build_pick_bank(&data, args.grid as usize)
         .with_context(|| format!("building the pick bank from {}", args.data.display()))?;
     let path = clothcorr_policies::ffan::bank::BankPicks::path(&args.out);
+    // Stopped during the build: nothing is written (a rerun builds the bank again).
+    super::interrupt::on_sigint().check()?;
     bank.save(&path).with_context(|| format!("writing {}", path.display()))?;
     println!(
         "pick bank: {} examples (goals: {}), {} descriptor particles, {:.1} s; wrote {}",
@@ -520,6 +523,7 @@ fn run_flow_error(args: FlowErrorArgs) -> anyhow::Result<()> {
             "rows": rows,
         });
         let text = serde_json::to_string_pretty(&doc)?;
+        super::interrupt::on_sigint().check()?;
         clothcorr_io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
             .with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {}", path.display());
@@ -715,6 +719,7 @@ fn run_corr_error(args: CorrErrorArgs) -> anyhow::Result<()> {
             "families": report.families,
         });
         let text = serde_json::to_string_pretty(&doc)?;
+        super::interrupt::on_sigint().check()?;
         clothcorr_io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
             .with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {}", path.display());

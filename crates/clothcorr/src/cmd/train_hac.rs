@@ -169,6 +169,7 @@ pub fn hac_config(args: &HacArgs) -> HacTrainConfig {
                 .with_batch_norm(false),
         ),
         corrnet: (input == HacInput::Estimated).then(|| args.corrnet_weights.clone()),
+        cancel: super::interrupt::on_sigint(),
         ..HacTrainConfig::default()
     }
 }
