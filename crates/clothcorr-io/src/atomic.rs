@@ -69,7 +69,12 @@ pub fn write_atomic<T>(
         use std::os::unix::fs::PermissionsExt;
         builder.permissions(std::fs::Permissions::from_mode(0o666));
     }
-    let mut tmp = builder.tempfile_in(dir)?;
+    let mut tmp = builder.tempfile_in(dir).map_err(|e| {
+        // tempfile names its random file in the error; the folder is what the user can act on.
+        let text = e.to_string();
+        let cause = text.split(" at path ").next().unwrap_or(&text);
+        io::Error::new(e.kind(), format!("cannot create a file in {}: {cause}", dir.display()))
+    })?;
     let value = write(tmp.as_file_mut())?;
     tmp.as_file().sync_all()?;
     tmp.persist(path).map_err(|e| e.error)?;
@@ -265,6 +270,7 @@ mod tests {
         if std::fs::File::create(ro.join("probe")).is_err() {
             let err = r.unwrap_err();
             assert_eq!(err.kind(), io::ErrorKind::PermissionDenied, "{err}");
+            assert!(err.to_string().contains("cannot create a file in"), "{err}");
             assert_eq!(std::fs::read_dir(&ro).unwrap().count(), 0);
         }
         std::fs::set_permissions(&ro, std::fs::Permissions::from_mode(0o755)).unwrap();
