@@ -233,6 +233,19 @@ fn read_checkpoint(dir: &Path) -> Result<Option<(HacTrainState, PathBuf)>, RlErr
     Ok(None)
 }
 
+/// Removes the `.new` and `.old` folders of checkpoint `dir` but the one a resume reads
+/// (`reading`): a kill inside [`write_checkpoint`] leaves a half-written `.new`, or a `.old`
+/// whose removal it cut short, and a run resumed with every round done writes no checkpoint
+/// that would remove them.
+fn forget_other_checkpoints(dir: &Path, reading: &Path) -> Result<(), RlError> {
+    for other in [dir.with_extension("new"), dir.with_extension("old")] {
+        if other != reading && other.exists() {
+            std::fs::remove_dir_all(&other).map_err(|e| RlError::io(&other, e))?;
+        }
+    }
+    Ok(())
+}
+
 fn write_checkpoint(
     dir: &Path,
     agent: &Td3,
@@ -252,10 +265,13 @@ fn write_checkpoint(
         std::io::Write::write_all(f, text.as_bytes())
     })
     .map_err(|e| RlError::io(&new, e))?;
-    if old.exists() {
-        std::fs::remove_dir_all(&old).map_err(|e| RlError::io(&old, e))?;
-    }
+    // Every moment leaves a whole checkpoint where `read_checkpoint` looks: `dir`, else `.old`.
+    // `.old` is removed only while `dir` is there (with no `dir`, `.old` is the checkpoint a
+    // resume reads, and removing it before `.new` became `dir` lost the run to a kill).
     if dir.exists() {
+        if old.exists() {
+            std::fs::remove_dir_all(&old).map_err(|e| RlError::io(&old, e))?;
+        }
         std::fs::rename(dir, &old).map_err(|e| RlError::io(dir, e))?;
     }
     std::fs::rename(&new, dir).map_err(|e| RlError::io(dir, e))?;
@@ -355,7 +371,11 @@ pub fn train_hac(
         }
     }
     let observer = HacObserver::new(config.input, config.points, config.corrnet.as_deref())?;
-    let (mut state, mut agent, mut replay) = match read_checkpoint(&files.checkpoint)? {
+    let found = read_checkpoint(&files.checkpoint)?;
+    if let Some((_, dir)) = &found {
+        forget_other_checkpoints(&files.checkpoint, dir)?;
+    }
+    let (mut state, mut agent, mut replay) = match found {
         Some((saved, dir)) => {
             let mut same = saved.config.clone();
             same.rounds = config.rounds;

@@ -145,6 +145,19 @@ fn a_stopped_run_resumes_to_the_same_bits_and_the_shipped_weights_follow_the_che
     let got: Vec<_> = paths.iter().map(|p| tensors(p)).collect();
     assert!(got == want, "the resumed run's shipped weights are not the uninterrupted bits");
 
+    // Killed inside the last checkpoint's write, after its folder was in place: the previous
+    // one (`.old`) and a half-written `.new` are left; the rerun, with every round done, removes
+    // them.
+    let checkpoint = clothcorr_rl::RunFiles::new(stopped.path(), &config).checkpoint;
+    for ext in ["old", "new"] {
+        let d = checkpoint.with_extension(ext);
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::write(d.join("actor.bpk"), b"half").unwrap();
+    }
+    train_hac(&tiny(2), stopped.path(), &mut |_| {}).unwrap();
+    assert!(
+        !checkpoint.with_extension("old").exists() && !checkpoint.with_extension("new").exists()
+    );
     // Killed between the last checkpoint and the export: the shipped weights are missing.
     for p in &paths {
         std::fs::remove_file(p).unwrap();
