@@ -371,6 +371,8 @@ fn estimate_flows(
 
 fn run_pick_bank(args: PickBankArgs) -> anyhow::Result<()> {
     let started = std::time::Instant::now();
+    // A killed run's temporary file: the bank is written whole or not at all.
+    super::interrupt::clean_stale_temps(&args.out);
     let mut data = FoldData::load(&args.data, args.limit)
         .with_context(|| format!("loading {}", args.data.display()))?;
     if let Some(net) = &args.flow_net {
