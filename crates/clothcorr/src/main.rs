@@ -54,6 +54,9 @@ enum Command {
 }
 
 fn main() -> anyhow::Result<()> {
+    // First, so that a SIGINT during start-up is handled too (kept for a long job, which
+    // then stops at its first unit boundary; any other command quits once it is known).
+    cmd::interrupt::on_sigint();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -78,9 +81,7 @@ fn main() -> anyhow::Result<()> {
         ),
         _ => None,
     };
-    if resume.is_some() {
-        cmd::interrupt::on_sigint();
-    }
+    cmd::interrupt::command_is(resume.is_some());
     let result = match cli.command {
         Command::Sim(c) => cmd::sim::run(c),
         Command::Observe(a) => cmd::vision::run_observe(a),
@@ -98,6 +99,11 @@ fn main() -> anyhow::Result<()> {
         }
     };
     if let (true, Some(resume)) = (cmd::interrupt::interrupted(), resume) {
+        if result.is_ok() {
+            // The request came after the last unit boundary: the job is done, not stopped.
+            eprintln!("clothcorr: SIGINT came as the job finished; its outputs are complete.");
+            return result;
+        }
         if let Err(e) = &result {
             // The stop itself is not news; any other error on the way out is.
             let cancelled = e.chain().any(is_cancelled);

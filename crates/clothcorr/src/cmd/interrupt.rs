@@ -5,6 +5,7 @@
 //! atomic, and the next run removes the temporary file it may leave).
 
 use std::sync::OnceLock;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use clothcorr_io::Cancel;
 
@@ -13,7 +14,24 @@ pub const EXIT_INTERRUPTED: i32 = 130;
 
 static SIGINT: OnceLock<Cancel> = OnceLock::new();
 
-/// The stop request SIGINT makes; the handler is installed on the first call. Without a
+/// Whether the command is known ([`command_is`]) and whether it stops at unit boundaries.
+static KNOWN: AtomicBool = AtomicBool::new(false);
+static LONG_JOB: AtomicBool = AtomicBool::new(false);
+
+/// Says whether the command about to run checks [`on_sigint`]'s request (`long`): if so,
+/// SIGINT asks it to stop (one that came during start-up included), else SIGINT quits at
+/// once, as without a handler (and one that came during start-up quits now).
+pub fn command_is(long: bool) {
+    LONG_JOB.store(long, Ordering::SeqCst);
+    KNOWN.store(true, Ordering::SeqCst);
+    if !long && interrupted() {
+        std::process::exit(EXIT_INTERRUPTED);
+    }
+}
+
+/// The stop request SIGINT makes; the handler is installed on the first call (`main` calls
+/// it first thing, so that the window in which SIGINT kills the process unhandled is the
+/// process's start only). Without a
 /// handler (one could not be installed) SIGINT keeps its default and kills the process, which
 /// the atomic writes also survive.
 pub fn on_sigint() -> Cancel {
@@ -22,6 +40,10 @@ pub fn on_sigint() -> Cancel {
             let cancel = Cancel::new();
             let seen = cancel.clone();
             let installed = ctrlc::set_handler(move || {
+                if KNOWN.load(Ordering::SeqCst) && !LONG_JOB.load(Ordering::SeqCst) {
+                    // Not a long job: what SIGINT does without a handler.
+                    std::process::exit(EXIT_INTERRUPTED);
+                }
                 if seen.is_cancelled() {
                     eprintln!("\nsecond SIGINT: quitting now");
                     std::process::exit(EXIT_INTERRUPTED);
