@@ -85,7 +85,14 @@ fn learn(data: &CorrData, steps: usize) -> (f64, f64, f64) {
     let (model, saved) = load_corrnet(&out.path().join("corrnet.safetensors")).unwrap();
     assert_eq!(saved, tiny_net());
     let report = corr_error(&model, &saved, data, &[1]).unwrap();
-    assert_eq!(report.mse, state.curve.last().unwrap().val, "the curve's val column is the MSE");
+    // To the last digits a JSON file keeps: the curve stores the nearest value serde_json
+    // reads back to the same bits (a resume rewrites the rows).
+    let val = state.curve.last().unwrap().val;
+    assert!(
+        (report.mse - val).abs() <= 1e-12 * report.mse.abs(),
+        "the curve's val column is the MSE: {} vs {val}",
+        report.mse
+    );
     (report.zero_flow_mse, state.curve[0].val, report.mse)
 }
 
