@@ -80,6 +80,12 @@ pub struct HacTrainConfig {
     pub nets: HacMapConfig,
     /// CorrNet's weights for the `estimated` input.
     pub corrnet: Option<PathBuf>,
+    /// Not a setting: the stop request the loop checks before each round and each vector
+    /// step ([`clothcorr_io::Cancel`]); once set, the round under way is abandoned and the run
+    /// returns [`RlError::Cancelled`], its files those of the last checkpoint. Never stored,
+    /// and equal to every other, so it does not bar a resume.
+    #[serde(skip)]
+    pub cancel: clothcorr_io::Cancel,
 }
 
 impl Default for HacTrainConfig {
@@ -108,6 +114,7 @@ impl Default for HacTrainConfig {
                 clothcorr_nets::models::PointNet2Config::new().with_batch_norm(false),
             ),
             corrnet: None,
+            cancel: clothcorr_io::Cancel::never(),
         }
     }
 }
@@ -201,6 +208,25 @@ impl RunFiles {
     }
 }
 
+/// `x`, or where serde_json would not read `x` back to the same bits (its default float
+/// parser is not correctly rounded for some 17-digit numbers, such as a resumed run's seconds),
+/// the nearest value of fewer significant digits that it does: a resume writes the rows of its
+/// checkpoint again, and they must stay the bits they were (found by
+/// `scripts/reliability/kill_jobs.py`; clothcorr-train's checkpoints do the same).
+fn json_stable(x: f64) -> f64 {
+    let reads_back = |v: f64| {
+        serde_json::to_string(&v).ok().and_then(|t| serde_json::from_str::<f64>(&t).ok()) == Some(v)
+    };
+    if !x.is_finite() || reads_back(x) {
+        return x;
+    }
+    (1..=16)
+        .rev()
+        .filter_map(|digits| format!("{x:.*e}", digits - 1).parse::<f64>().ok())
+        .find(|&v| reads_back(v))
+        .unwrap_or(x)
+}
+
 fn mix(seed: u64, a: u64, b: u64) -> u64 {
     let mut h = seed ^ 0x9e37_79b9_7f4a_7c15;
     for v in [a, b] {
@@ -226,6 +252,19 @@ fn read_checkpoint(dir: &Path) -> Result<Option<(HacTrainState, PathBuf)>, RlErr
     Ok(None)
 }
 
+/// Removes the `.new` and `.old` folders of checkpoint `dir` but the one a resume reads
+/// (`reading`): a kill inside [`write_checkpoint`] leaves a half-written `.new`, or a `.old`
+/// whose removal it cut short, and a run resumed with every round done writes no checkpoint
+/// that would remove them.
+fn forget_other_checkpoints(dir: &Path, reading: &Path) -> Result<(), RlError> {
+    for other in [dir.with_extension("new"), dir.with_extension("old")] {
+        if other != reading && other.exists() {
+            std::fs::remove_dir_all(&other).map_err(|e| RlError::io(&other, e))?;
+        }
+    }
+    Ok(())
+}
+
 fn write_checkpoint(
     dir: &Path,
     agent: &Td3,
@@ -245,10 +284,13 @@ fn write_checkpoint(
         std::io::Write::write_all(f, text.as_bytes())
     })
     .map_err(|e| RlError::io(&new, e))?;
-    if old.exists() {
-        std::fs::remove_dir_all(&old).map_err(|e| RlError::io(&old, e))?;
-    }
+    // Every moment leaves a whole checkpoint where `read_checkpoint` looks: `dir`, else `.old`.
+    // `.old` is removed only while `dir` is there (with no `dir`, `.old` is the checkpoint a
+    // resume reads, and removing it before `.new` became `dir` lost the run to a kill).
     if dir.exists() {
+        if old.exists() {
+            std::fs::remove_dir_all(&old).map_err(|e| RlError::io(&old, e))?;
+        }
         std::fs::rename(dir, &old).map_err(|e| RlError::io(dir, e))?;
     }
     std::fs::rename(&new, dir).map_err(|e| RlError::io(dir, e))?;
@@ -340,8 +382,19 @@ pub fn train_hac(
     config.validate()?;
     std::fs::create_dir_all(out).map_err(|e| RlError::io(out, e))?;
     let files = RunFiles::new(out, config);
+    // The temporary files a killed run's writes left (only ours, of writers that are gone); a
+    // cut-short checkpoint folder (`.new`) is replaced by the next checkpoint.
+    for dir in [out.to_path_buf(), files.checkpoint.clone()] {
+        for path in clothcorr_io::remove_stale_temps(&dir).map_err(|e| RlError::io(&dir, e))? {
+            tracing::warn!("removed {}, the temporary file of a write cut short", path.display());
+        }
+    }
     let observer = HacObserver::new(config.input, config.points, config.corrnet.as_deref())?;
-    let (mut state, mut agent, mut replay) = match read_checkpoint(&files.checkpoint)? {
+    let found = read_checkpoint(&files.checkpoint)?;
+    if let Some((_, dir)) = &found {
+        forget_other_checkpoints(&files.checkpoint, dir)?;
+    }
+    let (mut state, mut agent, mut replay) = match found {
         Some((saved, dir)) => {
             let mut same = saved.config.clone();
             same.rounds = config.rounds;
@@ -383,7 +436,11 @@ pub fn train_hac(
     let device = burn::tensor::Device::default();
     let started = Instant::now();
     let base_seconds = state.seconds;
+    let mut exported = false;
     while state.rounds < config.rounds {
+        // A stop request abandons the round under way (here and before each vector step): what
+        // is on disk is the last checkpoint, and a rerun resumes from it with the same bits.
+        config.cancel.check()?;
         let r = state.rounds as u64;
         let seeds: Vec<u64> = (0..config.envs as u64).map(|k| mix(config.seed, r, k)).collect();
         envs.reset(&seeds)?;
@@ -391,6 +448,7 @@ pub fn train_hac(
         let (mut ret, mut closs, mut aloss, mut qsum, mut nupd) =
             (0.0f32, 0.0f32, 0.0f32, 0.0f32, 0usize);
         for step in 0..config.env.horizon {
+            config.cancel.check()?;
             let obs = envs.observe(&observer, mix(config.seed, r, 1000 + step as u64))?;
             let nets = (!demo).then(|| agent.nets());
             let mut choices = Vec::with_capacity(obs.len());
@@ -484,7 +542,7 @@ pub fn train_hac(
             q_mean: (nupd > 0).then(|| qsum / nupd as f32),
             eval_final_mm: eval_mm,
             eval_ni,
-            seconds: base_seconds + started.elapsed().as_secs_f64(),
+            seconds: json_stable(base_seconds + started.elapsed().as_secs_f64()),
         };
         tracing::debug!(?row, "hac round");
         state.curve.push(row);
@@ -500,12 +558,8 @@ pub fn train_hac(
                 config.nets.clone(),
                 state.updates,
             )?;
-            let nets = agent.nets();
-            save_model(&nets.actor, &nets.config, &files.weights[0])
-                .map_err(|source| RlError::Net { what: "ActorMap", source })?;
-            save_model(&nets.critic, &nets.config, &files.weights[1])
-                .map_err(|source| RlError::Net { what: "CriticMap", source })?;
-            write_curves(&files.csv, &files.png, &state.curve)?;
+            export(&agent, &files, &state)?;
+            exported = true;
             tracing::info!(
                 round = state.rounds,
                 env_steps = state.env_steps,
@@ -517,7 +571,24 @@ pub fn train_hac(
         }
         on_round(&RoundReport { rounds: state.rounds, total: config.rounds, row: &row });
     }
+    // A run killed between its last checkpoint and the export after it resumes with every
+    // round done: the shipped weights and curves are then written from the checkpoint here,
+    // or they would stay those of an earlier checkpoint (or be missing).
+    if !exported && state.rounds > 0 {
+        export(&agent, &files, &state)?;
+    }
     Ok(state)
+}
+
+/// Writes the shipped actor and critic (what `--policy hac-…` loads) and the curves from the
+/// agent of the checkpoint just written or loaded.
+fn export(agent: &Td3, files: &RunFiles, state: &HacTrainState) -> Result<(), RlError> {
+    let nets = agent.nets();
+    save_model(&nets.actor, &nets.config, &files.weights[0])
+        .map_err(|source| RlError::Net { what: "ActorMap", source })?;
+    save_model(&nets.critic, &nets.config, &files.weights[1])
+        .map_err(|source| RlError::Net { what: "CriticMap", source })?;
+    write_curves(&files.csv, &files.png, &state.curve)
 }
 
 fn clone_actor(
@@ -538,4 +609,23 @@ fn clone_actor(
     }
     state.cloned = true;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A resumed run's seconds (1.4506082 + 0.3 = 1.7506082000000001) read back 1 ulp off, so
+    /// each resume rewrote the rows of its checkpoint.
+    #[test]
+    fn seconds_read_back_to_their_bits() {
+        let mut x = 1.4506082f64;
+        for k in 0..2000 {
+            x += 0.3 + k as f64 * 1e-7;
+            let v = json_stable(x);
+            assert!((v - x).abs() <= 1e-12 * x);
+            let back: f64 = serde_json::from_str(&serde_json::to_string(&v).unwrap()).unwrap();
+            assert_eq!(back.to_bits(), v.to_bits(), "{x}");
+        }
+    }
 }

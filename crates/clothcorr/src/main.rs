@@ -54,6 +54,9 @@ enum Command {
 }
 
 fn main() -> anyhow::Result<()> {
+    // First, so that a SIGINT during start-up is handled too (kept for a long job, which
+    // then stops at its first unit boundary; any other command quits once it is known).
+    cmd::interrupt::on_sigint();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -62,7 +65,24 @@ fn main() -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    match cli.command {
+    // The long jobs stop cleanly on SIGINT; what a rerun does is theirs to say.
+    let resume = match &cli.command {
+        Command::Gen(_) => Some(
+            "every shard on disk is complete and nothing partial was written; rerun the same \
+             command to resume (complete shards are skipped)",
+        ),
+        Command::Train(_) => Some(
+            "the output folder holds the last checkpoint, whole; rerun the same command to \
+             resume from it",
+        ),
+        Command::Eval(_) => Some(
+            "nothing was written (eval writes its JSON and pictures at the end, atomically) and \
+             eval does not resume: rerun the same command to evaluate again",
+        ),
+        _ => None,
+    };
+    cmd::interrupt::command_is(resume.is_some());
+    let result = match cli.command {
         Command::Sim(c) => cmd::sim::run(c),
         Command::Observe(a) => cmd::vision::run_observe(a),
         Command::Render(a) => cmd::vision::run_render(a),
@@ -77,7 +97,32 @@ fn main() -> anyhow::Result<()> {
             print!("{}", cli_doc::markdown(&Cli::command()));
             Ok(())
         }
+    };
+    if let (true, Some(resume)) = (cmd::interrupt::interrupted(), resume) {
+        if result.is_ok() {
+            // The request came after the last unit boundary: the job is done, not stopped.
+            eprintln!("clothcorr: SIGINT came as the job finished; its outputs are complete.");
+            return result;
+        }
+        if let Err(e) = &result {
+            // The stop itself is not news; any other error on the way out is.
+            let cancelled = e.chain().any(is_cancelled);
+            if !cancelled {
+                eprintln!("Error: {e:#}");
+            }
+        }
+        eprintln!("clothcorr: interrupted by SIGINT; {resume}.");
+        std::process::exit(cmd::interrupt::EXIT_INTERRUPTED);
     }
+    result
+}
+
+/// Whether `e` is a library's "stopped on request" error (which `main` reports itself).
+fn is_cancelled(e: &(dyn std::error::Error + 'static)) -> bool {
+    e.is::<clothcorr_io::Cancelled>()
+        || matches!(e.downcast_ref(), Some(clothcorr_tasks::TaskError::Cancelled(_)))
+        || matches!(e.downcast_ref(), Some(clothcorr_train::TrainError::Cancelled(_)))
+        || matches!(e.downcast_ref(), Some(clothcorr_rl::RlError::Cancelled(_)))
 }
 
 #[cfg(test)]
