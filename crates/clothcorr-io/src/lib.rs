@@ -19,11 +19,13 @@ mod cancel;
 mod error;
 #[allow(unsafe_code)]
 pub mod isa;
+mod json;
 mod npz;
 
 pub use atomic::{remove_stale_temps, write_atomic};
 pub use cancel::{Cancel, Cancelled};
 pub use error::{IoError, NpzError};
+pub use json::json_stable;
 pub use npz::{
     MAX_NPY_HEADER_BYTES, MAX_NPZ_ENTRIES, NpzArrays, open_npz, verify_npz, write_npz_atomic,
 };

@@ -208,25 +208,6 @@ impl RunFiles {
     }
 }
 
-/// `x`, or where serde_json would not read `x` back to the same bits (its default float
-/// parser is not correctly rounded for some 17-digit numbers, such as a resumed run's seconds),
-/// the nearest value of fewer significant digits that it does: a resume writes the rows of its
-/// checkpoint again, and they must stay the bits they were (found by
-/// `scripts/reliability/kill_jobs.py`; clothcorr-train's checkpoints do the same).
-fn json_stable(x: f64) -> f64 {
-    let reads_back = |v: f64| {
-        serde_json::to_string(&v).ok().and_then(|t| serde_json::from_str::<f64>(&t).ok()) == Some(v)
-    };
-    if !x.is_finite() || reads_back(x) {
-        return x;
-    }
-    (1..=16)
-        .rev()
-        .filter_map(|digits| format!("{x:.*e}", digits - 1).parse::<f64>().ok())
-        .find(|&v| reads_back(v))
-        .unwrap_or(x)
-}
-
 fn mix(seed: u64, a: u64, b: u64) -> u64 {
     let mut h = seed ^ 0x9e37_79b9_7f4a_7c15;
     for v in [a, b] {
@@ -542,7 +523,7 @@ pub fn train_hac(
             q_mean: (nupd > 0).then(|| qsum / nupd as f32),
             eval_final_mm: eval_mm,
             eval_ni,
-            seconds: json_stable(base_seconds + started.elapsed().as_secs_f64()),
+            seconds: clothcorr_io::json_stable(base_seconds + started.elapsed().as_secs_f64()),
         };
         tracing::debug!(?row, "hac round");
         state.curve.push(row);
@@ -609,23 +590,4 @@ fn clone_actor(
     }
     state.cloned = true;
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// A resumed run's seconds (1.4506082 + 0.3 = 1.7506082000000001) read back 1 ulp off, so
-    /// each resume rewrote the rows of its checkpoint.
-    #[test]
-    fn seconds_read_back_to_their_bits() {
-        let mut x = 1.4506082f64;
-        for k in 0..2000 {
-            x += 0.3 + k as f64 * 1e-7;
-            let v = json_stable(x);
-            assert!((v - x).abs() <= 1e-12 * x);
-            let back: f64 = serde_json::from_str(&serde_json::to_string(&v).unwrap()).unwrap();
-            assert_eq!(back.to_bits(), v.to_bits(), "{x}");
-        }
-    }
 }

@@ -4,21 +4,8 @@
 //! `cargo run --release -p clothcorr-sim --example state_digest`. Parameters can be overridden
 //! with JSON in `SIM`, e.g. `SIM='{"collision_skin":0.012}'` (self-collision is set per scene).
 
-use clothcorr_sim::{Arm, ClothSim, ClothState, PickPlace, SimParams, TowelParams, scene};
+use clothcorr_sim::{Arm, ClothSim, PickPlace, SimParams, TowelParams, scene};
 use nalgebra::Point3;
-
-fn digest(state: &ClothState) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    let coords = state.positions.iter().map(|p| p.coords).chain(state.velocities.iter().copied());
-    for v in coords {
-        for c in v.iter() {
-            for b in c.to_bits().to_le_bytes() {
-                h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
-            }
-        }
-    }
-    h
-}
 
 fn main() -> Result<(), clothcorr_sim::SimError> {
     let json = std::env::var("SIM").unwrap_or_else(|_| "{}".into());
@@ -37,7 +24,7 @@ fn main() -> Result<(), clothcorr_sim::SimError> {
             let r = sim.pick_place(action)?;
             println!(
                 "{name:<24} self_collision={self_collision:<5} {:016x} ({} steps, {} rebuilds)",
-                digest(&sim.state()),
+                clothcorr_sim::soak::state_hash(&sim.state()),
                 r.steps_simulated,
                 sim.counters().pair_list_rebuilds
             );
@@ -45,15 +32,19 @@ fn main() -> Result<(), clothcorr_sim::SimError> {
     }
     let params = base;
     let crumpled = scene::crumple(&towel, &params, 1)?;
-    println!("{:<24} {:016x}", "crumple seed 1", digest(&crumpled));
+    println!("{:<24} {:016x}", "crumple seed 1", clothcorr_sim::soak::state_hash(&crumpled));
     let mut sim = ClothSim::new(towel.mesh()?, towel.mass, params.clone(), &crumpled)?;
     sim.pick_place(&PickPlace::one_arm(p(0.0, 0.0), p(0.1, -0.05)))?;
-    println!("{:<24} {:016x}", "crumple 1 then fold", digest(&sim.state()));
+    println!(
+        "{:<24} {:016x}",
+        "crumple 1 then fold",
+        clothcorr_sim::soak::state_hash(&sim.state())
+    );
     let small = TowelParams { rows: 30, cols: 40, ..towel };
     println!(
         "{:<24} {:016x}",
         "crumple 30x40 seed 2",
-        digest(&scene::crumple(&small, &params, 2)?)
+        clothcorr_sim::soak::state_hash(&scene::crumple(&small, &params, 2)?)
     );
     Ok(())
 }

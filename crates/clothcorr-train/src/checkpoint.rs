@@ -70,10 +70,10 @@ pub(crate) fn record_checkpoint(
 ) -> Result<(), TrainError> {
     tracing::info!(step = row.step, train = row.train, val = row.val, val_mm = row.val_mm, run);
     let row = LossRow {
-        train: json_stable(row.train),
-        val: json_stable(row.val),
-        val_mm: json_stable(row.val_mm),
-        seconds: json_stable(row.seconds),
+        train: clothcorr_io::json_stable(row.train),
+        val: clothcorr_io::json_stable(row.val),
+        val_mm: clothcorr_io::json_stable(row.val_mm),
+        seconds: clothcorr_io::json_stable(row.seconds),
         ..row
     };
     state.curve.push(row);
@@ -81,26 +81,6 @@ pub(crate) fn record_checkpoint(
     save_state(state_path, state)?;
     write_csv(csv_path, &state.curve)?;
     write_loss_png(png_path, &state.curve).map_err(write_err(png_path))
-}
-
-/// `x`, or where serde_json would not read `x` back to the same bits (its default float
-/// parser is not correctly rounded for some 17-digit numbers), the nearest value of fewer
-/// significant digits that it does. The rows of a state are written again by every resume;
-/// without this, a value could change in its last bit each time (found by
-/// `scripts/reliability/kill_jobs.py`). The `float_roundtrip` feature would fix the parser,
-/// at the price of rebuilding every crate that uses serde_json.
-pub(crate) fn json_stable(x: f64) -> f64 {
-    let reads_back = |v: f64| {
-        serde_json::to_string(&v).ok().and_then(|t| serde_json::from_str::<f64>(&t).ok()) == Some(v)
-    };
-    if !x.is_finite() || reads_back(x) {
-        return x;
-    }
-    (1..=16)
-        .rev()
-        .filter_map(|digits| format!("{x:.*e}", digits - 1).parse::<f64>().ok())
-        .find(|&v| reads_back(v))
-        .unwrap_or(x)
 }
 
 fn save_state(path: &Path, state: &TrainState) -> Result<(), TrainError> {
@@ -284,7 +264,7 @@ mod tests {
         let mut x = 0.1f64;
         for _ in 0..2000 {
             x = (x * 1.618_033_988_749_895 + 0.377) % 1000.0;
-            let v = json_stable(x);
+            let v = clothcorr_io::json_stable(x);
             assert!((v - x).abs() <= 1e-12 * x.abs());
             let back: f64 = serde_json::from_str(&serde_json::to_string(&v).unwrap()).unwrap();
             assert_eq!(back.to_bits(), v.to_bits(), "{x}");
