@@ -84,7 +84,7 @@ pub fn open_npz(path: &Path) -> Result<ndarray_npy::NpzReader<File>, NpzError> {
         }
     }
     drop(zip);
-    let file = File::open(path).map_err(io)?;
+    // The zip reader seeks to the directory itself, so the checked file serves as it is.
     ndarray_npy::NpzReader::new(file).map_err(|e| bad(e.to_string()))
 }
 

@@ -147,9 +147,10 @@ impl ReplayBuffer {
 
     /// Reads a buffer [`Self::save`] wrote; a malformed file is an error naming the key.
     pub fn load(path: &Path) -> Result<Self, RlError> {
-        std::fs::File::open(path).map_err(|e| RlError::io(path, e))?;
-        let mut npz = clothcorr_io::open_npz(path)
-            .map_err(|e| RlError::Replay { path: path.to_owned(), problem: e.problem() })?;
+        let mut npz = clothcorr_io::open_npz(path).map_err(|e| match e {
+            clothcorr_io::NpzError::Io { source, .. } => RlError::io(path, source),
+            other => RlError::Replay { path: path.to_owned(), problem: other.problem() },
+        })?;
         let bad = |key: &str, problem: String| RlError::Replay {
             path: path.to_owned(),
             problem: format!("{key}: {problem}"),

@@ -378,6 +378,22 @@ impl ActionGenerator {
         (i, self.clamp(state.positions[i]))
     }
 
+    /// Two distinct random particles and their clamped positions (the second moved half the
+    /// towel away when the draw repeats the first).
+    fn two_particles(
+        &mut self,
+        mesh: &ClothMesh,
+        state: &ClothState,
+    ) -> ((usize, Point3<f32>), (usize, Point3<f32>)) {
+        let (a, pick_a) = self.particle(state);
+        let (mut b, mut pick_b) = self.particle(state);
+        if b == a {
+            b = (a + mesh.len() / 2) % mesh.len();
+            pick_b = self.clamp(state.positions[b]);
+        }
+        ((a, pick_a), (b, pick_b))
+    }
+
     /// The next action for the towel in `state` (with `mesh`), and its kind.
     pub fn next(&mut self, mesh: &ClothMesh, state: &ClothState) -> (ActionKind, PickPlace) {
         let kind = ActionKind::ALL[self.rng.random_range(0..ActionKind::ALL.len())];
@@ -387,12 +403,7 @@ impl ActionGenerator {
                 PickPlace::one_arm(pick, self.near(pick, 0.3))
             }
             ActionKind::TwoArms => {
-                let (a, pick_a) = self.particle(state);
-                let (mut b, mut pick_b) = self.particle(state);
-                if b == a {
-                    b = (a + mesh.len() / 2) % mesh.len();
-                    pick_b = self.clamp(state.positions[b]);
-                }
+                let ((a, pick_a), (b, pick_b)) = self.two_particles(mesh, state);
                 let place_a = self.near(pick_a, 0.2);
                 let rest = mesh.rest_distance_squared(a, b).sqrt();
                 let d = pick_b - pick_a;
@@ -430,12 +441,7 @@ impl ActionGenerator {
                 PickPlace::one_arm(pick, place)
             }
             ActionKind::ArmsCrossing => {
-                let (a, pick_a) = self.particle(state);
-                let (mut b, mut pick_b) = self.particle(state);
-                if b == a {
-                    b = (a + mesh.len() / 2) % mesh.len();
-                    pick_b = self.clamp(state.positions[b]);
-                }
+                let ((_, pick_a), (_, pick_b)) = self.two_particles(mesh, state);
                 // Each to the other's pick point, moved 5 % of the way back: the places end
                 // 90 % of the picks' distance apart, which the towel can span.
                 let (a_xy, b_xy) =

@@ -215,14 +215,16 @@ impl PickBank {
 
     /// Reads a bank [`PickBank::save`] wrote; every shape, index and value is checked.
     pub fn load(path: &Path) -> Result<Self, TaskError> {
-        // Opened first for its message: a missing bank names the command that builds it.
-        std::fs::File::open(path).map_err(|source| TaskError::Io {
-            action: "open the pick bank (build it with `clothcorr train pickbank`)",
-            path: path.to_owned(),
-            source,
-        })?;
         let bad = |problem: String| bank_err(path, problem);
-        let mut npz = clothcorr_io::open_npz(path).map_err(|e| bad(e.problem()))?;
+        let mut npz = clothcorr_io::open_npz(path).map_err(|e| match e {
+            // A missing bank names the command that builds it.
+            clothcorr_io::NpzError::Io { source, .. } => TaskError::Io {
+                action: "open the pick bank (build it with `clothcorr train pickbank`)",
+                path: path.to_owned(),
+                source,
+            },
+            other => bad(other.problem()),
+        })?;
         let scalar = |npz: &mut ndarray_npy::NpzReader<std::fs::File>, key: &str| {
             npz.by_name::<ndarray::OwnedRepr<i32>, ndarray::Ix0>(key)
                 .map_err(|e| bad(format!("{key}: {e}")))
