@@ -1,5 +1,6 @@
 //! Geometry shared by the clothcorr crates: rigid transforms, Kabsch fits, RANSAC alignment,
-//! nearest neighbours, farthest point sampling, ball query and Gaussian heatmaps.
+//! nearest neighbours, farthest point sampling, ball query, Gaussian heatmaps, and the planes
+//! and clusters of a real camera's cloud.
 //!
 //! Conventions: right-handed, z up, metres, `f32` points as [`nalgebra::Point3`]. Functions take
 //! slices of points and return indices into them; bad input (empty clouds, NaN, mismatched
@@ -34,6 +35,7 @@ mod cloud;
 mod error;
 mod fold;
 mod neighbours;
+mod plane;
 mod ransac;
 mod registration;
 mod rigid;
@@ -46,6 +48,7 @@ pub use neighbours::{
     BallQuery, InterpolationWeights, NearestPoints, Neighbours, SelfMatch, ball_query,
     interpolation_weights, knn, knn_self,
 };
+pub use plane::{Plane, PlaneFit, PlaneRansacConfig, euclidean_clusters, ransac_plane};
 pub use ransac::{
     RansacConfig, RigidAlignment, ransac_rigid, ransac_rigid_from_flow, ransac_rigid_planar,
     ransac_rigid_planar_from_flow,

@@ -27,5 +27,6 @@ pub use cancel::{Cancel, Cancelled};
 pub use error::{IoError, NpzError};
 pub use json::json_stable;
 pub use npz::{
-    MAX_NPY_HEADER_BYTES, MAX_NPZ_ENTRIES, NpzArrays, open_npz, verify_npz, write_npz_atomic,
+    MAX_NPY_HEADER_BYTES, MAX_NPZ_ENTRIES, NpzArrays, open_npy, open_npz, verify_npz,
+    write_npz_atomic,
 };

@@ -88,6 +88,26 @@ pub fn open_npz(path: &Path) -> Result<ndarray_npy::NpzReader<File>, NpzError> {
     ndarray_npy::NpzReader::new(file).map_err(|e| bad(e.to_string()))
 }
 
+/// Opens the `.npy` at `path` for reading with `ndarray_npy::ReadNpyExt`, after checking its
+/// header as [`open_npz`] checks an archive's entries: a well-formed header of a fixed-size dtype
+/// that declares exactly the bytes the file holds after it. The file is returned at its start.
+pub fn open_npy(path: &Path) -> Result<File, NpzError> {
+    use std::io::Seek;
+    let io = |source: io::Error| NpzError::Io { path: path.to_owned(), source };
+    let bad = |problem: String| NpzError::Malformed { path: path.to_owned(), problem };
+    let mut file = File::open(path).map_err(io)?;
+    let file_len = file.metadata().map_err(io)?.len();
+    let (header_bytes, data_bytes) = npy_layout(&mut io::BufReader::new(&mut file)).map_err(bad)?;
+    if header_bytes.checked_add(data_bytes) != Some(file_len) {
+        return Err(bad(format!(
+            "the header declares {data_bytes} bytes of data but the file holds {}",
+            file_len.saturating_sub(header_bytes)
+        )));
+    }
+    file.rewind().map_err(io)?;
+    Ok(file)
+}
+
 /// Reads an `.npy` header; returns its length (magic and all) and the data bytes it declares.
 fn npy_layout(r: &mut impl io::Read) -> Result<(u64, u64), String> {
     let mut lead = [0u8; 8];

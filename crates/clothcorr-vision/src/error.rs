@@ -126,6 +126,18 @@ pub enum VisionError {
         /// The I/O error.
         source: std::io::Error,
     },
+    /// A cloud file (PLY, `.npy`, `.npz`, depth image) that cannot be read as one.
+    #[error("{path}: {problem}")]
+    CloudFile {
+        /// The file.
+        path: String,
+        /// What is wrong with it, and the fix.
+        problem: String,
+    },
+    /// A real camera's cloud in which no cloth is left once the table (and clutter) are
+    /// removed.
+    #[error("no cloth found in the cloud: {0}")]
+    NoCloth(String),
     /// A geometry error (farthest-point sampling of a cloud).
     #[error(transparent)]
     Geom(#[from] GeomError),

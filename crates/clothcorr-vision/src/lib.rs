@@ -18,11 +18,13 @@
 //! as in [`camera`].
 
 pub mod camera;
+mod cloud_file;
 mod coverage;
 mod depth;
 mod error;
 mod observation;
 mod render;
+mod table_frame;
 mod visibility;
 
 /// The most points a cloud may be resampled to (2²⁰): the camera sees about 12 000 points of the
@@ -31,6 +33,11 @@ mod visibility;
 pub const MAX_RESAMPLED_POINTS: usize = 1 << 20;
 
 pub use camera::{CameraFile, CameraPreset, PinholeCamera, intrinsics_from_fov};
+pub use cloud_file::{
+    CloudFormat, DepthInput, DepthMap, Intrinsics, LoadedCloud, MAX_CLOUD_POINTS, PlyEncoding,
+    depth_points, read_cloud, read_depth_npy, read_depth_png, read_ply, read_points_npy,
+    write_depth_png, write_ply,
+};
 pub use coverage::{
     COVERAGE_GRID, covered_area, normalized_coverage, normalized_improvement, softgym_flatten_area,
 };
@@ -40,6 +47,9 @@ pub use observation::{CameraView, CloudSource, ObserveOptions, observe, save_obs
 pub use render::{
     PickPlaceMark, ReportRow, TABLE_COLOUR, TOP_COLOUR, UNDERSIDE_COLOUR, draw_pick_place,
     render_report, render_rgb, save_episode_gif, save_gif, save_png, tile,
+};
+pub use table_frame::{
+    TableFit, TableFrameCloud, TableFrameOptions, TableFrameReport, TableMode, to_table_frame,
 };
 pub use visibility::{
     SOFTGYM_DEPTH_TOLERANCE, VisibilityRule, VisiblePointCloud, visible_particles,
