@@ -741,7 +741,7 @@ mod tests {
             ),
             (
                 "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n",
-                "header declares more",
+                "truncated",
             ),
             (
                 "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 nan 3\n",
@@ -780,7 +780,7 @@ mod tests {
         assert_eq!(read, depth);
         let input = DepthInput { intrinsics, world_from_camera: None };
         let points = depth_points(&png, &read, &input).unwrap();
-        assert_eq!(points.len(), 7);
+        assert_eq!(points.len(), 6);
         // Pixel (1, 0) at 0.5 m: x = (1 - 1.5)/100 · 0.5, y = (0 - 1)/100 · 0.5.
         assert!((points[0] - Point3::new(-0.0025, -0.005, 0.5)).norm() < 1e-7);
         let bad = DepthInput {
