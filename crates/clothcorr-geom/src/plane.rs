@@ -108,7 +108,7 @@ pub fn ransac_plane(
         let n = (b - a).cross(&(c - a));
         let norm = n.norm();
         // Collinear or repeated samples span no plane.
-        if !(norm > 1e-9) {
+        if norm.is_nan() || norm <= 1e-9 {
             continue;
         }
         let normal = n / norm;
@@ -163,7 +163,7 @@ fn fit_plane(points: &[Point3<f32>]) -> Option<Plane> {
     let (k, _) = eig.eigenvalues.iter().enumerate().min_by(|a, b| a.1.total_cmp(b.1))?;
     let normal = eig.eigenvectors.column(k).into_owned();
     let norm = normal.norm();
-    if !(norm > 0.0) || !normal.iter().all(|c| c.is_finite()) {
+    if norm.is_nan() || norm <= 0.0 || !normal.iter().all(|c| c.is_finite()) {
         return None;
     }
     let normal = (normal / norm).cast::<f32>();

@@ -17,7 +17,7 @@ use clothcorr_nets::models::{ActorMap, CriticMap, HacMapConfig, PointNet2Index};
 use clothcorr_nets::weights::load_model;
 use clothcorr_sim::{ClothMesh, ClothState, PickPlace, SimParams};
 use clothcorr_tasks::corr_data::{goal_cloud, observe_cloud};
-use clothcorr_tasks::{Decision, Observation, Policy, Privilege, TaskError};
+use clothcorr_tasks::{CloudObservation, Decision, Observation, Policy, Privilege, TaskError};
 use clothcorr_vision::PinholeCamera;
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -254,36 +254,80 @@ impl HacObserver {
         seed: u64,
     ) -> Result<HacObservation, TaskError> {
         let cloud = observe_cloud(camera, mesh, state, false, self.points, seed)?;
+        if self.input != HacInput::Gt {
+            return self.observe_resampled(cloud.points, &goal.positions, seed);
+        }
         crate::ffan::visible::check_cloud("observed cloud", &cloud.points)?;
+        if goal.positions.len() != state.positions.len() {
+            return Err(TaskError::ParticleCountMismatch {
+                what: "goal state",
+                expected: state.positions.len(),
+                got: goal.positions.len(),
+            });
+        }
+        let flow: Vec<[f32; 3]> = cloud
+            .points
+            .iter()
+            .zip(&cloud.particle)
+            .map(|(p, &k)| {
+                let f: Vector3<f32> = goal.positions[k as usize] - p;
+                [f.x, f.y, f.z]
+            })
+            .collect();
         let n = cloud.points.len();
+        Ok(HacObservation {
+            features: with_extra(&cloud.points, &flow),
+            positions: cloud.points,
+            pickable: n,
+            channels: 6,
+        })
+    }
+
+    /// Observes a real camera's clouds (table frame): `observed`, the cloth's visible cloud
+    /// (resampled here to the observer's N with `seed`, as [`HacObserver::observe`] resamples
+    /// the camera's pixels), towards `goal`, the goal's cloud. The `gt` input needs the
+    /// simulator's particle ids and is refused.
+    pub fn observe_clouds(
+        &self,
+        observed: &[Point3<f32>],
+        goal: &[Point3<f32>],
+        seed: u64,
+    ) -> Result<HacObservation, TaskError> {
+        if self.input == HacInput::Gt {
+            return Err(TaskError::NeedsSimulator {
+                policy: format!("{NAME} (input=gt)"),
+                needs: self
+                    .input
+                    .privileges()
+                    .iter()
+                    .map(|p| p.describe())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            });
+        }
+        crate::ffan::visible::check_cloud("observed cloud (the camera sees no cloth)", observed)?;
+        crate::ffan::visible::check_cloud("goal cloud", goal)?;
+        let points = crate::ffan::visible::resample(observed, self.points, seed)?;
+        self.observe_resampled(points, goal, seed)
+    }
+
+    /// The observation of `points` (already resampled to N) towards the goal cloud `goal`, for
+    /// every input but `gt`.
+    fn observe_resampled(
+        &self,
+        points: Vec<Point3<f32>>,
+        goal: &[Point3<f32>],
+        seed: u64,
+    ) -> Result<HacObservation, TaskError> {
+        crate::ffan::visible::check_cloud("observed cloud", &points)?;
+        let n = points.len();
         let xyz = |p: &Point3<f32>| [p.x, p.y, p.z];
-        let with = |points: &[Point3<f32>], extra: &[[f32; 3]]| -> Vec<f32> {
-            points.iter().zip(extra).flat_map(|(p, e)| xyz(p).into_iter().chain(*e)).collect()
-        };
         Ok(match self.input {
             HacInput::Gt => {
-                if goal.positions.len() != state.positions.len() {
-                    return Err(TaskError::ParticleCountMismatch {
-                        what: "goal state",
-                        expected: state.positions.len(),
-                        got: goal.positions.len(),
-                    });
+                return Err(PolicyError::BadAction {
+                    problem: "the gt input is observed from the simulator's state".into(),
                 }
-                let flow: Vec<[f32; 3]> = cloud
-                    .points
-                    .iter()
-                    .zip(&cloud.particle)
-                    .map(|(p, &k)| {
-                        let f: Vector3<f32> = goal.positions[k as usize] - p;
-                        [f.x, f.y, f.z]
-                    })
-                    .collect();
-                HacObservation {
-                    features: with(&cloud.points, &flow),
-                    positions: cloud.points,
-                    pickable: n,
-                    channels: 6,
-                }
+                .at(NAME));
             }
             HacInput::Estimated => {
                 let cell = self.corrnet.as_ref().ok_or_else(|| {
@@ -294,36 +338,38 @@ impl HacObserver {
                     PolicyError::BadAction { problem: "CorrNet's lock was poisoned".into() }
                         .at(NAME)
                 })?;
-                let goal_points = goal_cloud(&goal.positions, net.goal_points(), seed)?;
-                let flow: Vec<[f32; 3]> = net
-                    .flow(&cloud.points, &goal_points)?
-                    .iter()
-                    .map(|f| [f.x, f.y, f.z])
-                    .collect();
+                let goal_points = goal_cloud(goal, net.goal_points(), seed)?;
+                let flow: Vec<[f32; 3]> =
+                    net.flow(&points, &goal_points)?.iter().map(|f| [f.x, f.y, f.z]).collect();
                 HacObservation {
-                    features: with(&cloud.points, &flow),
-                    positions: cloud.points,
+                    features: with_extra(&points, &flow),
+                    positions: points,
                     pickable: n,
                     channels: 6,
                 }
             }
             HacInput::GoalPoints => {
-                let goal_points = goal_cloud(&goal.positions, self.points, seed)?;
-                let mut features = with(&cloud.points, &vec![[0.0; 3]; n]);
-                features = features.chunks_exact(6).flat_map(|c| [c[0], c[1], c[2], 0.0]).collect();
+                let goal_points = goal_cloud(goal, self.points, seed)?;
+                let mut features: Vec<f32> =
+                    points.iter().flat_map(|p| [p.x, p.y, p.z, 0.0]).collect();
                 features.extend(goal_points.iter().flat_map(|p| [p.x, p.y, p.z, 1.0]));
-                let mut positions = cloud.points;
+                let mut positions = points;
                 positions.extend(goal_points);
                 HacObservation { features, positions, pickable: n, channels: 4 }
             }
             HacInput::None => HacObservation {
-                features: cloud.points.iter().flat_map(xyz).collect(),
-                positions: cloud.points,
+                features: points.iter().flat_map(xyz).collect(),
+                positions: points,
                 pickable: n,
                 channels: 3,
             },
         })
     }
+}
+
+/// Each point's coordinates followed by its three extra channels, flattened.
+fn with_extra(points: &[Point3<f32>], extra: &[[f32; 3]]) -> Vec<f32> {
+    points.iter().zip(extra).flat_map(|(p, e)| [p.x, p.y, p.z].into_iter().chain(*e)).collect()
 }
 
 /// The batch tensors of `observations` (all of one size): features `[B, N, C]`, positions
@@ -534,6 +580,13 @@ impl Policy for HacPolicy {
 
     fn privileges(&self) -> Vec<Privilege> {
         self.observer.input().privileges()
+    }
+
+    fn act_on_clouds(&mut self, obs: &CloudObservation<'_>) -> Result<Decision, TaskError> {
+        let hac = self.observer.observe_clouds(obs.observed, obs.goal, 0)?;
+        let greedy = self.nets.greedy(&hac, &self.device)?;
+        let map = ActionMap::for_towel(obs.towel_side_m);
+        Ok(Decision::Act(map.pick_place(hac.positions[greedy.point], greedy.motion, obs.params)?))
     }
 }
 

@@ -25,6 +25,18 @@ pub enum TaskError {
         /// The count found.
         got: usize,
     },
+    /// A policy asked to act on a real camera's clouds that reads what only a simulator knows.
+    #[error(
+        "policy {policy} reads {needs}, which a real camera does not give; plan with a policy \
+         that needs no simulator state (`clothcorr policy list`: ffan-corrnet, hac-fold-estimated, \
+         hac-fold-goal-points, hac-smooth-estimated, hac-smooth-goal-points, hac-smooth-none)"
+    )]
+    NeedsSimulator {
+        /// The policy's label.
+        policy: String,
+        /// What it reads, in words.
+        needs: String,
+    },
     /// A state, cloud or goal with no particles (or no points) where at least one is needed.
     #[error("{what} holds no particles; pass a state of the suite's towel")]
     Empty {

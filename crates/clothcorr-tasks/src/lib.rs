@@ -35,8 +35,8 @@ pub use metrics::{
 };
 pub use nearest::{NearestGoal, NearestReport, nearest_training_goals};
 pub use policy::{
-    CaseResult, Decision, Episode, EpisodeOptions, Evaluation, Observation, Policy, Privilege,
-    PrivilegedState, SuccessRates, Summary, case_seed, evaluate, run_episode,
+    CaseResult, CloudObservation, Decision, Episode, EpisodeOptions, Evaluation, Observation,
+    Policy, Privilege, PrivilegedState, SuccessRates, Summary, case_seed, evaluate, run_episode,
 };
 pub use suite::{
     CacheStatus, Case, GENERATOR_VERSION, MAX_START_DRAWS, SMOOTH_START_CEILING, SUITES, Suite,

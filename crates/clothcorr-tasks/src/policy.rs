@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use clothcorr_sim::{ClothMesh, ClothSim, ClothState, PickPlace, SimParams, TowelParams};
 use clothcorr_vision::{CameraView, ObserveOptions, PinholeCamera};
+use nalgebra::Point3;
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -139,6 +140,21 @@ impl<'a> Observation<'a> {
     }
 }
 
+/// What a robot's depth camera gives, with no simulator behind it: the cloth's clouds in the
+/// table frame (z up, the table at z = 0, metres), e.g. from `clothcorr plan`.
+#[derive(Debug, Clone, Copy)]
+pub struct CloudObservation<'a> {
+    /// The cloth as the camera sees it now: its back-projected depth pixels.
+    pub observed: &'a [Point3<f32>],
+    /// The goal's cloud: its complete cloud where one is known (the thesis' goal input), else
+    /// what a camera saw of it.
+    pub goal: &'a [Point3<f32>],
+    /// The workspace bounds (a robot knows its reach); actions stay inside them.
+    pub params: &'a SimParams,
+    /// The towel's side, m (a robot knows its towel).
+    pub towel_side_m: f32,
+}
+
 /// What a policy decides.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Decision {
@@ -160,6 +176,20 @@ pub trait Policy: Send {
     fn act(&mut self, obs: &Observation<'_>) -> Result<Decision, TaskError>;
     /// The privileged information it reads (empty: only what a depth camera gives).
     fn privileges(&self) -> Vec<Privilege>;
+    /// The next action from clouds alone ([`CloudObservation`]), for a policy that needs no
+    /// simulator state; the default refuses with [`TaskError::NeedsSimulator`].
+    fn act_on_clouds(&mut self, obs: &CloudObservation<'_>) -> Result<Decision, TaskError> {
+        let _ = obs;
+        let needs: Vec<&str> = self.privileges().iter().map(|p| p.describe()).collect();
+        Err(TaskError::NeedsSimulator {
+            policy: self.name().to_owned(),
+            needs: if needs.is_empty() {
+                "the simulator's observation".to_owned()
+            } else {
+                needs.join(", ")
+            },
+        })
+    }
 }
 
 /// How to run episodes.

@@ -104,6 +104,36 @@ pub fn draw_pick_place(img: &mut RgbImage, camera: &PinholeCamera, marks: &[Pick
     }
 }
 
+/// A point cloud as `camera` sees it, splatted point by point (nearer points over farther ones)
+/// in `colour`, brighter the higher above the table (full at 5 cm), on the table's grey: a
+/// picture of what a real camera gave, where no mesh is known.
+pub fn render_cloud(camera: &PinholeCamera, points: &[Point3<f32>], colour: [u8; 3]) -> RgbImage {
+    let (w, h) = (camera.width(), camera.height());
+    let mut img = RgbImage::from_pixel(w as u32, h as u32, Rgb(TABLE_COLOUR));
+    let mut nearest = vec![f32::INFINITY; w * h];
+    let radius = (w.min(h) as f32 / 250.0).max(1.0);
+    let r = radius.ceil() as i64;
+    for p in points {
+        let Some((uv, depth)) = camera.project(p) else { continue };
+        let shade = 0.55 + 0.45 * (p.z / 0.05).clamp(0.0, 1.0);
+        let c = colour.map(|v| (f32::from(v) * shade).round().min(255.0) as u8);
+        for dy in -r..=r {
+            for dx in -r..=r {
+                let (x, y) = (uv.x.round() as i64 + dx, uv.y.round() as i64 + dy);
+                if x < 0 || y < 0 || x >= w as i64 || y >= h as i64 {
+                    continue;
+                }
+                let k = y as usize * w + x as usize;
+                if depth < nearest[k] && ((dx * dx + dy * dy) as f32) <= radius * radius {
+                    nearest[k] = depth;
+                    img.put_pixel(x as u32, y as u32, Rgb(c));
+                }
+            }
+        }
+    }
+    img
+}
+
 /// One row of a report: observation | goal | achieved, the actions marked on the observation.
 #[derive(Debug, Clone, Copy)]
 pub struct ReportRow<'a> {

@@ -39,14 +39,15 @@ pub struct TableFrameOptions {
 }
 
 impl TableFrameOptions {
-    /// The settings for `table`: for [`TableMode::Detect`] a 2 mm plane threshold, points over
-    /// 3 mm kept and the largest 2 cm cluster; for [`TableMode::Given`] every point kept.
+    /// The settings for `table`: for [`TableMode::Detect`] a 1 mm plane threshold, points over
+    /// 1.5 mm kept (the simulated towel lies 2.5 mm above its table) and the largest 2 cm
+    /// cluster; for [`TableMode::Given`] every point kept.
     pub fn for_mode(table: TableMode) -> Self {
         match table {
             TableMode::Detect => Self {
                 table,
-                ransac: PlaneRansacConfig::default(),
-                min_height_m: 0.003,
+                ransac: PlaneRansacConfig { inlier_threshold: 0.001, ..Default::default() },
+                min_height_m: 0.0015,
                 crop: None,
                 cluster_radius_m: Some(0.02),
             },

@@ -21,7 +21,7 @@ pub mod symmetry;
 pub mod visible;
 
 use clothcorr_geom::{RansacConfig, ransac_rigid_from_flow};
-use clothcorr_sim::{Arm, ClothMesh, PickPlace};
+use clothcorr_sim::{Arm, ClothMesh, PickPlace, SimParams};
 use clothcorr_tasks::{Decision, Observation, Policy, Privilege, TaskError};
 use nalgebra::{Isometry3, Point3, Vector3};
 
@@ -645,8 +645,13 @@ impl Ffan {
 }
 
 /// Keeps every point inside the simulator's workspace (a goal may lie partly outside it).
-pub(crate) fn clamp(mut action: PickPlace, obs: &Observation<'_>) -> PickPlace {
-    let (lo, hi) = (obs.params.workspace_min, obs.params.workspace_max);
+pub(crate) fn clamp(action: PickPlace, obs: &Observation<'_>) -> PickPlace {
+    clamp_to_workspace(action, obs.params)
+}
+
+/// `action` with every pick and place moved inside the workspace of `params`.
+pub(crate) fn clamp_to_workspace(mut action: PickPlace, params: &SimParams) -> PickPlace {
+    let (lo, hi) = (params.workspace_min, params.workspace_max);
     for arm in &mut action.arms {
         for p in [&mut arm.pick, &mut arm.place] {
             for a in 0..3 {

@@ -16,7 +16,7 @@ use clothcorr_geom::RansacConfig;
 use clothcorr_nets::models::{CorrNet, CorrNetConfig, PickOutput, VisiblePickNet, knn_index};
 use clothcorr_nets::weights::load_model;
 use clothcorr_sim::PickPlace;
-use clothcorr_tasks::{Decision, Observation, Policy, Privilege, TaskError};
+use clothcorr_tasks::{CloudObservation, Decision, Observation, Policy, Privilege, TaskError};
 use clothcorr_vision::VisiblePointCloud;
 use nalgebra::{Isometry3, Point3, Vector3};
 
@@ -637,6 +637,14 @@ impl Policy for VisibleFfan {
             GoalCloud::Complete => vec![Privilege::CompleteGoal],
             GoalCloud::Visible => Vec::new(),
         }
+    }
+
+    fn act_on_clouds(&mut self, obs: &CloudObservation<'_>) -> Result<Decision, TaskError> {
+        let plan = self.plan(obs.observed, obs.goal)?;
+        Ok(match plan.action {
+            Some(a) => Decision::Act(super::clamp_to_workspace(a, obs.params)),
+            None => Decision::Done,
+        })
     }
 
     fn act(&mut self, obs: &Observation<'_>) -> Result<Decision, TaskError> {

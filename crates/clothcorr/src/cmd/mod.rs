@@ -3,6 +3,7 @@ pub mod demo;
 pub mod eval;
 pub mod r#gen;
 pub mod interrupt;
+pub mod plan;
 pub mod policy;
 pub mod sim;
 pub mod suite;

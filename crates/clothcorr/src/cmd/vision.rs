@@ -28,23 +28,26 @@ pub struct CameraArgs {
 
 impl CameraArgs {
     fn camera(&self) -> anyhow::Result<PinholeCamera> {
-        if let Some(preset) = CameraPreset::from_name(&self.camera) {
-            return preset
-                .camera(self.resolution, self.resolution)
-                .with_context(|| format!("building the `{}` camera", self.camera));
-        }
-        let path = Path::new(&self.camera);
-        if !path.exists() {
-            bail!(
-                "unknown camera `{}`: use `ffn`, `oblique` or the path of a camera JSON file",
-                self.camera
-            );
-        }
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("reading camera file {}", path.display()))?;
-        PinholeCamera::from_json(&text)
-            .with_context(|| format!("parsing camera file {}", path.display()))
+        camera_named(&self.camera, self.resolution)
     }
+}
+
+/// The camera `name` names: a preset (`ffn`, `oblique`) at `resolution` × `resolution`, or a
+/// camera JSON file.
+pub fn camera_named(name: &str, resolution: usize) -> anyhow::Result<PinholeCamera> {
+    if let Some(preset) = CameraPreset::from_name(name) {
+        return preset
+            .camera(resolution, resolution)
+            .with_context(|| format!("building the `{name}` camera"));
+    }
+    let path = Path::new(name);
+    if !path.exists() {
+        bail!("unknown camera `{name}`: use `ffn`, `oblique` or the path of a camera JSON file");
+    }
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading camera file {}", path.display()))?;
+    PinholeCamera::from_json(&text)
+        .with_context(|| format!("parsing camera file {}", path.display()))
 }
 
 #[derive(ValueEnum, Debug, Clone, Copy)]
@@ -89,6 +92,25 @@ pub struct ObserveArgs {
     /// Rest spacing of the towel in the state file, metres.
     #[arg(long, default_value_t = clothcorr_sim::PARTICLE_RADIUS, value_parser = super::finite_f32)]
     spacing: f32,
+    /// Also write the visible cloud as an ASCII PLY (world frame, metres).
+    #[arg(long)]
+    ply: Option<PathBuf>,
+    /// Also write the visible cloud as a binary little-endian PLY.
+    #[arg(long)]
+    ply_binary: Option<PathBuf>,
+    /// Also write the visible cloud as an `.npy` (M, 3) float32, metres.
+    #[arg(long)]
+    points_npy: Option<PathBuf>,
+    /// Also write the depth image as a 16-bit PNG in millimetres (0: no cloth).
+    #[arg(long)]
+    depth_png: Option<PathBuf>,
+    /// Also write the depth image as an `.npy` (H, W) float32 in metres.
+    #[arg(long)]
+    depth_npy: Option<PathBuf>,
+    /// Also write the camera as JSON ({"width", "height", "intrinsics", "world_from_camera"}),
+    /// the file `plan --world-from-camera` and `--camera` read.
+    #[arg(long)]
+    camera_json: Option<PathBuf>,
     #[command(flatten)]
     camera: CameraArgs,
 }
@@ -177,6 +199,7 @@ pub fn run_observe(args: ObserveArgs) -> anyhow::Result<()> {
     let ms = t.elapsed().as_secs_f64() * 1e3;
     save_observation_npz(&args.out, &camera, &obs)
         .with_context(|| format!("writing {}", args.out.display()))?;
+    write_exports(&args, &camera, &obs)?;
     let summary = serde_json::json!({
         "out": args.out,
         "width": camera.width(),
@@ -188,6 +211,54 @@ pub fn run_observe(args: ObserveArgs) -> anyhow::Result<()> {
         "observe_ms": ms,
     });
     println!("{summary}");
+    Ok(())
+}
+
+/// The cloud, depth image and camera in the formats real cameras' software writes (what `plan`
+/// reads), as `observe`'s flags ask.
+fn write_exports(
+    args: &ObserveArgs,
+    camera: &PinholeCamera,
+    obs: &clothcorr_vision::CameraView,
+) -> anyhow::Result<()> {
+    use clothcorr_vision::{DepthMap, PlyEncoding, write_depth_png, write_ply};
+    let ctx = |p: &Path| format!("writing {}", p.display());
+    for (path, encoding) in
+        [(&args.ply, PlyEncoding::Ascii), (&args.ply_binary, PlyEncoding::BinaryLittleEndian)]
+    {
+        if let Some(path) = path {
+            write_ply(path, &obs.cloud.points, None, encoding).with_context(|| ctx(path))?;
+        }
+    }
+    if let Some(path) = &args.points_npy {
+        let flat: Vec<f32> = obs.cloud.points.iter().flat_map(|p| [p.x, p.y, p.z]).collect();
+        let a = ndarray::Array2::from_shape_vec((obs.cloud.len(), 3), flat)?;
+        write_npy_atomic(path, &a).with_context(|| ctx(path))?;
+    }
+    let depth = DepthMap {
+        width: obs.depth.width(),
+        height: obs.depth.height(),
+        depth: obs.depth.depth().to_vec(),
+    };
+    if let Some(path) = &args.depth_png {
+        write_depth_png(path, &depth).with_context(|| ctx(path))?;
+    }
+    if let Some(path) = &args.depth_npy {
+        let a = ndarray::Array2::from_shape_vec((depth.height, depth.width), depth.depth.clone())?;
+        write_npy_atomic(path, &a).with_context(|| ctx(path))?;
+    }
+    if let Some(path) = &args.camera_json {
+        let text = serde_json::to_string_pretty(&camera.to_file())?;
+        clothcorr_io::write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()))
+            .with_context(|| ctx(path))?;
+    }
+    Ok(())
+}
+
+/// Writes one `.npy` array, atomically.
+fn write_npy_atomic(path: &Path, a: &ndarray::Array2<f32>) -> anyhow::Result<()> {
+    use ndarray_npy::WriteNpyExt;
+    clothcorr_io::write_atomic(path, |f| a.write_npy(f).map_err(std::io::Error::other))?;
     Ok(())
 }
 
