@@ -18,6 +18,7 @@ mod error;
 mod fold_data;
 mod fold_generators;
 pub mod goals;
+pub mod goals_dir;
 pub mod metrics;
 mod nearest;
 mod policy;
@@ -28,6 +29,7 @@ pub use corr_data::{CorrData, CorrGoals, CorrSample, CorrSpec};
 pub use error::TaskError;
 pub use fold_data::{FoldData, FoldSample};
 pub use fold_generators::{FoldGenerator, wide_fold_action};
+pub use goals_dir::{GOALS_FILE, GoalsCase, GoalsFile, export_goals_dir, load_goals_dir};
 pub use metrics::{
     EpisodeMetrics, JudgedOn, SUCCESS_THRESHOLDS_MM, Stats, covered_fraction, flat_covered_area,
     grid_symmetries, particle_distance_aligned_mm, particle_distance_aligned_sym_mm,

@@ -364,8 +364,11 @@ pub struct Summary {
 /// A policy's results on a suite (what `clothcorr eval --json` writes).
 #[derive(Debug, Clone, Serialize)]
 pub struct Evaluation {
-    /// The suite's name.
+    /// The suite's name (`goals` for a folder of one's own cases).
     pub suite: String,
+    /// The goals folder the cases came from (`eval --goals DIR`), where they did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub goals_dir: Option<String>,
     /// The policy's compact label.
     pub policy: String,
     /// Whether the policy reads anything a depth camera does not give.
@@ -473,6 +476,7 @@ pub fn evaluate(
     let summary = Summary::of(&results, suite.spec.judged_on);
     Ok(Evaluation {
         suite: suite.spec.name.to_owned(),
+        goals_dir: None,
         policy: name,
         privileged: !privileged_info.is_empty(),
         privileged_info,

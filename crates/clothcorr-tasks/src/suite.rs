@@ -60,6 +60,8 @@ pub enum SuiteKind {
     SmoothFlipped,
     /// Small folds, the towel displaced and rotated; goal: the flat towel at the centre.
     SmoothAlign,
+    /// A folder of the user's own cases ([`crate::goals_dir`]): read, never generated.
+    Folder,
 }
 
 /// A named suite: what it holds, how many cases, its seed, the episode horizon it is run with
@@ -379,6 +381,12 @@ pub fn generate_suite(
                 })
             })
             .collect::<Result<_, TaskError>>()?,
+        SuiteKind::Folder => {
+            return Err(TaskError::Malformed {
+                path: std::path::PathBuf::from(spec.name),
+                problem: "a goals folder is read (eval --goals DIR), not generated".into(),
+            });
+        }
         SuiteKind::SmoothCrumpled | SuiteKind::SmoothFlipped | SuiteKind::SmoothAlign => (0..spec
             .count)
             .into_par_iter()

@@ -20,8 +20,13 @@ pub struct EvalArgs {
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
     /// The suite (`clothcorr suite list`).
-    #[arg(long)]
-    pub suite: String,
+    #[arg(long, required_unless_present = "goals", conflicts_with = "goals")]
+    pub suite: Option<String>,
+    /// Instead of a named suite, a folder of your own cases: `ID_start.npz` / `ID_goal.npz`
+    /// state files and an optional `goals.toml` (docs/tasks.md; `clothcorr suite export`
+    /// writes one).
+    #[arg(long, value_name = "DIR")]
+    pub goals: Option<PathBuf>,
     /// Most actions per episode (default: the suite's).
     #[arg(long)]
     pub horizon: Option<usize>,
@@ -117,7 +122,12 @@ pub fn check_args(args: &EvalArgs) -> anyhow::Result<()> {
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     check_args(&args)?;
     let policy = super::policy::resolve_args(&args.policy, &overrides(&args))?;
-    let suite = super::suite::load(&args.data, &args.suite)?;
+    let suite = match (&args.suite, &args.goals) {
+        (_, Some(dir)) => clothcorr_tasks::load_goals_dir(dir)
+            .with_context(|| format!("reading the goals folder {}", dir.display()))?,
+        (Some(name), None) => super::suite::load(&args.data, name)?,
+        (None, None) => anyhow::bail!("pass --suite NAME or --goals DIR"),
+    };
     let cancel = super::interrupt::on_sigint();
     // The temporary files of a killed run's writes: the suite cache's, the JSON's, the
     // pictures'.
@@ -126,7 +136,8 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
         _ => PathBuf::from("."),
     });
-    for dir in folders.chain([args.data.join(&args.suite)]) {
+    let cache = args.suite.as_ref().map(|name| args.data.join(name));
+    for dir in folders.chain(cache) {
         super::interrupt::clean_stale_temps(&dir);
     }
     let options = EpisodeOptions {
@@ -136,7 +147,8 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         cancel: cancel.clone(),
         ..Default::default()
     };
-    let eval = run_policy(&suite, &policy.config, &options, args.cases)?;
+    let mut eval = run_policy(&suite, &policy.config, &options, args.cases)?;
+    eval.goals_dir = args.goals.as_ref().map(|d| d.display().to_string());
     // Stopped after the last case: still nothing written, as promised.
     cancel.check()?;
     if let Some(path) = &args.trajectory {

@@ -39,6 +39,19 @@ pub enum SuiteCommand {
         #[arg(long, default_value = "data/suites")]
         data: PathBuf,
     },
+    /// Write a suite's cases as a goals folder (`ID_start.npz`, `ID_goal.npz`, `goals.toml`):
+    /// `clothcorr eval --goals DIR` then gives the suite's results, and the folder is a
+    /// template for one's own cases.
+    Export {
+        /// The suite.
+        name: String,
+        /// The folder to write (new, or without a goals.toml).
+        #[arg(long)]
+        out: PathBuf,
+        /// Folder the suites are cached in.
+        #[arg(long, default_value = "data/suites")]
+        data: PathBuf,
+    },
     /// For each case, the distance from its goal to the nearest goal of a training set (the
     /// suite's judged distance), with the median, min and max: what a method that retrieves
     /// training examples reports beside its results.
@@ -102,6 +115,19 @@ pub fn run(command: SuiteCommand) -> anyhow::Result<()> {
                     s.description
                 );
             }
+            Ok(())
+        }
+        SuiteCommand::Export { name, out, data } => {
+            let suite = load(&data, &name)?;
+            clothcorr_tasks::export_goals_dir(&suite, &out)
+                .with_context(|| format!("exporting suite {name} to {}", out.display()))?;
+            println!(
+                "wrote {} cases of {name} to {}; evaluate them with `clothcorr eval --goals {} \
+                 --policy P`",
+                suite.cases.len(),
+                out.display(),
+                out.display()
+            );
             Ok(())
         }
         SuiteCommand::Show { name, data } => {
