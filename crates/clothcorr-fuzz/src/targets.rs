@@ -14,7 +14,11 @@ use clothcorr_tasks::{
     CorrData, CorrGoals, CorrSpec, FoldData, FoldGenerator, SuiteSpec, generate_suite, read_suite,
     save_suite, suite_spec,
 };
-use clothcorr_vision::PinholeCamera;
+use clothcorr_tasks::{GOALS_FILE, load_goals_dir};
+use clothcorr_vision::{
+    DepthMap, PinholeCamera, PlyEncoding, read_depth_png, read_ply, read_points_npy,
+    write_depth_png, write_ply,
+};
 use nalgebra::Point3;
 use serde::Serialize;
 
@@ -42,10 +46,20 @@ pub enum Target {
     PolicyConfig,
     /// Camera files: `PinholeCamera::from_json`.
     Camera,
+    /// Real clouds as ASCII PLY: `clothcorr_vision::read_ply`.
+    PlyAscii,
+    /// Real clouds as binary little-endian PLY (with colour): `read_ply`.
+    PlyBinary,
+    /// Real clouds as `.npy` (N, 3): `read_points_npy`.
+    PointsNpy,
+    /// Depth images as 16-bit PNG in mm: `read_depth_png`.
+    DepthPng,
+    /// Goals folders: `load_goals_dir` (goals.toml and a case's state files).
+    GoalsDir,
 }
 
 /// Every target, in report order.
-pub const TARGETS: [Target; 9] = [
+pub const TARGETS: [Target; 14] = [
     Target::State,
     Target::FoldData,
     Target::CorrData,
@@ -55,6 +69,11 @@ pub const TARGETS: [Target; 9] = [
     Target::Replay,
     Target::PolicyConfig,
     Target::Camera,
+    Target::PlyAscii,
+    Target::PlyBinary,
+    Target::PointsNpy,
+    Target::DepthPng,
+    Target::GoalsDir,
 ];
 
 /// A target's seed files in a work folder: their paths and pristine bytes.
@@ -138,6 +157,11 @@ impl Target {
             Self::Replay => "replay",
             Self::PolicyConfig => "policy-config",
             Self::Camera => "camera",
+            Self::PlyAscii => "ply-ascii",
+            Self::PlyBinary => "ply-binary",
+            Self::PointsNpy => "points-npy",
+            Self::DepthPng => "depth-png",
+            Self::GoalsDir => "goals-dir",
         }
     }
 
@@ -223,6 +247,60 @@ impl Target {
                     std::fs::write(&path, text).map_err(err_string)?;
                     vec![path]
                 }
+                Self::PlyAscii | Self::PlyBinary | Self::PointsNpy => {
+                    let (_, state) = folded_state()?;
+                    let points = &state.positions[..20];
+                    let path = match self {
+                        Self::PlyAscii => {
+                            let path = root.join("cloud.ply");
+                            write_ply(&path, points, None, PlyEncoding::Ascii)
+                                .map_err(err_string)?;
+                            path
+                        }
+                        Self::PlyBinary => {
+                            let path = root.join("cloud.ply");
+                            let colours: Vec<[u8; 3]> =
+                                (0..points.len()).map(|k| [k as u8, 9, 200]).collect();
+                            write_ply(&path, points, Some(&colours), PlyEncoding::BinaryLittleEndian)
+                                .map_err(err_string)?;
+                            path
+                        }
+                        _ => {
+                            let path = root.join("cloud.npy");
+                            let flat: Vec<f32> =
+                                points.iter().flat_map(|p| [p.x, p.y, p.z]).collect();
+                            let a = ndarray::Array2::from_shape_vec((points.len(), 3), flat)
+                                .map_err(err_string)?;
+                            ndarray_npy::write_npy(&path, &a).map_err(err_string)?;
+                            path
+                        }
+                    };
+                    vec![path]
+                }
+                Self::DepthPng => {
+                    let path = root.join("depth.png");
+                    let depth = DepthMap {
+                        width: 6,
+                        height: 4,
+                        depth: (0..24).map(|k| if k % 5 == 0 { 0.0 } else { 0.6 + k as f32 * 1e-3 }).collect(),
+                    };
+                    write_depth_png(&path, &depth).map_err(err_string)?;
+                    vec![path]
+                }
+                Self::GoalsDir => {
+                    let (mesh, state) = folded_state()?;
+                    let dir = root.join("goals");
+                    std::fs::create_dir_all(&dir).map_err(err_string)?;
+                    let toml = format!(
+                        "horizon = 2\njudged_on = \"symmetric\"\n[towel]\nrows = {}\ncols = {}\nspacing = {}\nmass = {}\n[[cases]]\nid = \"a\"\ngoal_rotation_deg = 5.0\n",
+                        TOWEL.rows, TOWEL.cols, TOWEL.spacing, TOWEL.mass
+                    );
+                    std::fs::write(dir.join(GOALS_FILE), toml).map_err(err_string)?;
+                    let flat = clothcorr_sim::ClothState::flat(&mesh, 0.00625);
+                    save_state_npz(&dir.join("a_start.npz"), &mesh, &flat).map_err(err_string)?;
+                    save_state_npz(&dir.join("a_goal.npz"), &mesh, &state).map_err(err_string)?;
+                    vec![dir.join(GOALS_FILE), dir.join("a_start.npz"), dir.join("a_goal.npz")]
+                }
             })
         })()
         .map_err(&bad)?;
@@ -267,6 +345,10 @@ impl Corpus {
                 let text = std::fs::read_to_string(first).map_err(err_string)?;
                 PinholeCamera::from_json(&text).map(|_| ()).map_err(err_string)
             }
+            Target::PlyAscii | Target::PlyBinary => read_ply(first).map(|_| ()).map_err(err_string),
+            Target::PointsNpy => read_points_npy(first).map(|_| ()).map_err(err_string),
+            Target::DepthPng => read_depth_png(first).map(|_| ()).map_err(err_string),
+            Target::GoalsDir => load_goals_dir(parent(first)).map(|_| ()).map_err(err_string),
         }
     }
 

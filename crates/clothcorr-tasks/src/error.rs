@@ -28,8 +28,8 @@ pub enum TaskError {
     /// A policy asked to act on a real camera's clouds that reads what only a simulator knows.
     #[error(
         "policy {policy} reads {needs}, which a real camera does not give; plan with a policy \
-         that needs no simulator state (`clothcorr policy list`: ffan-corrnet, hac-fold-estimated, \
-         hac-fold-goal-points, hac-smooth-estimated, hac-smooth-goal-points, hac-smooth-none)"
+         that needs no simulator state (ffan-corrnet, hac-fold-estimated, hac-fold-goal-points, \
+         hac-smooth-none; docs/real-data.md)"
     )]
     NeedsSimulator {
         /// The policy's label.

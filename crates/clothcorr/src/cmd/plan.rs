@@ -28,7 +28,7 @@ pub struct PlanArgs {
     #[arg(long)]
     pub goal: PathBuf,
     /// The policy: one that needs no simulator state (ffan-corrnet, hac-fold-estimated,
-    /// hac-fold-goal-points, hac-smooth-estimated, hac-smooth-goal-points, hac-smooth-none).
+    /// hac-fold-goal-points, hac-smooth-none; docs/real-data.md).
     #[arg(long)]
     pub policy: String,
     /// Overrides of the policy's keys, `key=value` (repeatable).
