@@ -8,6 +8,8 @@
 //!   goals.toml        optional: horizon, judged_on, towel, params, cases (see GoalsFile)
 //!   ID_start.npz      a clothcorr state file: the cloth before the first action
 //!   ID_goal.npz       a state file of the same towel: where it should end up
+//!   ID_subgoal_1.npz  optional, and _2, _3, …: states to reach on the way (shown to the policy
+//!                     as its goal at actions 1, 2, 3, …; the episode is judged on ID_goal)
 //! ```
 //!
 //! Case ids are 1–64 letters, digits, `-` or `_`. Without a `cases` list in `goals.toml`, the
@@ -154,9 +156,20 @@ pub fn load_goals_dir(dir: &Path) -> Result<Suite, TaskError> {
             })?;
             Ok(state)
         };
+        let mut subgoals = Vec::new();
+        while dir.join(format!("{}_subgoal_{}.npz", c.id, subgoals.len() + 1)).is_file() {
+            if subgoals.len() >= crate::goals_dir::MAX_FOLDER_HORIZON {
+                return Err(malformed(
+                    dir,
+                    format!("case {} has over {MAX_FOLDER_HORIZON} subgoals", c.id),
+                ));
+            }
+            subgoals.push(read(&format!("subgoal_{}", subgoals.len() + 1))?);
+        }
         cases.push(Case {
             start: read("start")?,
             goal: read("goal")?,
+            subgoals,
             id: c.id,
             goal_actions: c.goal_actions,
             goal_rotation_deg: c.goal_rotation_deg,
@@ -217,7 +230,10 @@ pub fn export_goals_dir(suite: &Suite, dir: &Path) -> Result<(), TaskError> {
     }
     std::fs::create_dir_all(dir).map_err(|e| TaskError::io("create", dir, e))?;
     for c in &suite.cases {
-        for (suffix, state) in [("start", &c.start), ("goal", &c.goal)] {
+        let named = [("start".to_owned(), &c.start), ("goal".to_owned(), &c.goal)];
+        let subgoals =
+            c.subgoals.iter().enumerate().map(|(k, s)| (format!("subgoal_{}", k + 1), s));
+        for (suffix, state) in named.into_iter().chain(subgoals) {
             let path = dir.join(format!("{}_{suffix}.npz", c.id));
             if path.exists() {
                 return Err(malformed(&path, "already exists; export into a new folder"));
@@ -306,10 +322,11 @@ mod tests {
             mesh,
             cases: vec![Case {
                 id: "c-1".into(),
-                start: flat,
+                start: flat.clone(),
                 goal,
                 goal_actions: vec![action],
                 goal_rotation_deg: 12.5,
+                subgoals: vec![flat],
             }],
         };
         let dir = tempfile::tempdir().unwrap();
@@ -320,6 +337,53 @@ mod tests {
         assert_eq!((back.towel, &back.params), (suite.towel, &suite.params));
         assert_eq!((back.spec.horizon, back.spec.judged_on), (2, JudgedOn::Symmetric));
         assert!(export_goals_dir(&suite, &out).unwrap_err().to_string().contains("new folder"));
+    }
+
+    /// Records the first particle of the goal it is shown at each action, and moves nothing
+    /// (picks and places a corner where it lies).
+    struct GoalRecorder(std::sync::Arc<std::sync::Mutex<Vec<f32>>>);
+
+    impl crate::Policy for GoalRecorder {
+        fn name(&self) -> &str {
+            "recorder"
+        }
+        fn reset(&mut self, _seed: u64) {}
+        fn act(&mut self, obs: &crate::Observation<'_>) -> Result<crate::Decision, TaskError> {
+            self.0.lock().unwrap().push(obs.privileged.goal.positions[0].x);
+            let p = obs.privileged.state.positions[0];
+            Ok(crate::Decision::Act(PickPlace::one_arm(p, p)))
+        }
+        fn privileges(&self) -> Vec<crate::Privilege> {
+            vec![crate::Privilege::FullState]
+        }
+    }
+
+    #[test]
+    fn subgoals_are_shown_in_turn_then_the_goal() {
+        let dir = tempfile::tempdir().unwrap();
+        let mesh = TowelParams::default().mesh().unwrap();
+        let flat = scene::flat(&mesh, &SimParams::default());
+        let moved = |dx: f32| {
+            let mut s = flat.clone();
+            s.positions[0].x += dx;
+            s
+        };
+        save_state_npz(&dir.path().join("a_start.npz"), &mesh, &flat).unwrap();
+        save_state_npz(&dir.path().join("a_subgoal_1.npz"), &mesh, &moved(0.01)).unwrap();
+        save_state_npz(&dir.path().join("a_subgoal_2.npz"), &mesh, &moved(0.02)).unwrap();
+        // A gap in the numbering ends the subgoals: _4 is not read.
+        save_state_npz(&dir.path().join("a_subgoal_4.npz"), &mesh, &moved(0.04)).unwrap();
+        save_state_npz(&dir.path().join("a_goal.npz"), &mesh, &moved(0.03)).unwrap();
+        let suite = load_goals_dir(dir.path()).unwrap();
+        assert_eq!(suite.cases[0].subgoals.len(), 2);
+        let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let mut policy = GoalRecorder(seen.clone());
+        let options = crate::EpisodeOptions::default();
+        crate::run_episode(&suite, &suite.cases[0], &mut policy, 4, 0, &options).unwrap();
+        let x0 = flat.positions[0].x;
+        let shown: Vec<f32> =
+            seen.lock().unwrap().iter().map(|x| ((x - x0) * 100.0).round()).collect();
+        assert_eq!(shown, [1.0, 2.0, 3.0, 3.0]);
     }
 
     #[test]

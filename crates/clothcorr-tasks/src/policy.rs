@@ -83,7 +83,8 @@ pub struct PrivilegedState<'a> {
     pub towel: &'a TowelParams,
     /// The current full cloth state ([`Privilege::FullState`]).
     pub state: &'a ClothState,
-    /// The goal's full state ([`Privilege::FullState`]).
+    /// The goal's full state ([`Privilege::FullState`]): the case's subgoal for this action
+    /// where it has one, else its final goal.
     pub goal: &'a ClothState,
     /// The actions that made the goal from the start ([`Privilege::GoalActions`]; empty for
     /// smoothing cases).
@@ -265,7 +266,7 @@ pub fn run_episode(
                 mesh: &suite.mesh,
                 towel: &suite.towel,
                 state: &state,
-                goal: &case.goal,
+                goal: case.goal_at(step),
                 goal_actions: &case.goal_actions,
             },
         );
@@ -321,6 +322,8 @@ pub struct CaseResult {
     pub goal_rotation_deg: f32,
     /// The actions themselves.
     pub action_list: Vec<PickPlace>,
+    /// Subgoals the policy was shown on the way (a goals folder's; 0 for the named suites).
+    pub subgoals: usize,
 }
 
 /// Success rates on the suite's judged distance.
@@ -471,6 +474,7 @@ pub fn evaluate(
             covered_area_m2: e.metrics.covered_area_m2,
             goal_rotation_deg: case.goal_rotation_deg,
             action_list: e.actions.clone(),
+            subgoals: case.subgoals.len(),
         })
         .collect();
     let summary = Summary::of(&results, suite.spec.judged_on);

@@ -245,6 +245,18 @@ pub struct Case {
     pub goal_actions: Vec<PickPlace>,
     /// How far the goal was turned about z after those actions, degrees (0: not turned).
     pub goal_rotation_deg: f32,
+    /// States to reach on the way (a goals folder's `ID_subgoal_K.npz`): the policy is shown
+    /// subgoal k as its goal at action k, and the final goal after the last; the episode is
+    /// judged on the final goal. Empty for the named suites (their goals are reached without).
+    pub subgoals: Vec<ClothState>,
+}
+
+impl Case {
+    /// The goal the policy is shown at action `step`: the subgoal of that step while there is
+    /// one, the final goal after.
+    pub fn goal_at(&self, step: usize) -> &ClothState {
+        self.subgoals.get(step).unwrap_or(&self.goal)
+    }
 }
 
 /// A generated (or loaded) suite.
@@ -322,6 +334,7 @@ pub fn generate_suite(
                     goal,
                     goal_actions: vec![action],
                     goal_rotation_deg: 0.0,
+                    subgoals: Vec::new(),
                 })
             })
             .collect::<Result<_, TaskError>>()?,
@@ -347,6 +360,7 @@ pub fn generate_suite(
                         goal: scene::rotate_about_z(&c.goal, deg.to_radians()),
                         goal_actions: c.goal_actions.clone(),
                         goal_rotation_deg: deg,
+                        subgoals: Vec::new(),
                     }
                 })
                 .collect()
@@ -363,6 +377,7 @@ pub fn generate_suite(
                     goal,
                     goal_actions: actions,
                     goal_rotation_deg: 0.0,
+                    subgoals: Vec::new(),
                 })
             })
             .collect::<Result<_, TaskError>>()?,
@@ -378,6 +393,7 @@ pub fn generate_suite(
                     goal,
                     goal_actions: vec![action],
                     goal_rotation_deg: 0.0,
+                    subgoals: Vec::new(),
                 })
             })
             .collect::<Result<_, TaskError>>()?,
@@ -407,6 +423,7 @@ pub fn generate_suite(
                     goal: flat.clone(),
                     goal_actions: Vec::new(),
                     goal_rotation_deg: 0.0,
+                    subgoals: Vec::new(),
                 })
             })
             .collect::<Result<_, TaskError>>()?,
@@ -692,6 +709,7 @@ pub fn read_suite(
             goal,
             goal_actions: c.goal_actions,
             goal_rotation_deg: c.goal_rotation_deg,
+            subgoals: Vec::new(),
         });
     }
     Ok(SuiteOnDisk::Current(Box::new(Suite {
