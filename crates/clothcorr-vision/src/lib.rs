@@ -39,7 +39,7 @@ pub use error::VisionError;
 pub use observation::{CameraView, CloudSource, ObserveOptions, observe, save_observation_npz};
 pub use render::{
     PickPlaceMark, ReportRow, TABLE_COLOUR, TOP_COLOUR, UNDERSIDE_COLOUR, draw_pick_place,
-    render_report, render_rgb, save_episode_gif, save_gif, save_png, tile,
+    encode_gif, encode_png, render_report, render_rgb, save_episode_gif, save_gif, save_png, tile,
 };
 pub use visibility::{
     SOFTGYM_DEPTH_TOLERANCE, VisibilityRule, VisiblePointCloud, visible_particles,

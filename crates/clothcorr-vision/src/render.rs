@@ -1,6 +1,6 @@
 //! Pictures for people: RGB renders of a state, side-by-side report grids, animated GIFs.
 
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::path::Path;
 
 use clothcorr_sim::{ClothMesh, ClothState};
@@ -166,11 +166,17 @@ pub fn tile(rows: &[Vec<RgbImage>]) -> Result<RgbImage, VisionError> {
     Ok(out)
 }
 
-/// Writes `img` to `path` as PNG, atomically.
-pub fn save_png(path: &Path, img: &RgbImage) -> Result<(), VisionError> {
+/// Encodes `img` as PNG bytes (for a file, or a data URI in a page).
+pub fn encode_png(img: &RgbImage) -> Result<Vec<u8>, VisionError> {
     let mut bytes = Vec::new();
     img.write_to(&mut std::io::Cursor::new(&mut bytes), ImageFormat::Png)
         .map_err(|e| VisionError::Image(e.to_string()))?;
+    Ok(bytes)
+}
+
+/// Writes `img` to `path` as PNG, atomically.
+pub fn save_png(path: &Path, img: &RgbImage) -> Result<(), VisionError> {
+    let bytes = encode_png(img)?;
     clothcorr_io::write_atomic(path, |file| file.write_all(&bytes))
         .map_err(|source| VisionError::Io { path: path.display().to_string(), source })
 }
@@ -189,8 +195,9 @@ pub fn save_episode_gif(
     save_gif(path, &frames, frame_ms)
 }
 
-/// Writes `frames` (all of one size) as an animated GIF, atomically.
-pub fn save_gif(path: &Path, frames: &[RgbImage], frame_ms: u32) -> Result<(), VisionError> {
+/// Encodes `frames` (all of one size) as a looping animated GIF, `frame_ms` milliseconds per
+/// frame (for a file, or a data URI in a page).
+pub fn encode_gif(frames: &[RgbImage], frame_ms: u32) -> Result<Vec<u8>, VisionError> {
     let Some(first) = frames.first() else {
         return Err(VisionError::NoImages);
     };
@@ -200,9 +207,11 @@ pub fn save_gif(path: &Path, frames: &[RgbImage], frame_ms: u32) -> Result<(), V
             camera: (first.width() as usize, first.height() as usize),
         });
     }
-    clothcorr_io::write_atomic(path, |file| {
-        let mut enc = GifEncoder::new_with_speed(BufWriter::new(file), 10);
-        enc.set_repeat(Repeat::Infinite).map_err(std::io::Error::other)?;
+    let image_error = |e: image::ImageError| VisionError::Image(e.to_string());
+    let mut bytes = Vec::new();
+    {
+        let mut enc = GifEncoder::new_with_speed(&mut bytes, 10);
+        enc.set_repeat(Repeat::Infinite).map_err(image_error)?;
         for f in frames {
             let rgba: RgbaImage = image::DynamicImage::ImageRgb8(f.clone()).into_rgba8();
             enc.encode_frame(Frame::from_parts(
@@ -211,11 +220,17 @@ pub fn save_gif(path: &Path, frames: &[RgbImage], frame_ms: u32) -> Result<(), V
                 0,
                 Delay::from_numer_denom_ms(frame_ms, 1),
             ))
-            .map_err(std::io::Error::other)?;
+            .map_err(image_error)?;
         }
-        Ok(())
-    })
-    .map_err(|source| VisionError::Io { path: path.display().to_string(), source })
+    }
+    Ok(bytes)
+}
+
+/// Writes `frames` (all of one size) as an animated GIF, atomically.
+pub fn save_gif(path: &Path, frames: &[RgbImage], frame_ms: u32) -> Result<(), VisionError> {
+    let bytes = encode_gif(frames, frame_ms)?;
+    clothcorr_io::write_atomic(path, |file| file.write_all(&bytes))
+        .map_err(|source| VisionError::Io { path: path.display().to_string(), source })
 }
 
 fn background(camera: &PinholeCamera, u: f32, v: f32) -> [u8; 3] {
@@ -267,6 +282,21 @@ fn draw_line(img: &mut RgbImage, a: (f32, f32), b: (f32, f32), colour: [u8; 3]) 
 mod tests {
     use super::*;
     use crate::CameraPreset;
+
+    #[test]
+    fn in_memory_encodings_decode_and_are_deterministic() {
+        let a = RgbImage::from_pixel(8, 6, Rgb([10, 20, 30]));
+        let b = RgbImage::from_pixel(8, 6, Rgb([200, 20, 30]));
+        let png = encode_png(&a).unwrap();
+        assert!(png.starts_with(b"\x89PNG"));
+        assert_eq!(image::load_from_memory(&png).unwrap().to_rgb8(), a);
+        let gif = encode_gif(&[a.clone(), b.clone()], 100).unwrap();
+        assert!(gif.starts_with(b"GIF89a"));
+        assert_eq!(gif, encode_gif(&[a.clone(), b], 100).unwrap());
+        assert!(matches!(encode_gif(&[], 100), Err(VisionError::NoImages)));
+        let small = RgbImage::new(2, 2);
+        assert!(matches!(encode_gif(&[a, small], 100), Err(VisionError::ImageSizeMismatch { .. })));
+    }
 
     #[test]
     fn top_and_underside_have_their_colours() {
