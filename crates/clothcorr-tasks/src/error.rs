@@ -138,6 +138,29 @@ pub enum TaskError {
         /// What is wrong with the request.
         problem: String,
     },
+    /// Recorded actions that, replayed from their case's start, do not reach the recorded end
+    /// state: the results come from another simulator, suite or build.
+    #[error(
+        "case {case}: replaying its {actions} recorded actions ends {replayed_mm} mm from the goal, \
+         but the results say {recorded_mm} mm; they were made by another simulator or suite \
+         version: rerun `clothcorr eval` with this build to report on them"
+    )]
+    ReplayMismatch {
+        /// The case's id.
+        case: String,
+        /// How many actions were replayed.
+        actions: usize,
+        /// The particle distance of the replayed end state, mm.
+        replayed_mm: f32,
+        /// The particle distance the results record, mm.
+        recorded_mm: f32,
+    },
+    /// A report asked of nothing, or of parts that disagree (a case without its pictures).
+    #[error("cannot build the report: {problem}")]
+    Report {
+        /// What is wrong, and the fix.
+        problem: String,
+    },
     /// An output folder holding a dataset generated with other settings than the ones asked for.
     #[error(
         "{dir} holds a dataset made with different settings ({problem}); use another --out or delete it"

@@ -1,5 +1,6 @@
 //! Goal generators, named benchmark suites, metrics (particle distance, coverage, NI), the
-//! [`Policy`] trait with its episode runner and evaluation, and datasets on disk.
+//! [`Policy`] trait with its episode runner and evaluation, the replay of recorded episodes and
+//! their HTML report, and datasets on disk.
 //!
 //! ```no_run
 //! use clothcorr_tasks::{load_or_generate, default_suite_root};
@@ -18,9 +19,11 @@ mod error;
 mod fold_data;
 mod fold_generators;
 pub mod goals;
+pub mod html_report;
 pub mod metrics;
 mod nearest;
 mod policy;
+pub mod replay;
 mod suite;
 
 pub use canonical::{CANONICAL_FOLDS, canonical_fold_action, canonical_fold_goal};

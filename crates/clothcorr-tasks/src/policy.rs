@@ -7,7 +7,7 @@ use std::time::Instant;
 use clothcorr_sim::{ClothMesh, ClothSim, ClothState, PickPlace, SimParams, TowelParams};
 use clothcorr_vision::{CameraView, ObserveOptions, PinholeCamera};
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::TaskError;
 use crate::metrics::{EpisodeMetrics, JudgedOn, SUCCESS_THRESHOLDS_MM, Stats};
@@ -15,7 +15,7 @@ use crate::suite::{Case, Suite};
 
 /// Information a real robot with a depth camera does not have, which a policy may be given in
 /// simulation. Every results table says which rows use which.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Privilege {
     /// The simulator's full particle state (every particle's position, hidden ones too, and
@@ -262,7 +262,7 @@ pub fn run_episode(
 }
 
 /// One case's row of an evaluation (the JSON contract of `clothcorr eval --json`).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CaseResult {
     /// The case's id.
     pub id: String,
@@ -294,7 +294,7 @@ pub struct CaseResult {
 }
 
 /// Success rates on the suite's judged distance.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SuccessRates {
     /// The distance success is judged on.
     pub judged_on: JudgedOn,
@@ -307,7 +307,7 @@ pub struct SuccessRates {
 }
 
 /// Mean, std and median of each metric over the cases.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Summary {
     /// Of [`CaseResult::particle_distance_mm`], mm.
     pub particle_distance_mm: Stats,
@@ -331,8 +331,9 @@ pub struct Summary {
     pub success: SuccessRates,
 }
 
-/// A policy's results on a suite (what `clothcorr eval --json` writes).
-#[derive(Debug, Clone, Serialize)]
+/// A policy's results on a suite (what `clothcorr eval --json` writes, and `clothcorr report`
+/// reads back).
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Evaluation {
     /// The suite's name.
     pub suite: String,
