@@ -114,11 +114,11 @@ impl CaseMedia {
 
 /// One results file's part of the page.
 #[derive(Debug, Clone)]
-pub struct ReportRun {
+pub struct ReportRun<'a> {
     /// Where the results came from, as the page names it (e.g. the JSON's path).
     pub source: String,
     /// The results.
-    pub eval: Evaluation,
+    pub eval: &'a Evaluation,
     /// The pictures and per-action metrics of each case, in the order of `eval.cases`.
     pub cases: Vec<CaseMedia>,
 }
@@ -255,7 +255,7 @@ fn judged_value(c: &CaseResult, j: JudgedOn) -> f64 {
 
 /// Each run's name on the page: `policy on suite`, with the source added where two runs would
 /// otherwise share a name.
-fn run_labels(runs: &[ReportRun]) -> Vec<String> {
+fn run_labels(runs: &[ReportRun<'_>]) -> Vec<String> {
     let base: Vec<String> =
         runs.iter().map(|r| format!("{} on {}", r.eval.policy, r.eval.suite)).collect();
     base.iter()
@@ -270,7 +270,7 @@ fn run_labels(runs: &[ReportRun]) -> Vec<String> {
         .collect()
 }
 
-fn check(runs: &[ReportRun]) -> Result<(), TaskError> {
+fn check(runs: &[ReportRun<'_>]) -> Result<(), TaskError> {
     if runs.is_empty() {
         return Err(TaskError::Report {
             problem: "no results were given; pass one or more files written by `clothcorr eval \
@@ -345,7 +345,7 @@ const SCRIPT: &str = r#"(function () {
 
 /// The page: see the module's documentation. Refuses no runs, a run without cases and a run
 /// whose media do not match its cases.
-pub fn build_html(runs: &[ReportRun]) -> Result<String, TaskError> {
+pub fn build_html(runs: &[ReportRun<'_>]) -> Result<String, TaskError> {
     check(runs)?;
     let labels = run_labels(runs);
     let mut out = String::new();
@@ -392,13 +392,13 @@ pub fn build_html(runs: &[ReportRun]) -> Result<String, TaskError> {
     Ok(out)
 }
 
-fn summary_table(out: &mut String, runs: &[ReportRun], labels: &[String]) {
+fn summary_table(out: &mut String, runs: &[ReportRun<'_>], labels: &[String]) {
     w!(out, "<h2>Summary</h2>\n<table id=\"summary\">\n<thead><tr><th></th>");
     for label in labels {
         w!(out, "<th>{}</th>", escape(label));
     }
     w!(out, "</tr></thead>\n<tbody>\n");
-    let mut row = |name: &str, cell: &dyn Fn(&ReportRun) -> String| {
+    let mut row = |name: &str, cell: &dyn Fn(&ReportRun<'_>) -> String| {
         w!(out, "<tr><th>{}</th>", escape(name));
         for r in runs {
             w!(out, "<td>{}</td>", cell(r));
@@ -473,7 +473,7 @@ fn tick_label(v: f64, step: f64) -> String {
     format!("{v:.decimals$}")
 }
 
-fn distance_plot(out: &mut String, runs: &[ReportRun], labels: &[String]) {
+fn distance_plot(out: &mut String, runs: &[ReportRun<'_>], labels: &[String]) {
     let (width, left, right, top, row_h, bottom) = (760.0, 300.0, 20.0, 10.0, 44.0, 44.0);
     let height = top + row_h * runs.len() as f64 + bottom;
     let values: Vec<Vec<f64>> = runs
@@ -576,7 +576,7 @@ fn truncate(s: &str, n: usize) -> String {
 
 /// Mean NI after 1, 2, …, the run's horizon actions (`[k - 1]`: after k). Not after 0: the
 /// start's NI is no improvement but an artefact of the formula (1 for a flat start).
-fn ni_series(r: &ReportRun) -> Vec<f64> {
+fn ni_series(r: &ReportRun<'_>) -> Vec<f64> {
     (1..=r.eval.horizon)
         .map(|k| {
             let v: Vec<f64> =
@@ -586,7 +586,7 @@ fn ni_series(r: &ReportRun) -> Vec<f64> {
         .collect()
 }
 
-fn ni_plot(out: &mut String, runs: &[ReportRun], labels: &[String]) {
+fn ni_plot(out: &mut String, runs: &[ReportRun<'_>], labels: &[String]) {
     let (width, height, left, right, top, bottom) = (760.0, 320.0, 56.0, 230.0, 14.0, 46.0);
     let series: Vec<Vec<f64>> = runs.iter().map(ni_series).collect();
     let horizon = runs.iter().map(|r| r.eval.horizon).max().unwrap_or(1).max(1);
@@ -675,7 +675,7 @@ fn ni_plot(out: &mut String, runs: &[ReportRun], labels: &[String]) {
     w!(out, "</svg>\n");
 }
 
-fn ni_table(out: &mut String, runs: &[ReportRun], labels: &[String]) {
+fn ni_table(out: &mut String, runs: &[ReportRun<'_>], labels: &[String]) {
     let horizon = runs.iter().map(|r| r.eval.horizon).max().unwrap_or(0);
     w!(out, "<table id=\"ni-per-horizon\">\n<thead><tr><th>mean NI after action</th>");
     for k in 1..=horizon {
@@ -696,7 +696,7 @@ fn ni_table(out: &mut String, runs: &[ReportRun], labels: &[String]) {
     w!(out, "</tbody>\n</table>\n");
 }
 
-fn case_table(out: &mut String, runs: &[ReportRun], labels: &[String]) {
+fn case_table(out: &mut String, runs: &[ReportRun<'_>], labels: &[String]) {
     w!(
         out,
         "<h2>Cases</h2>\n<p class=\"note\">One row per case of each run. Start: the actions \
@@ -785,10 +785,26 @@ mod tests {
         }
     }
 
-    /// A run of `ids` with tiny stand-in pictures (the builder only embeds the bytes).
-    fn run(policy: &str, ids: &[(&str, f32)]) -> ReportRun {
+    /// The results of `policy` on cases `ids` (id, distance mm).
+    fn eval(policy: &str, ids: &[(&str, f32)]) -> Evaluation {
         let cases: Vec<CaseResult> = ids.iter().map(|(id, mm)| case(id, *mm)).collect();
         let summary = Summary::of(&cases, JudgedOn::ParticleDistance);
+        Evaluation {
+            suite: "fold-aligned".to_owned(),
+            policy: policy.to_owned(),
+            privileged: true,
+            privileged_info: vec![Privilege::FullState],
+            policy_config: None,
+            horizon: 2,
+            cases,
+            summary,
+            wall_s: 1.5,
+            episodes: Vec::new(),
+        }
+    }
+
+    /// `eval` with tiny stand-in pictures per case (the builder only embeds the bytes).
+    fn run(eval: &Evaluation) -> ReportRun<'_> {
         let media = CaseMedia {
             start_png: b"start".to_vec(),
             goal_png: b"goal".to_vec(),
@@ -797,20 +813,9 @@ mod tests {
             steps: vec![metrics(0.0), metrics(0.5)],
         };
         ReportRun {
-            source: format!("{policy}.json"),
-            eval: Evaluation {
-                suite: "fold-aligned".to_owned(),
-                policy: policy.to_owned(),
-                privileged: true,
-                privileged_info: vec![Privilege::FullState],
-                policy_config: None,
-                horizon: 2,
-                cases,
-                summary,
-                wall_s: 1.5,
-                episodes: Vec::new(),
-            },
-            cases: vec![media; ids.len()],
+            source: format!("{}.json", eval.policy),
+            eval,
+            cases: vec![media; eval.cases.len()],
         }
     }
 
@@ -820,7 +825,8 @@ mod tests {
             escape(r#"<a href="x">Tom & 'Jerry'</a>"#),
             "&lt;a href=&quot;x&quot;&gt;Tom &amp; &#39;Jerry&#39;&lt;/a&gt;"
         );
-        let html = build_html(&[run("<script>alert(1)</script>", &[("a&b\"", 3.0)])]).unwrap();
+        let html =
+            build_html(&[run(&eval("<script>alert(1)</script>", &[("a&b\"", 3.0)]))]).unwrap();
         assert!(!html.contains("<script>alert"), "a label is escaped");
         assert!(html.contains("&lt;script&gt;alert(1)&lt;/script&gt;"));
         assert!(html.contains("data-v=\"a&amp;b&quot;\""), "a case id is escaped in attributes");
@@ -829,11 +835,9 @@ mod tests {
 
     #[test]
     fn one_row_per_case_and_a_sortable_header_per_metric() {
-        let html = build_html(&[
-            run("random", &[("000", 3.0), ("001", 9.0)]),
-            run("oracle-replay", &[("000", 0.0)]),
-        ])
-        .unwrap();
+        let (a, b) =
+            (eval("random", &[("000", 3.0), ("001", 9.0)]), eval("oracle-replay", &[("000", 0.0)]));
+        let html = build_html(&[run(&a), run(&b)]).unwrap();
         let body = &html[html.find("<table id=\"cases\"").unwrap()..];
         let body = &body[..body.find("</table>").unwrap()];
         assert_eq!(body.matches("<tr data-i=").count(), 3);
@@ -855,24 +859,22 @@ mod tests {
 
     #[test]
     fn pictures_are_data_uris_and_nothing_is_fetched() {
-        let html = build_html(&[run("random", &[("000", 3.0)])]).unwrap();
+        let html = build_html(&[run(&eval("random", &[("000", 3.0)]))]).unwrap();
         let b64 = |b: &[u8]| base64::engine::general_purpose::STANDARD.encode(b);
         assert!(html.contains(&format!("src=\"data:image/png;base64,{}\"", b64(b"start"))));
         assert!(html.contains(&format!("src=\"data:image/gif;base64,{}\"", b64(b"gif"))));
         assert_eq!(html.matches("<img ").count(), 4);
         assert_eq!(html.matches("src=\"data:").count(), 4);
         // The only URLs are the SVG namespace's, which is a name, not a fetch.
-        assert_eq!(
-            html.matches("://").count(),
-            html.matches("http://www.w3.org/2000/svg").count()
-        );
+        assert_eq!(html.matches("://").count(), html.matches("http://www.w3.org/2000/svg").count());
         assert!(html.contains("default-src 'none'"));
     }
 
     #[test]
     fn ni_per_horizon_holds_a_stopped_episode_where_it_ended() {
-        let mut r = run("random", &[("000", 3.0), ("001", 3.0)]);
-        r.eval.horizon = 3;
+        let mut e = eval("random", &[("000", 3.0), ("001", 3.0)]);
+        e.horizon = 3;
+        let mut r = run(&e);
         r.cases[0].steps = vec![metrics(0.0), metrics(0.2), metrics(0.4), metrics(0.6)];
         r.cases[1].steps = vec![metrics(0.0), metrics(1.0)];
         let s = ni_series(&r);
@@ -886,17 +888,18 @@ mod tests {
     fn refuses_no_runs_no_cases_and_missing_pictures() {
         let err = build_html(&[]).unwrap_err().to_string();
         assert!(err.contains("clothcorr eval --json"), "{err}");
-        let mut empty = run("random", &[]);
-        empty.cases.clear();
-        assert!(build_html(&[empty]).unwrap_err().to_string().contains("holds no cases"));
-        let mut short = run("random", &[("000", 1.0), ("001", 2.0)]);
+        let empty = eval("random", &[]);
+        assert!(build_html(&[run(&empty)]).unwrap_err().to_string().contains("holds no cases"));
+        let two = eval("random", &[("000", 1.0), ("001", 2.0)]);
+        let mut short = run(&two);
         short.cases.pop();
         assert!(build_html(&[short]).unwrap_err().to_string().contains("sets of pictures"));
     }
 
     #[test]
     fn same_inputs_same_bytes_and_duplicate_runs_are_told_apart() {
-        let runs = [run("random", &[("000", 3.0)]), run("random", &[("000", 4.0)])];
+        let (a, b) = (eval("random", &[("000", 3.0)]), eval("random", &[("000", 4.0)]));
+        let runs = [run(&a), run(&b)];
         assert_eq!(build_html(&runs).unwrap(), build_html(&runs).unwrap());
         let labels = run_labels(&runs);
         assert_eq!(labels[0], "random on fold-aligned (random.json)");

@@ -38,6 +38,9 @@ enum Command {
     Suite(cmd::suite::SuiteCommand),
     /// Evaluate a policy on a suite: metrics table, PNG grid, JSON.
     Eval(cmd::eval::EvalArgs),
+    /// Report evaluations as one self-contained HTML page: summaries side by side, plots, a
+    /// sortable row per case with its pictures.
+    Report(cmd::report::ReportArgs),
     /// Generate a training dataset of (observation, goal, action) samples in .npz shards.
     Gen(cmd::r#gen::GenArgs),
     /// Train FFAN's networks (3DFlowNet, 3DPickNet1/2) from `gen` data; resumable.
@@ -89,6 +92,7 @@ fn main() -> anyhow::Result<()> {
         Command::Coverage(a) => cmd::vision::run_coverage(a),
         Command::Suite(c) => cmd::suite::run(c),
         Command::Eval(a) => cmd::eval::run(a),
+        Command::Report(a) => cmd::report::run(a),
         Command::Gen(a) => cmd::r#gen::run(a),
         Command::Demo(a) => cmd::demo::run(a),
         Command::Train(c) => cmd::train::run(c),

@@ -28,6 +28,9 @@ pub struct EvalArgs {
     /// Write the per-case results and summary as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Write this run's HTML report here (as `clothcorr report` makes from the JSON).
+    #[arg(long)]
+    pub html: Option<PathBuf>,
     /// Print one row per case.
     #[arg(long)]
     pub verbose: bool,
@@ -100,6 +103,9 @@ pub fn check_args(args: &EvalArgs) -> anyhow::Result<()> {
     {
         anyhow::bail!("--horizon {h}: pass 1 to {MAX_HORIZON} actions per episode");
     }
+    if let Some(path) = &args.html {
+        super::report::check_out("--html", path)?;
+    }
     for (flag, path) in [("--picture", &args.picture), ("--trajectory", &args.trajectory)] {
         if let Some(path) = path {
             let png = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("png"));
@@ -121,7 +127,8 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     let cancel = super::interrupt::on_sigint();
     // The temporary files of a killed run's writes: the suite cache's, the JSON's, the
     // pictures'.
-    let outputs = [args.json.as_ref(), args.picture.as_ref(), args.trajectory.as_ref()];
+    let outputs =
+        [args.json.as_ref(), args.picture.as_ref(), args.trajectory.as_ref(), args.html.as_ref()];
     let folders = outputs.into_iter().flatten().map(|p| match p.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
         _ => PathBuf::from("."),
@@ -132,7 +139,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     let options = EpisodeOptions {
         horizon: args.horizon,
         seed: args.seed,
-        keep_states: args.trajectory.is_some(),
+        keep_states: args.trajectory.is_some() || args.html.is_some(),
         cancel: cancel.clone(),
         ..Default::default()
     };
@@ -147,6 +154,9 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     if let Some(path) = &args.json {
         write_json(path, &eval)?;
         println!("wrote {}", path.display());
+    }
+    if let Some(path) = &args.html {
+        super::report::write_for_eval(path, &suite, &eval, args.json.as_deref())?;
     }
     if !args.no_picture {
         let path = args.picture.clone().unwrap_or_else(|| {

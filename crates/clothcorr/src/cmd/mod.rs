@@ -4,6 +4,7 @@ pub mod eval;
 pub mod r#gen;
 pub mod interrupt;
 pub mod policy;
+pub mod report;
 pub mod sim;
 pub mod suite;
 pub mod train;
