@@ -83,15 +83,17 @@ def binary():
 def build_pages(clothcorr):
     os.makedirs(OUT, exist_ok=True)
     data = os.environ.get("CLOTHCORR_DATA", "data/suites")
+    # Relative to the repository root (the commands' folder): the page names its results so.
+    out = os.path.relpath(OUT, ROOT)
     common = ["--suite", "fold-aligned", "--cases", str(CASES), "--horizon", str(HORIZON),
               "--data", data, "--no-picture"]
-    oracle, rand = os.path.join(OUT, "oracle-replay.json"), os.path.join(OUT, "random.json")
+    oracle, rand = os.path.join(out, "oracle-replay.json"), os.path.join(out, "random.json")
     run([clothcorr, "eval", "--policy", "oracle-replay", "--json", oracle] + common)
     run([clothcorr, "eval", "--policy", "random", "--seed", "1", "--json", rand,
-         "--html", os.path.join(OUT, "eval.html")] + common)
-    report = os.path.join(OUT, "report.html")
+         "--html", os.path.join(out, "eval.html")] + common)
+    report = os.path.join(out, "report.html")
     run([clothcorr, "report", oracle, rand, "--out", report, "--data", data])
-    return report, os.path.join(OUT, "eval.html")
+    return os.path.join(ROOT, report), os.path.join(OUT, "eval.html")
 
 
 def driver():
@@ -183,21 +185,30 @@ def main():
     start = time.monotonic()
     ensure_selenium()
     ensure_chromium()
-    report, eval_page = build_pages(binary())
+    t = time.monotonic()
+    clothcorr = binary()
+    t_build = time.monotonic() - t
+    t = time.monotonic()
+    report, eval_page = build_pages(clothcorr)
+    t_pages = time.monotonic() - t
+    t = time.monotonic()
     browser = driver()
     try:
         load(browser, eval_page, CASES)
         load(browser, report, 2 * CASES)
         check_sorting(browser)
-        # Back to the page's order for the picture.
+        # Back to the page's order for the picture, the whole page in it.
         browser.get("file://" + report)
+        height = browser.execute_script("return document.documentElement.scrollHeight")
+        browser.set_window_size(1400, min(int(height) + 40, 16000))
         shot = os.path.join(OUT, "screenshot.png")
         if not browser.save_screenshot(shot):
             fail("could not save the screenshot")
         print(f"wrote {os.path.relpath(shot, ROOT)}")
     finally:
         browser.quit()
-    print(f"browser check passed in {time.monotonic() - start:.1f} s")
+    print(f"browser check passed in {time.monotonic() - start:.1f} s (build {t_build:.1f} s, "
+          f"evaluations and pages {t_pages:.1f} s, browser {time.monotonic() - t:.1f} s)")
 
 
 if __name__ == "__main__":

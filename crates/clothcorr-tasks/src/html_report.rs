@@ -301,7 +301,7 @@ fn check(runs: &[ReportRun<'_>]) -> Result<(), TaskError> {
 const STYLE: &str = "body{font:14px/1.4 system-ui,sans-serif;margin:1.5em;color:#222}\
 h1{font-size:1.5em}h2{font-size:1.2em;margin-top:1.6em}\
 table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:3px 6px;vertical-align:middle}\
-th{background:#f2f2f2}td.n{text-align:right;font-variant-numeric:tabular-nums}\
+th{background:#f2f2f2}tbody th{text-align:left;font-weight:600}td.run{min-width:11em}td.n{text-align:right;font-variant-numeric:tabular-nums}\
 table.sortable th[data-key]{cursor:pointer;user-select:none}\
 table.sortable th[data-key]:hover{background:#e4e4e4}\
 th[aria-sort=ascending]::after{content:' \\25b2'}th[aria-sort=descending]::after{content:' \\25bc'}\
@@ -720,7 +720,7 @@ fn case_table(out: &mut String, runs: &[ReportRun<'_>], labels: &[String]) {
             let id = escape(&c.id);
             w!(
                 out,
-                "<tr data-i=\"{row_index}\"><td data-v=\"{i}\"><span class=\"swatch\" \
+                "<tr data-i=\"{row_index}\"><td class=\"run\" data-v=\"{i}\"><span class=\"swatch\" \
                  style=\"background:{}\"></span>{}</td><td data-v=\"{id}\">{id}</td>",
                 colour(i),
                 escape(label)
