@@ -24,6 +24,10 @@ use crate::policy::{CaseResult, Evaluation, Summary};
 /// How long each frame of a case's episode GIF shows, ms.
 pub const GIF_FRAME_MS: u32 = 700;
 
+/// The most actions per episode a page plots (`clothcorr eval --horizon`'s limit): a results
+/// file claiming more is refused rather than drawn as a million-column table.
+pub const MAX_HORIZON: usize = 1000;
+
 /// The width and height pictures are shown at in the case table, CSS pixels (the renders keep
 /// the camera's resolution; the browser scales them).
 const THUMB_PX: u32 = 128;
@@ -129,7 +133,8 @@ struct Metric {
     header: &'static str,
     decimals: usize,
     value: fn(&CaseResult) -> f64,
-    stats: fn(&Summary) -> &Stats,
+    /// Its statistics in the summary (`None`: `eval` does not summarise it).
+    stats: Option<fn(&Summary) -> &Stats>,
 }
 
 /// Every per-case metric, in the order of `clothcorr eval --verbose`.
@@ -139,69 +144,66 @@ const METRICS: [Metric; 10] = [
         header: "distance mm",
         decimals: 2,
         value: |c| c.particle_distance_mm as f64,
-        stats: |s| &s.particle_distance_mm,
+        stats: Some(|s| &s.particle_distance_mm),
     },
     Metric {
         key: "particle_distance_sym_mm",
         header: "sym mm",
         decimals: 2,
         value: |c| c.particle_distance_sym_mm as f64,
-        stats: |s| &s.particle_distance_sym_mm,
+        stats: Some(|s| &s.particle_distance_sym_mm),
     },
     Metric {
         key: "particle_distance_aligned_mm",
         header: "aligned mm",
         decimals: 2,
         value: |c| c.particle_distance_aligned_mm as f64,
-        stats: |s| &s.particle_distance_aligned_mm,
+        stats: Some(|s| &s.particle_distance_aligned_mm),
     },
     Metric {
         key: "particle_distance_aligned_sym_mm",
         header: "aligned sym mm",
         decimals: 2,
         value: |c| c.particle_distance_aligned_sym_mm as f64,
-        stats: |s| &s.particle_distance_aligned_sym_mm,
+        stats: Some(|s| &s.particle_distance_aligned_sym_mm),
     },
-    Metric { key: "ni", header: "NI", decimals: 3, value: |c| c.ni as f64, stats: |s| &s.ni },
+    Metric { key: "ni", header: "NI", decimals: 3, value: |c| c.ni as f64, stats: Some(|s| &s.ni) },
     Metric {
         key: "coverage",
         header: "coverage",
         decimals: 3,
         value: |c| c.coverage as f64,
-        stats: |s| &s.coverage,
+        stats: Some(|s| &s.coverage),
     },
     Metric {
         key: "actions",
         header: "actions",
         decimals: 0,
         value: |c| c.actions as f64,
-        stats: |s| &s.actions,
+        stats: Some(|s| &s.actions),
     },
     Metric {
         key: "policy_ms",
         header: "policy ms",
         decimals: 1,
         value: |c| c.policy_ms,
-        stats: |s| &s.policy_ms,
+        stats: Some(|s| &s.policy_ms),
     },
     Metric {
         key: "sim_ms",
         header: "sim ms",
         decimals: 1,
         value: |c| c.sim_ms,
-        stats: |s| &s.sim_ms,
+        stats: Some(|s| &s.sim_ms),
     },
     Metric {
         key: "goal_rotation_deg",
         header: "goal turned °",
         decimals: 1,
         value: |c| c.goal_rotation_deg as f64,
-        // Not summarised by `eval`; the summary table skips it.
-        stats: |_| &NO_STATS,
+        stats: None,
     },
 ];
-
-const NO_STATS: Stats = Stats { mean: f64::NAN, std: f64::NAN, median: f64::NAN };
 
 /// Colours of the runs in the plots (Tableau 10), repeating after ten runs.
 const PALETTE: [&str; 10] = [
@@ -270,6 +272,34 @@ fn run_labels(runs: &[ReportRun<'_>]) -> Vec<String> {
         .collect()
 }
 
+/// Refuses results a page cannot show: no cases, a horizon outside 1 to [`MAX_HORIZON`], a case
+/// with more actions than the horizon or an action list of another length than its count.
+/// `source` names the file in the error.
+pub fn check_results(source: &str, eval: &Evaluation) -> Result<(), TaskError> {
+    let problem = |problem: String| Err(TaskError::Report { problem });
+    if eval.cases.is_empty() {
+        return problem(format!("{source} holds no cases; evaluate at least one case"));
+    }
+    if !(1..=MAX_HORIZON).contains(&eval.horizon) {
+        return problem(format!(
+            "{source} has horizon {}; a run has 1 to {MAX_HORIZON} actions per episode",
+            eval.horizon
+        ));
+    }
+    let bad = |c: &&CaseResult| c.actions > eval.horizon || c.action_list.len() != c.actions;
+    if let Some(c) = eval.cases.iter().find(bad) {
+        return problem(format!(
+            "{source} case {}: {} actions, {} in its list, in an episode of at most {}; the file \
+             is not as `clothcorr eval` wrote it",
+            c.id,
+            c.actions,
+            c.action_list.len(),
+            eval.horizon
+        ));
+    }
+    Ok(())
+}
+
 fn check(runs: &[ReportRun<'_>]) -> Result<(), TaskError> {
     if runs.is_empty() {
         return Err(TaskError::Report {
@@ -279,11 +309,7 @@ fn check(runs: &[ReportRun<'_>]) -> Result<(), TaskError> {
         });
     }
     for r in runs {
-        if r.eval.cases.is_empty() {
-            return Err(TaskError::Report {
-                problem: format!("{} holds no cases; evaluate at least one case", r.source),
-            });
-        }
+        check_results(&r.source, r.eval)?;
         if r.cases.len() != r.eval.cases.len() {
             return Err(TaskError::Report {
                 problem: format!(
@@ -414,15 +440,11 @@ fn summary_table(out: &mut String, runs: &[ReportRun<'_>], labels: &[String]) {
         let p: Vec<&str> = r.eval.privileged_info.iter().map(|p| p.describe()).collect();
         escape(&if p.is_empty() { "none".to_owned() } else { p.join(", ") })
     });
-    for m in METRICS.iter().filter(|m| m.key != "goal_rotation_deg") {
+    for (m, stats) in METRICS.iter().filter_map(|m| Some((m, m.stats?))) {
         row(&format!("{} (mean ± std, median)", m.key), &|r| {
-            let s = (m.stats)(&r.eval.summary);
-            format!(
-                "{} ± {}, {}",
-                fixed(s.mean, m.decimals.max(1)),
-                fixed(s.std, m.decimals.max(1)),
-                fixed(s.median, m.decimals.max(1))
-            )
+            let s = stats(&r.eval.summary);
+            let d = m.decimals.max(1);
+            format!("{} ± {}, {}", fixed(s.mean, d), fixed(s.std, d), fixed(s.median, d))
         });
     }
     row("success at 5 / 10 / 20 mm", &|r| {
@@ -764,7 +786,7 @@ mod tests {
             particle_distance_aligned_sym_mm: mm,
             ni: 0.5,
             coverage: 0.6,
-            actions: 1,
+            actions: 0,
             policy_ms: 1.0,
             sim_ms: 2.0,
             covered_area_m2: 0.05,
@@ -885,11 +907,20 @@ mod tests {
     }
 
     #[test]
-    fn refuses_no_runs_no_cases_and_missing_pictures() {
+    fn refuses_no_runs_no_cases_a_wild_horizon_and_missing_pictures() {
         let err = build_html(&[]).unwrap_err().to_string();
         assert!(err.contains("clothcorr eval --json"), "{err}");
         let empty = eval("random", &[]);
         assert!(build_html(&[run(&empty)]).unwrap_err().to_string().contains("holds no cases"));
+        let mut long = eval("random", &[("000", 1.0)]);
+        long.horizon = MAX_HORIZON + 1;
+        assert!(build_html(&[run(&long)]).unwrap_err().to_string().contains("horizon 1001"));
+        long.horizon = 0;
+        assert!(build_html(&[run(&long)]).unwrap_err().to_string().contains("1 to 1000"));
+        let mut miscounted = eval("random", &[("000", 1.0)]);
+        miscounted.cases[0].actions = 1;
+        let err = build_html(&[run(&miscounted)]).unwrap_err().to_string();
+        assert!(err.contains("1 actions, 0 in its list"), "{err}");
         let two = eval("random", &[("000", 1.0), ("001", 2.0)]);
         let mut short = run(&two);
         short.cases.pop();

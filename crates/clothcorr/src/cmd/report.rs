@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use clap::Args;
 use clothcorr_sim::ClothState;
-use clothcorr_tasks::html_report::{CaseMedia, ReportRun, build_html};
+use clothcorr_tasks::html_report::{CaseMedia, ReportRun, build_html, check_results};
 use clothcorr_tasks::replay::{check_replay, replay, step_metrics};
 use clothcorr_tasks::{Case, CaseResult, Episode, Evaluation, Suite};
 use clothcorr_vision::PinholeCamera;
@@ -72,14 +72,17 @@ fn read_results(path: &Path) -> anyhow::Result<Evaluation> {
             path.display()
         )
     })?;
-    serde_json::from_slice(&bytes).with_context(|| {
+    let eval: Evaluation = serde_json::from_slice(&bytes).with_context(|| {
         format!(
             "{} is not a results file of `clothcorr eval --json`; make one with `clothcorr eval \
              --policy P --suite S --json {}`",
             path.display(),
             path.display()
         )
-    })
+    })?;
+    // Before the suite is loaded and anything replayed.
+    check_results(&path.display().to_string(), &eval)?;
+    Ok(eval)
 }
 
 /// The cases `eval` was run on. One function, so that results of other sources of cases than
