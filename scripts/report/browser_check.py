@@ -42,18 +42,14 @@ def run(cmd, **kw):
         fail(f"`{' '.join(cmd)}` exited with {result.returncode}")
 
 
-def ensure_chromium():
-    """Chromium and chromedriver on PATH, installed with apt-get where they are not."""
-    if shutil.which("chromium") and shutil.which("chromedriver"):
-        return
+def apt_install(*packages):
+    """Installs Debian `packages`, or fails saying what to install."""
     if shutil.which("apt-get") is None or os.geteuid() != 0:
-        fail("Chromium or chromedriver is missing and cannot be installed here (needs apt-get "
-             "as root): install the Debian packages chromium and chromium-driver")
+        fail(f"{' and '.join(packages)} missing and cannot be installed here (needs apt-get as "
+             f"root): install the Debian packages {' '.join(packages)}")
     env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
     run(["apt-get", "update", "-qq"], env=env)
-    run(["apt-get", "install", "-y", "-qq", "chromium", "chromium-driver"], env=env)
-    if not (shutil.which("chromium") and shutil.which("chromedriver")):
-        fail("apt-get installed chromium and chromium-driver, but they are not on PATH")
+    run(["apt-get", "install", "-y", "-qq", *packages], env=env)
 
 
 def ensure_selenium():
@@ -67,9 +63,24 @@ def ensure_selenium():
     if os.path.abspath(sys.executable) == os.path.abspath(python):
         fail(f"selenium is still missing in {VENV} after installing it")
     if not os.path.exists(python):
-        run([sys.executable, "-m", "venv", VENV])
-    run([python, "-m", "pip", "install", "-q", "selenium"])
+        made = subprocess.run([sys.executable, "-m", "venv", VENV], cwd=ROOT)
+        if made.returncode != 0:
+            # Debian's Python makes virtual environments only with python3-venv.
+            shutil.rmtree(VENV, ignore_errors=True)
+            apt_install("python3-venv")
+            run([sys.executable, "-m", "venv", VENV])
+    has = subprocess.run([python, "-c", "import selenium"], capture_output=True).returncode == 0
+    if not has:
+        run([python, "-m", "pip", "install", "-q", "selenium"])
     os.execv(python, [python, os.path.abspath(__file__)] + sys.argv[1:])
+
+
+def ensure_chromium():
+    """Chromium and chromedriver on PATH, installed with apt-get where they are not."""
+    if not (shutil.which("chromium") and shutil.which("chromedriver")):
+        apt_install("chromium", "chromium-driver")
+    if not (shutil.which("chromium") and shutil.which("chromedriver")):
+        fail("apt-get installed chromium and chromium-driver, but they are not on PATH")
 
 
 def binary():
