@@ -94,7 +94,7 @@ impl CaseMedia {
         let all: Vec<PickPlaceMark> = actions.iter().flat_map(marks).collect();
         clothcorr_vision::draw_pick_place(&mut start, camera, &all);
         let achieved_png = clothcorr_vision::encode_png(last)?;
-        let mut frames = renders.clone();
+        let mut frames = renders;
         for (frame, action) in frames.iter_mut().zip(actions) {
             let m: Vec<PickPlaceMark> = marks(action).collect();
             clothcorr_vision::draw_pick_place(frame, camera, &m);
@@ -839,6 +839,36 @@ mod tests {
             eval,
             cases: vec![media; eval.cases.len()],
         }
+    }
+
+    #[test]
+    fn an_episode_is_drawn_as_pictures_that_decode() {
+        use clothcorr_sim::{Arm, ClothMesh};
+        use nalgebra::Point3;
+        let mesh = ClothMesh::grid(8, 8, 0.02).unwrap();
+        let flat = ClothState::flat(&mesh, 0.005);
+        let action = PickPlace {
+            arms: vec![Arm {
+                pick: Point3::new(0.0, 0.0, 0.005),
+                place: Point3::new(0.05, 0.0, 0.0),
+            }],
+        };
+        let camera = PinholeCamera::fabricflownet();
+        let states = [flat.clone(), flat.clone()];
+        let steps = vec![metrics(0.0), metrics(0.1)];
+        let media =
+            CaseMedia::render(&camera, &mesh, &flat, &states, std::slice::from_ref(&action), steps)
+                .unwrap();
+        for png in [&media.start_png, &media.goal_png, &media.achieved_png] {
+            let img = image::load_from_memory(png).unwrap();
+            assert_eq!((img.width(), img.height()), (200, 200));
+        }
+        assert!(media.episode_gif.starts_with(b"GIF89a"));
+        assert_ne!(media.start_png, media.achieved_png, "the start has the action drawn");
+        let err = CaseMedia::render(&camera, &mesh, &flat, &states[..1], &[action], vec![])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("needs 2 states"), "{err}");
     }
 
     #[test]

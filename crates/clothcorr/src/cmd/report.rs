@@ -45,16 +45,16 @@ pub fn check_out(flag: &str, path: &Path) -> anyhow::Result<()> {
 pub fn run(args: ReportArgs) -> anyhow::Result<()> {
     check_out("--out", &args.out)?;
     let evals = args.results.iter().map(|p| read_results(p)).collect::<anyhow::Result<Vec<_>>>()?;
-    // Each suite once, however many runs name it.
-    let mut suites: Vec<Suite> = Vec::new();
+    // Each suite once, however many runs name it; keyed by the name the results give.
+    let mut suites: Vec<(&str, Suite)> = Vec::new();
     for (eval, path) in evals.iter().zip(&args.results) {
-        if !suites.iter().any(|s| s.spec.name == eval.suite) {
-            suites.push(load_cases(&args.data, eval, path)?);
+        if !suites.iter().any(|(name, _)| *name == eval.suite) {
+            suites.push((&eval.suite, load_cases(&args.data, eval, path)?));
         }
     }
     let mut runs = Vec::with_capacity(evals.len());
     for (eval, path) in evals.iter().zip(&args.results) {
-        let Some(suite) = suites.iter().find(|s| s.spec.name == eval.suite) else {
+        let Some((_, suite)) = suites.iter().find(|(name, _)| *name == eval.suite) else {
             anyhow::bail!("suite {} of {} was not loaded", eval.suite, path.display());
         };
         let run = replayed_run(path.display().to_string(), eval, suite)
