@@ -8,7 +8,7 @@ use clothcorr_sim::{ClothMesh, ClothSim, ClothState, PickPlace, SimParams, Towel
 use clothcorr_vision::{CameraView, ObserveOptions, PinholeCamera};
 use nalgebra::Point3;
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::TaskError;
 use crate::metrics::{EpisodeMetrics, JudgedOn, SUCCESS_THRESHOLDS_MM, Stats};
@@ -16,7 +16,7 @@ use crate::suite::{Case, Suite};
 
 /// Information a real robot with a depth camera does not have, which a policy may be given in
 /// simulation. Every results table says which rows use which.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Privilege {
     /// The simulator's full particle state (every particle's position, hidden ones too, and
@@ -293,7 +293,7 @@ pub fn run_episode(
 }
 
 /// One case's row of an evaluation (the JSON contract of `clothcorr eval --json`).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CaseResult {
     /// The case's id.
     pub id: String,
@@ -323,11 +323,12 @@ pub struct CaseResult {
     /// The actions themselves.
     pub action_list: Vec<PickPlace>,
     /// Subgoals the policy was shown on the way (a goals folder's; 0 for the named suites).
+    #[serde(default)]
     pub subgoals: usize,
 }
 
 /// Success rates on the suite's judged distance.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SuccessRates {
     /// The distance success is judged on.
     pub judged_on: JudgedOn,
@@ -340,7 +341,7 @@ pub struct SuccessRates {
 }
 
 /// Mean, std and median of each metric over the cases.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Summary {
     /// Of [`CaseResult::particle_distance_mm`], mm.
     pub particle_distance_mm: Stats,
@@ -364,8 +365,9 @@ pub struct Summary {
     pub success: SuccessRates,
 }
 
-/// A policy's results on a suite (what `clothcorr eval --json` writes).
-#[derive(Debug, Clone, Serialize)]
+/// A policy's results on a suite (what `clothcorr eval --json` writes, and `clothcorr report`
+/// reads back).
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Evaluation {
     /// The suite's name (`goals` for a folder of one's own cases).
     pub suite: String,

@@ -41,6 +41,9 @@ enum Command {
     /// One action for a cloth a real camera saw (PLY, .npy, depth image) and a goal, from a
     /// policy that needs no simulator state: pick and place per arm, JSON.
     Plan(cmd::plan::PlanArgs),
+    /// Report evaluations as one self-contained HTML page: summaries side by side, plots, a
+    /// sortable row per case with its pictures.
+    Report(cmd::report::ReportArgs),
     /// Generate a training dataset of (observation, goal, action) samples in .npz shards.
     Gen(cmd::r#gen::GenArgs),
     /// Train FFAN's networks (3DFlowNet, 3DPickNet1/2) from `gen` data; resumable.
@@ -93,6 +96,7 @@ fn main() -> anyhow::Result<()> {
         Command::Suite(c) => cmd::suite::run(c),
         Command::Eval(a) => cmd::eval::run(a),
         Command::Plan(a) => cmd::plan::run(a),
+        Command::Report(a) => cmd::report::run(a),
         Command::Gen(a) => cmd::r#gen::run(a),
         Command::Demo(a) => cmd::demo::run(a),
         Command::Train(c) => cmd::train::run(c),

@@ -58,6 +58,11 @@ fn an_exported_suite_evaluates_as_the_suite_and_plans_as_eval_acts() {
             |v: &Value| v["cases"].as_array().unwrap().iter().map(untimed).collect::<Vec<_>>();
         assert_eq!(cases(&a), cases(&b), "{policy}: the folder evaluates as the suite");
     }
+    // The report replays the folder's cases, found through the results' goals_dir.
+    ok(d, &["report", "folder.json", "--out", "folder.html"]);
+    assert!(
+        std::fs::read_to_string(d.join("folder.html")).unwrap().contains("data:image/png;base64")
+    );
     // eval's first action on case 0 came from the simulator's observation of its start; plan
     // reads the same state files (and gets case 0's episode seed).
     let first = json(d.join("folder.json"))["cases"][0]["action_list"][0].clone();

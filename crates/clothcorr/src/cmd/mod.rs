@@ -5,6 +5,7 @@ pub mod r#gen;
 pub mod interrupt;
 pub mod plan;
 pub mod policy;
+pub mod report;
 pub mod sim;
 pub mod suite;
 pub mod train;
