@@ -56,10 +56,12 @@ pub enum Target {
     DepthPng,
     /// Goals folders: `load_goals_dir` (goals.toml and a case's state files).
     GoalsDir,
+    /// Evaluation results (`eval --json`), as `clothcorr report` reads them.
+    Results,
 }
 
 /// Every target, in report order.
-pub const TARGETS: [Target; 14] = [
+pub const TARGETS: [Target; 15] = [
     Target::State,
     Target::FoldData,
     Target::CorrData,
@@ -74,6 +76,7 @@ pub const TARGETS: [Target; 14] = [
     Target::PointsNpy,
     Target::DepthPng,
     Target::GoalsDir,
+    Target::Results,
 ];
 
 /// A target's seed files in a work folder: their paths and pristine bytes.
@@ -162,6 +165,7 @@ impl Target {
             Self::PointsNpy => "points-npy",
             Self::DepthPng => "depth-png",
             Self::GoalsDir => "goals-dir",
+            Self::Results => "results",
         }
     }
 
@@ -301,6 +305,23 @@ impl Target {
                     save_state_npz(&dir.join("a_goal.npz"), &mesh, &state).map_err(err_string)?;
                     vec![dir.join(GOALS_FILE), dir.join("a_start.npz"), dir.join("a_goal.npz")]
                 }
+                Self::Results => {
+                    let spec = suite_of_one()?;
+                    let suite = generate_suite(&spec, &TOWEL, &SimParams::default(), None)
+                        .map_err(err_string)?;
+                    let config = clothcorr_policies::config::resolve("random", &[])
+                        .map_err(err_string)?
+                        .config;
+                    let make = || clothcorr_policies::make_policy(&config);
+                    let options =
+                        clothcorr_tasks::EpisodeOptions { horizon: Some(2), ..Default::default() };
+                    let eval =
+                        clothcorr_tasks::evaluate(&suite, &make, &options, None).map_err(err_string)?;
+                    let path = root.join("results.json");
+                    let text = serde_json::to_string_pretty(&eval).map_err(err_string)?;
+                    std::fs::write(&path, text).map_err(err_string)?;
+                    vec![path]
+                }
             })
         })()
         .map_err(&bad)?;
@@ -349,6 +370,12 @@ impl Corpus {
             Target::PointsNpy => read_points_npy(first).map(|_| ()).map_err(err_string),
             Target::DepthPng => read_depth_png(first).map(|_| ()).map_err(err_string),
             Target::GoalsDir => load_goals_dir(parent(first)).map(|_| ()).map_err(err_string),
+            Target::Results => {
+                let bytes = std::fs::read(first).map_err(err_string)?;
+                serde_json::from_slice::<clothcorr_tasks::Evaluation>(&bytes)
+                    .map(|_| ())
+                    .map_err(err_string)
+            }
         }
     }
 
