@@ -85,6 +85,11 @@ pub struct SimParams {
     pub damping: f32,
     /// Stretch (4-neighbour) compliance, m/N. 0: as stiff as the solver converges.
     pub stretch_compliance: f32,
+    /// Projections of the stretch constraints per substep (1: one, as every other set). More
+    /// converge the inextensible stretch further for a fraction of a substep's cost. Serialized
+    /// only when not 1, so that caches fingerprinted without it stay current.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub stretch_iterations: usize,
     /// Shear (both cell diagonals) compliance, m/N.
     pub shear_compliance: f32,
     /// Bending (i±2 along rows and columns) compliance, m/N.
@@ -155,6 +160,14 @@ pub struct SimParams {
     pub workspace_max: [f32; 3],
 }
 
+fn one() -> usize {
+    1
+}
+
+fn is_one(n: &usize) -> bool {
+    *n == 1
+}
+
 impl Default for SimParams {
     fn default() -> Self {
         Self {
@@ -163,6 +176,7 @@ impl Default for SimParams {
             gravity: 9.81,
             damping: 45.0,
             stretch_compliance: 0.0,
+            stretch_iterations: 1,
             shear_compliance: 1.0,
             bend_compliance: 1000.0,
             long_range_attachments: true,

@@ -60,7 +60,9 @@ impl ClothSim {
         // Constraints: with one projection per substep λ starts at 0, so Δλ = −C / (w + α/h²).
         let inv_h2 = 1.0 / (h * h);
         let p = &self.params;
-        self.stretch.project(&mut self.x, p.stretch_compliance * inv_h2);
+        for _ in 0..p.stretch_iterations.max(1) {
+            self.stretch.project(&mut self.x, p.stretch_compliance * inv_h2);
+        }
         self.shear.project(&mut self.x, p.shear_compliance * inv_h2);
         if let Some(hb) = bend_h {
             self.bend.project(&mut self.x, p.bend_compliance / (hb * hb));

@@ -86,6 +86,10 @@ pub struct SoakArgs {
     /// Particle columns of the one towel to soak (with --rows).
     #[arg(long, requires = "rows")]
     cols: Option<usize>,
+    /// Projections of the stretch constraints per substep (`SimParams::stretch_iterations`;
+    /// default the simulator's).
+    #[arg(long)]
+    stretch_iterations: Option<usize>,
     /// Write the report (JSON) here.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -148,7 +152,12 @@ fn soak_cmd(args: &SoakArgs) -> anyhow::Result<()> {
             let share = args.actions / sizes.len() + usize::from(k < args.actions % sizes.len());
             SoakConfig {
                 towel: TowelParams { rows, cols, ..TowelParams::default() },
-                params: SimParams::default(),
+                params: SimParams {
+                    stretch_iterations: args
+                        .stretch_iterations
+                        .unwrap_or(SimParams::default().stretch_iterations),
+                    ..SimParams::default()
+                },
                 actions: share,
                 seed: args.seed,
             }
