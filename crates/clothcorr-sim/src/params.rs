@@ -268,6 +268,13 @@ impl SimParams {
                 hint: "must be between 1 and 1000",
             });
         }
+        if !(1..=100).contains(&self.stretch_iterations) {
+            return Err(SimError::InvalidParam {
+                name: "stretch_iterations",
+                value: self.stretch_iterations as f64,
+                hint: "must be between 1 and 100",
+            });
+        }
         if self.damping * self.substep_dt() >= 1.0 {
             return Err(SimError::InvalidParam {
                 name: "damping",
@@ -293,5 +300,23 @@ impl SimParams {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stretch_iterations_is_written_only_when_not_one() {
+        // Suite caches fingerprint the serialized parameters: the default must not change them.
+        let json = serde_json::to_string(&SimParams::default()).unwrap();
+        assert!(!json.contains("stretch_iterations"));
+        let four = SimParams { stretch_iterations: 4, ..SimParams::default() };
+        let json = serde_json::to_string(&four).unwrap();
+        assert!(json.contains("\"stretch_iterations\":4"));
+        let back: SimParams = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, four);
+        assert!(SimParams { stretch_iterations: 0, ..SimParams::default() }.validate().is_err());
     }
 }

@@ -107,7 +107,25 @@ fn two_arm_half_fold() {
 
 #[test]
 fn towel_hung_from_two_corners_stretches_little() {
-    let mut sim = flat_sim();
+    hang_from_two_corners(flat_sim());
+}
+
+#[test]
+fn more_stretch_sweeps_stretch_a_hanging_towel_less() {
+    // In free air nothing competes with the stretch constraints, so sweeping them more often
+    // per substep converges them further (on the table contacts and friction do compete:
+    // docs/reliability.md).
+    let (mean1, max1) = hang_from_two_corners(flat_sim());
+    let params = SimParams { stretch_iterations: 4, ..SimParams::default() };
+    let sim = ClothSim::flat(&TowelParams::default(), params).unwrap();
+    let (mean4, max4) = hang_from_two_corners(sim);
+    eprintln!("1 sweep: mean {mean1:.5} max {max1:.4}; 4 sweeps: mean {mean4:.5} max {max4:.4}");
+    assert!(mean4 < 0.8 * mean1 && max4 < max1, "{mean4} vs {mean1}, {max4} vs {max1}");
+}
+
+/// Lifts two corners of `sim`'s towel to 0.4 m, lets it hang 2 s, checks it hangs as a towel
+/// does, and returns the mean and largest relative stretch of its stretch edges.
+fn hang_from_two_corners(mut sim: ClothSim) -> (f32, f32) {
     let n = sim.mesh().cols - 1;
     let start = sim.state();
     for (k, idx) in [0usize, n].into_iter().enumerate() {
@@ -137,6 +155,7 @@ fn towel_hung_from_two_corners_stretches_little() {
     assert!(max < 0.03, "max edge stretch {max}");
     assert!(height < 1.02 * rest, "hangs {height} m for a {rest} m towel");
     assert!(height > 0.9 * rest, "the towel hangs down ({height} m)");
+    (mean, max)
 }
 
 #[test]

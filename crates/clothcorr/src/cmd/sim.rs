@@ -539,6 +539,7 @@ mod tests {
             seed: 3,
             rows: Some(10),
             cols: Some(10),
+            stretch_iterations: None,
             json: Some(dir.path().join(format!("{name}.json"))),
             plot: Some(dir.path().join(format!("{name}.png"))),
         };
