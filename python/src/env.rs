@@ -8,6 +8,8 @@
 
 use std::path::PathBuf;
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
 
 use clothcorr_policies::ffan::towel_side;
 use clothcorr_policies::hac::{ActionMap, HacInput, HacObserver};
@@ -179,6 +181,9 @@ pub struct CoreEnv {
     slots: Mutex<Vec<Slot>>,
     config: CoreConfig,
     count: usize,
+    /// Time spent in the Rust environments (with the GIL released) over every reset and
+    /// step, ns: what the Python overhead is measured against.
+    rust_ns: AtomicU64,
 }
 
 impl CoreEnv {
@@ -220,6 +225,7 @@ impl CoreEnv {
     fn run<'py>(&self, py: Python<'py>, plans: Vec<Plan>) -> PyResult<StepResult<'py>> {
         let mut guard = self.slots()?;
         let slots: &mut Vec<Slot> = &mut guard;
+        let t0 = Instant::now();
         let results = py.detach(|| {
             if slots.len() == 1 {
                 // One environment steps on the calling thread: no pool hand-over.
@@ -228,6 +234,8 @@ impl CoreEnv {
                 slots.par_iter_mut().zip(&plans).map(|(s, p)| s.run(p)).collect::<Vec<_>>()
             }
         });
+        let ns = u64::try_from(t0.elapsed().as_nanos()).unwrap_or(u64::MAX);
+        self.rust_ns.fetch_add(ns, Ordering::Relaxed);
         drop(guard);
         let mut obs = Vec::with_capacity(results.len());
         let mut outcomes = Vec::with_capacity(results.len());
@@ -326,7 +334,7 @@ impl CoreEnv {
                 .collect()
         });
         let slots = slots.map_err(bad)?;
-        Ok(Self { slots: Mutex::new(slots), config, count })
+        Ok(Self { slots: Mutex::new(slots), config, count, rust_ns: AtomicU64::new(0) })
     }
 
     /// What the spaces are built from: points, image size, workspace bounds (m), horizon, the
@@ -357,6 +365,12 @@ impl CoreEnv {
             (0..4).map(|r| (0..4).map(|c| w[(r, c)]).collect()).collect::<Vec<Vec<f32>>>(),
         )?;
         Ok(d)
+    }
+
+    /// Seconds spent in the Rust environments so far (resets and steps, the GIL released).
+    #[getter]
+    fn rust_seconds(&self) -> f64 {
+        self.rust_ns.load(Ordering::Relaxed) as f64 * 1e-9
     }
 
     /// Environments in this core.
