@@ -16,7 +16,7 @@ use nalgebra::Point3;
 
 /// Step `t`'s action: a corner to the centre, the opposite corner on odd steps.
 pub fn action(t: usize) -> PickPlace {
-    let c = if t % 2 == 0 { 0.14 } else { -0.14 };
+    let c = if t.is_multiple_of(2) { 0.14 } else { -0.14 };
     PickPlace::one_arm(Point3::new(c, c, 0.0), Point3::new(0.0, 0.0, 0.0))
 }
 
