@@ -174,9 +174,12 @@ impl RustPolicy for Labelled {
     }
 }
 
-/// The models folder: `models_dir`, else `$CLOTHCORR_MODELS`, else `models` (as the CLI).
-fn models_dir(given: Option<PathBuf>) -> PathBuf {
-    given.unwrap_or_else(clothcorr_policies::ffan::net::models_dir)
+/// The models folder: `models_dir`, else `$CLOTHCORR_MODELS`, else `models` (as the CLI),
+/// made absolute now: HAC-Cloth's loader joins a relative folder onto the models folder, and
+/// a later change of the working directory must not move it.
+fn models_dir(given: Option<PathBuf>) -> PyResult<PathBuf> {
+    let dir = given.unwrap_or_else(clothcorr_policies::ffan::net::models_dir);
+    std::path::absolute(&dir).map_err(|e| bad(format!("models folder {}: {e}", dir.display())))
 }
 
 #[pymethods]
@@ -194,7 +197,7 @@ impl Policy {
         models_dir: Option<PathBuf>,
     ) -> PyResult<Self> {
         let config = resolve(name, &overrides).map_err(|e| bad(format!("policy {name}: {e}")))?;
-        let policy = Self { config: config.config, models_dir: self::models_dir(models_dir) };
+        let policy = Self { config: config.config, models_dir: self::models_dir(models_dir)? };
         py.detach(|| make_in(&policy.config, &policy.models_dir).map(drop))
             .map_err(|e| bad(format!("making policy {}: {}", policy.label(), message(&e))))?;
         Ok(policy)

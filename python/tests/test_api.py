@@ -67,3 +67,9 @@ def test_environments_pickle():
     assert all(np.array_equal(a[k], b[k]) for k in a)
     vec = pickle.loads(pickle.dumps(clothcorr.VectorEnv(num_envs=2, points=24)))
     assert vec.num_envs == 2 and vec.reset(seed=0)[0]["cloud"].shape == (2, 24, 3)
+
+
+def test_relative_models_dir(models, monkeypatch):
+    monkeypatch.chdir(models.parent)
+    policy = clothcorr.Policy.from_preset("hac-fold-gt", models_dir="models")
+    assert policy.models_dir == models
