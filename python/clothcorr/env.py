@@ -97,10 +97,12 @@ def step_core(core, action_kind: str, actions: Any, resets: list) -> tuple:
     n = core.count
     if action_kind == "pick-place":
         a = np.asarray(actions, dtype=np.float32)
-        if a.shape != (n, 2, 3):
+        # (n, 2, 3), or (n, arms, 2, 3) for several arms at once (what Policy.act returns).
+        if a.shape[:1] != (n,) or a.shape[-2:] != (2, 3) or a.ndim not in (3, 4):
+            shape = a.shape[1:] if n == 1 and a.ndim else a.shape
+            want = "(2, 3) or (arms, 2, 3)" if n == 1 else f"({n}, 2, 3) or ({n}, arms, 2, 3)"
             raise _clothcorr.ClothcorrError(
-                f"action: shape {a.shape[1:] if n == 1 and a.ndim else a.shape}, "
-                f"expected {(2, 3) if n == 1 else (n, 2, 3)} (pick, place; m)"
+                f"action: shape {shape}, expected {want} (pick, place; m)"
             )
         return core.step_pick_place(np.ascontiguousarray(a), resets)
     point = np.asarray(actions["point"]).reshape(-1)

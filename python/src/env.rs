@@ -14,11 +14,11 @@ use std::time::Instant;
 use clothcorr_policies::ffan::towel_side;
 use clothcorr_policies::hac::{ActionMap, HacInput, HacObserver};
 use clothcorr_rl::{ClothEnv, EnvConfig, RlError, StepOutcome};
-use clothcorr_sim::PickPlace;
-use clothcorr_tasks::TaskError;
+use clothcorr_sim::{Arm, PickPlace};
+use clothcorr_tasks::{Decision, Observation, PrivilegedState, TaskError};
 use clothcorr_vision::ObserveOptions;
 use nalgebra::Point3;
-use numpy::{PyArrayDyn, PyReadonlyArrayDyn};
+use numpy::{PyArrayDyn, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use rayon::prelude::*;
@@ -72,6 +72,8 @@ struct Slot {
     seed: u64,
     steps: usize,
     cloud: Vec<Point3<f32>>,
+    /// The actions of this episode (what a policy's observation lists).
+    history: Vec<PickPlace>,
 }
 
 /// What one environment does on a step.
@@ -85,6 +87,7 @@ impl Slot {
         self.env.reset(seed).map_err(|e| message(&e))?;
         self.seed = seed;
         self.steps = 0;
+        self.history.clear();
         self.observe()?
             .ok_or_else(|| format!("episode {seed} starts where the camera sees no cloth"))
     }
@@ -144,6 +147,7 @@ impl Slot {
     fn step(&mut self, action: &PickPlace) -> Result<(Obs, StepOutcome, bool), String> {
         let outcome = self.env.step(action).map_err(|e| message(&e))?;
         self.steps += 1;
+        self.history.push(action.clone());
         Ok(match self.observe()? {
             Some(obs) => (obs, outcome, false),
             None => (self.unseen(), outcome, true),
@@ -329,6 +333,7 @@ impl CoreEnv {
                         seed: 0,
                         steps: 0,
                         cloud: Vec::new(),
+                        history: Vec::new(),
                     })
                 })
                 .collect()
@@ -389,17 +394,32 @@ impl CoreEnv {
     }
 
     /// Steps environment `k` with the pick-and-place `actions[k]` (`(count, 2, 3)` float32:
-    /// pick, place; world frame, m), or resets it where `resets[k]` holds a seed.
+    /// pick, place; world frame, m; `(count, arms, 2, 3)` for several arms at once), or resets
+    /// it where `resets[k]` holds a seed.
     fn step_pick_place<'py>(
         &self,
         py: Python<'py>,
         actions: PyReadonlyArrayDyn<'py, f32>,
         resets: Vec<Option<u64>>,
     ) -> PyResult<StepResult<'py>> {
-        let values = read_exact(&actions, "action", &[self.count, 2, 3])?;
+        // `(count, 2, 3)`, or `(count, arms, 2, 3)` for several arms at once.
+        let arms = match actions.shape() {
+            [_, 2, 3] => 1,
+            [_, a, 2, 3] => *a,
+            _ => 0,
+        };
+        let mut shape = vec![self.count, arms, 2, 3];
+        if actions.shape().len() == 3 {
+            shape.remove(1);
+        }
+        let values = read_exact(&actions, "action", &shape)?;
         let plans = self.plans(&resets, |k, _| {
-            let v = &values[6 * k..6 * k + 6];
-            Ok(PickPlace::one_arm(Point3::new(v[0], v[1], v[2]), Point3::new(v[3], v[4], v[5])))
+            let v = &values[6 * arms * k..6 * arms * (k + 1)];
+            let arms = v.chunks_exact(6).map(|a| Arm {
+                pick: Point3::new(a[0], a[1], a[2]),
+                place: Point3::new(a[3], a[4], a[5]),
+            });
+            Ok(PickPlace { arms: arms.collect() })
         })?;
         self.run(py, plans)
     }
@@ -435,6 +455,55 @@ impl CoreEnv {
             slot.map.pick_place(pick, m, slot.env.params()).map_err(|e| message(&e))
         })?;
         self.run(py, plans)
+    }
+
+    /// The action `policy` takes in environment `k` now: `(arms, 2, 3)` float32 (pick, place
+    /// per arm; m), or `None` when the policy considers the goal reached. The policy sees what
+    /// `clothcorr eval` shows it (the camera, the workspace, and the privileged state it says
+    /// it reads); it is reset with the episode's seed at the episode's first action.
+    pub(crate) fn act<'py>(
+        &self,
+        py: Python<'py>,
+        policy: &crate::tasks::Policy,
+        k: usize,
+    ) -> PyResult<Option<Bound<'py, PyArrayDyn<f32>>>> {
+        let k = self.slot_index(k)?;
+        let mut guard = self.slots()?;
+        let slot: &mut Slot = &mut guard[k];
+        if slot.cloud.is_empty() && slot.history.is_empty() {
+            return Err(bad(self.which(k, "act before reset: call reset(seed) first".into())));
+        }
+        let horizon = self.config.env.horizon;
+        let decision = policy.with_instance(py, slot.seed, slot.steps == 0, |p| {
+            let env = &slot.env;
+            let obs = Observation::new(
+                env.camera(),
+                env.params(),
+                &slot.history,
+                slot.steps,
+                horizon,
+                PrivilegedState {
+                    mesh: env.mesh(),
+                    towel: env.towel(),
+                    state: env.state(),
+                    goal: env.goal(),
+                    goal_actions: &[],
+                },
+            );
+            p.act(&obs)
+        })?;
+        match decision {
+            Decision::Done => Ok(None),
+            Decision::Act(a) => {
+                let v: Vec<f32> = a
+                    .arms
+                    .iter()
+                    .flat_map(|arm| [arm.pick, arm.place])
+                    .flat_map(|p| [p.x, p.y, p.z])
+                    .collect();
+                Ok(Some(array(py, &[a.arms.len(), 2, 3], v)?))
+            }
+        }
     }
 
     /// Environment `k`'s picture (`(H, W, 3)` uint8, the camera's view, shaded).

@@ -2,7 +2,7 @@
 //! `evaluate` (what `clothcorr eval --json` writes, as JSON text the Python side decodes).
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use clothcorr_policies::PolicyConfig;
 use clothcorr_policies::config::{FlowSource, presets, resolve};
@@ -122,11 +122,43 @@ fn policy_presets() -> PyResult<Vec<(String, String)>> {
     Ok(presets().map_err(py_err)?.into_iter().map(|p| (p.name, p.description)).collect())
 }
 
-/// A policy's checked configuration and the folder its weights are read from.
+/// A policy's checked configuration and the folder its weights are read from, with the
+/// instance `act` runs (built on first use, reset at each episode's first action).
 #[pyclass(module = "clothcorr._clothcorr", frozen)]
 pub struct Policy {
     config: PolicyConfig,
     models_dir: PathBuf,
+    instance: Mutex<Option<Box<dyn RustPolicy>>>,
+}
+
+impl Policy {
+    /// Runs `f` on the policy's instance with the GIL released, building it first if need
+    /// be and resetting it with `seed` when `first` (the episode's first action).
+    pub(crate) fn with_instance<T: Send>(
+        &self,
+        py: Python<'_>,
+        seed: u64,
+        first: bool,
+        f: impl FnOnce(&mut dyn RustPolicy) -> Result<T, TaskError> + Send,
+    ) -> PyResult<T> {
+        let mut guard = self
+            .instance
+            .try_lock()
+            .map_err(|_| bad("the policy is in use by another thread; give each its own"))?;
+        let slot: &mut Option<Box<dyn RustPolicy>> = &mut guard;
+        let (config, dir) = (&self.config, &self.models_dir);
+        py.detach(|| {
+            if slot.is_none() {
+                *slot = Some(make_in(config, dir)?);
+            }
+            let policy = slot.as_mut().ok_or(TaskError::Empty { what: "policy" })?;
+            if first {
+                policy.reset(seed);
+            }
+            f(policy.as_mut())
+        })
+        .map_err(|e| bad(format!("policy {}: {}", config.label(), message(&e))))
+    }
 }
 
 /// A policy built with its weights from `dir`, called by its configuration's label.
@@ -197,10 +229,11 @@ impl Policy {
         models_dir: Option<PathBuf>,
     ) -> PyResult<Self> {
         let config = resolve(name, &overrides).map_err(|e| bad(format!("policy {name}: {e}")))?;
-        let policy = Self { config: config.config, models_dir: self::models_dir(models_dir)? };
-        py.detach(|| make_in(&policy.config, &policy.models_dir).map(drop))
-            .map_err(|e| bad(format!("making policy {}: {}", policy.label(), message(&e))))?;
-        Ok(policy)
+        let dir = self::models_dir(models_dir)?;
+        let built = py.detach(|| make_in(&config.config, &dir)).map_err(|e| {
+            bad(format!("making policy {}: {}", config.config.label(), message(&e)))
+        })?;
+        Ok(Self { config: config.config, models_dir: dir, instance: Mutex::new(Some(built)) })
     }
 
     /// The compact label (what tables and JSON call it).
@@ -224,6 +257,24 @@ impl Policy {
     /// The whole configuration as TOML (`clothcorr policy show`).
     fn to_toml(&self) -> String {
         self.config.to_toml()
+    }
+
+    /// The action it takes in `env` (a `ClothEnv`, or a `VectorEnv` with `k` the environment)
+    /// now: `(arms, 2, 3)` float32 (pick, place per arm; m), which `env.step` takes, or `None`
+    /// when it considers the goal reached.
+    #[pyo3(signature = (env, k = 0))]
+    fn act<'py>(
+        &self,
+        py: Python<'py>,
+        env: &Bound<'py, PyAny>,
+        k: usize,
+    ) -> PyResult<Option<Bound<'py, numpy::PyArrayDyn<f32>>>> {
+        let env = env.getattr("unwrapped").unwrap_or_else(|_| env.clone());
+        let core = env.getattr("_core").unwrap_or(env);
+        let core: PyRef<'_, crate::env::CoreEnv> = core
+            .extract()
+            .map_err(|_| bad("act(env): pass a clothcorr.ClothEnv or clothcorr.VectorEnv"))?;
+        core.act(py, self, k)
     }
 
     /// The folder its weights come from.

@@ -73,3 +73,37 @@ def test_relative_models_dir(models, monkeypatch):
     monkeypatch.chdir(models.parent)
     policy = clothcorr.Policy.from_preset("hac-fold-gt", models_dir="models")
     assert policy.models_dir == models
+
+
+def test_policy_acts_in_the_env(models):
+    runs = []
+    for _ in range(2):
+        env = clothcorr.ClothEnv(horizon=2)
+        policy = clothcorr.Policy.from_preset("hac-fold-gt", models_dir=str(models))
+        env.reset(seed=2)
+        actions, rewards = [], []
+        for _ in range(2):
+            a = policy.act(env)
+            assert a.shape == (1, 2, 3) and a.dtype == np.float32
+            _, r, _, truncated, _ = env.step(a)
+            actions.append(a)
+            rewards.append(r)
+        assert truncated
+        runs.append((actions, rewards))
+    assert all(np.array_equal(x, y) for x, y in zip(runs[0][0], runs[1][0]))
+    assert runs[0][1] == runs[1][1]
+
+
+def test_ffan_acts_in_a_vector_env(models):
+    vec = clothcorr.VectorEnv(num_envs=2, horizon=1)
+    vec.reset(seed=0)
+    policy = clothcorr.Policy.from_preset("ffan", models_dir=str(models))
+    a = policy.act(vec, 1)
+    assert a is None or (a.ndim == 3 and a.shape[1:] == (2, 3))
+    env = clothcorr.ClothEnv()
+    try:
+        policy.act(env)
+    except clothcorr.ClothcorrError as e:
+        assert "reset" in str(e)
+    else:
+        raise AssertionError("act before reset")

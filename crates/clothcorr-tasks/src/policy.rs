@@ -90,7 +90,10 @@ pub struct PrivilegedState<'a> {
 }
 
 impl<'a> Observation<'a> {
-    fn new(
+    /// What a policy sees before action `step` of at most `horizon`, `history` taken so far:
+    /// the episode runner's, and any other loop's that steps a simulator itself (the Python
+    /// environment's).
+    pub fn new(
         camera: &'a PinholeCamera,
         params: &'a SimParams,
         history: &'a [PickPlace],
