@@ -76,13 +76,13 @@ class VectorEnv(_GymVectorEnv):
         return int(self._rngs[k].integers(0, SEED_BOUND))
 
     def reset(self, *, seed=None, options=None):
-        super().reset(seed=None if isinstance(seed, (list, tuple)) else seed)
+        super().reset(seed=None if isinstance(seed, (list, tuple)) else (None if seed is None else int(seed)))
         if options:
             raise _clothcorr.ClothcorrError(f"reset options {sorted(options)}: none are known")
         if seed is None:
             seeds = [None] * self.num_envs
-        elif isinstance(seed, int):
-            seeds = [seed + k for k in range(self.num_envs)]
+        elif isinstance(seed, (int, np.integer)):
+            seeds = [int(seed) + k for k in range(self.num_envs)]
         else:
             seeds = list(seed)
             if len(seeds) != self.num_envs:

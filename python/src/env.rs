@@ -224,21 +224,22 @@ impl CoreEnv {
         Ok(dict)
     }
 
-    /// Runs `plans` (one per environment) with the GIL released and returns the observation
-    /// dict, rewards, truncations and distances.
+    /// Runs `plans` (one per environment) with the GIL released.
     fn run<'py>(&self, py: Python<'py>, plans: Vec<Plan>) -> PyResult<StepResult<'py>> {
         let mut guard = self.slots()?;
         let slots: &mut Vec<Slot> = &mut guard;
-        let t0 = Instant::now();
-        let results = py.detach(|| {
-            if slots.len() == 1 {
+        let (results, took) = py.detach(|| {
+            // Timed inside: the GIL's release and return count as the binding's overhead.
+            let t0 = Instant::now();
+            let results = if slots.len() == 1 {
                 // One environment steps on the calling thread: no pool hand-over.
                 vec![slots[0].run(&plans[0])]
             } else {
                 slots.par_iter_mut().zip(&plans).map(|(s, p)| s.run(p)).collect::<Vec<_>>()
-            }
+            };
+            (results, t0.elapsed())
         });
-        let ns = u64::try_from(t0.elapsed().as_nanos()).unwrap_or(u64::MAX);
+        let ns = u64::try_from(took.as_nanos()).unwrap_or(u64::MAX);
         self.rust_ns.fetch_add(ns, Ordering::Relaxed);
         drop(guard);
         let mut obs = Vec::with_capacity(results.len());

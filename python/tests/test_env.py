@@ -23,6 +23,17 @@ def test_check_env(kwargs):
     check_env(env)
 
 
+def test_check_env_estimated_flow(models):
+    env = clothcorr.ClothEnv(
+        goal="estimated",
+        corrnet_weights=str(models / "corrnet_visible_400.safetensors"),
+        render_mode="rgb_array",
+    )
+    check_env(env)
+    obs, _ = env.reset(seed=0)
+    assert obs["flow"].shape == (400, 3) and np.isfinite(obs["flow"]).all()
+
+
 def test_spaces_and_shapes():
     env = clothcorr.ClothEnv(points=100, depth=True, render_mode="rgb_array")
     obs, info = env.reset(seed=3)
