@@ -33,6 +33,17 @@ from .vector import VectorEnv
 
 __version__ = _clothcorr.__version__
 
+# `gymnasium.make("clothcorr/Cloth-v0", ...)` and `gymnasium.make_vec(..., vectorization_mode=
+# "vector_entry_point")` build the environments by name (the arguments are ClothEnv's).
+import gymnasium as _gym
+
+if "clothcorr/Cloth-v0" not in _gym.registry:
+    _gym.register(
+        id="clothcorr/Cloth-v0",
+        entry_point="clothcorr.env:ClothEnv",
+        vector_entry_point="clothcorr.vector:VectorEnv",
+    )
+
 __all__ = [
     "ClothEnv",
     "VectorEnv",

@@ -88,11 +88,15 @@ def test_unseeded_reset_draws_from_np_random():
     assert first["episode_seed"] == again["episode_seed"] != 5
 
 
-def test_registers_with_gymnasium():
-    gym.register(id="clothcorr/Cloth-v0", entry_point="clothcorr:ClothEnv")
-    env = gym.make("clothcorr/Cloth-v0", points=16, disable_env_checker=True)
+def test_registered_with_gymnasium():
+    env = gym.make("clothcorr/Cloth-v0", points=16, render_mode="rgb_array")
+    check_env(env.unwrapped)
     obs, _ = env.reset(seed=0)
     assert obs["cloud"].shape == (16, 3)
+    vec = gym.make_vec("clothcorr/Cloth-v0", num_envs=2, vectorization_mode="vector_entry_point",
+                       points=16)
+    assert isinstance(vec.unwrapped, clothcorr.VectorEnv)
+    assert vec.reset(seed=0)[0]["cloud"].shape == (2, 16, 3)
 
 
 def test_towel_out_of_view_terminates():
