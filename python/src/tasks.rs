@@ -20,6 +20,8 @@ use crate::{bad, message, py_err};
 #[pyclass(module = "clothcorr._clothcorr", frozen)]
 pub struct Suite {
     suite: Arc<RustSuite>,
+    /// The folder it was loaded from (pickling loads it again from there).
+    data: PathBuf,
 }
 
 #[pymethods]
@@ -97,6 +99,12 @@ impl Suite {
     fn __repr__(&self) -> String {
         format!("Suite({:?}, {} cases)", self.name(), self.suite.cases.len())
     }
+
+    /// Pickled as its name and folder: unpickling loads it again (Ray ships it so).
+    fn __reduce__<'py>(&self, py: Python<'py>) -> PyResult<(Bound<'py, PyAny>, (String, PathBuf))> {
+        let load = py.import("clothcorr._clothcorr")?.getattr("load_suite")?;
+        Ok((load, (self.name().to_owned(), self.data.clone())))
+    }
 }
 
 /// Loads suite `name` from `data/NAME` (generating and caching it there first when missing
@@ -104,10 +112,13 @@ impl Suite {
 #[pyfunction]
 #[pyo3(signature = (name, data = PathBuf::from("data/suites")))]
 fn load_suite(py: Python<'_>, name: &str, data: PathBuf) -> PyResult<Suite> {
+    // Absolute, so that a pickled suite loads from the same folder in another process.
+    let data = std::path::absolute(&data)
+        .map_err(|e| bad(format!("suites folder {}: {e}", data.display())))?;
     let (suite, _) = py.detach(|| load_or_generate(&data, name)).map_err(|e| {
         bad(format!("loading suite {name} from {}: {}", data.display(), message(&e)))
     })?;
-    Ok(Suite { suite: Arc::new(suite) })
+    Ok(Suite { suite: Arc::new(suite), data })
 }
 
 /// The suites' names, in `clothcorr suite list`'s order.
@@ -128,6 +139,8 @@ fn policy_presets() -> PyResult<Vec<(String, String)>> {
 pub struct Policy {
     config: PolicyConfig,
     models_dir: PathBuf,
+    /// What `from_preset` was given (pickling builds the policy again from it).
+    source: (String, Vec<String>),
     instance: Mutex<Option<Box<dyn RustPolicy>>>,
 }
 
@@ -233,7 +246,12 @@ impl Policy {
         let built = py.detach(|| make_in(&config.config, &dir)).map_err(|e| {
             bad(format!("making policy {}: {}", config.config.label(), message(&e)))
         })?;
-        Ok(Self { config: config.config, models_dir: dir, instance: Mutex::new(Some(built)) })
+        Ok(Self {
+            config: config.config,
+            models_dir: dir,
+            source: (name.to_owned(), overrides),
+            instance: Mutex::new(Some(built)),
+        })
     }
 
     /// The compact label (what tables and JSON call it).
@@ -285,6 +303,17 @@ impl Policy {
 
     fn __repr__(&self) -> String {
         format!("Policy({:?})", self.config.label())
+    }
+
+    /// Pickled as what `from_preset` was given: unpickling builds the policy again (its
+    /// weights read again from the models folder, as an absolute path).
+    #[allow(clippy::type_complexity)]
+    fn __reduce__<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyResult<(Bound<'py, PyAny>, (String, Vec<String>, PathBuf))> {
+        let build = py.get_type::<Policy>().getattr("from_preset")?;
+        Ok((build, (self.source.0.clone(), self.source.1.clone(), self.models_dir.clone())))
     }
 }
 

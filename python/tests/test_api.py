@@ -107,3 +107,13 @@ def test_ffan_acts_in_a_vector_env(models):
         assert "reset" in str(e)
     else:
         raise AssertionError("act before reset")
+
+
+def test_suites_and_policies_pickle(suites, models):
+    suite = clothcorr.load_suite("fold-canonical", data=str(suites))
+    again = pickle.loads(pickle.dumps(suite))
+    assert again.case_ids == suite.case_ids
+    assert np.array_equal(again.case(3)["goal"], suite.case(3)["goal"])
+    policy = clothcorr.Policy.from_preset("ffan", ["snap=50"], models_dir=str(models))
+    copy = pickle.loads(pickle.dumps(policy))
+    assert copy.label == policy.label and copy.models_dir == policy.models_dir
