@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use clothcorr_sim::{ClothMesh, ClothSim, ClothState, PickPlace, SimParams, TowelParams};
 use clothcorr_vision::{CameraView, ObserveOptions, PinholeCamera};
+use nalgebra::Point3;
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -82,7 +83,8 @@ pub struct PrivilegedState<'a> {
     pub towel: &'a TowelParams,
     /// The current full cloth state ([`Privilege::FullState`]).
     pub state: &'a ClothState,
-    /// The goal's full state ([`Privilege::FullState`]).
+    /// The goal's full state ([`Privilege::FullState`]): the case's subgoal for this action
+    /// where it has one, else its final goal.
     pub goal: &'a ClothState,
     /// The actions that made the goal from the start ([`Privilege::GoalActions`]; empty for
     /// smoothing cases).
@@ -142,6 +144,21 @@ impl<'a> Observation<'a> {
     }
 }
 
+/// What a robot's depth camera gives, with no simulator behind it: the cloth's clouds in the
+/// table frame (z up, the table at z = 0, metres), e.g. from `clothcorr plan`.
+#[derive(Debug, Clone, Copy)]
+pub struct CloudObservation<'a> {
+    /// The cloth as the camera sees it now: its back-projected depth pixels.
+    pub observed: &'a [Point3<f32>],
+    /// The goal's cloud: its complete cloud where one is known (the thesis' goal input), else
+    /// what a camera saw of it.
+    pub goal: &'a [Point3<f32>],
+    /// The workspace bounds (a robot knows its reach); actions stay inside them.
+    pub params: &'a SimParams,
+    /// The towel's side, m (a robot knows its towel).
+    pub towel_side_m: f32,
+}
+
 /// What a policy decides.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Decision {
@@ -163,6 +180,20 @@ pub trait Policy: Send {
     fn act(&mut self, obs: &Observation<'_>) -> Result<Decision, TaskError>;
     /// The privileged information it reads (empty: only what a depth camera gives).
     fn privileges(&self) -> Vec<Privilege>;
+    /// The next action from clouds alone ([`CloudObservation`]), for a policy that needs no
+    /// simulator state; the default refuses with [`TaskError::NeedsSimulator`].
+    fn act_on_clouds(&mut self, obs: &CloudObservation<'_>) -> Result<Decision, TaskError> {
+        let _ = obs;
+        let needs: Vec<&str> = self.privileges().iter().map(|p| p.describe()).collect();
+        Err(TaskError::NeedsSimulator {
+            policy: self.name().to_owned(),
+            needs: if needs.is_empty() {
+                "the simulator's observation".to_owned()
+            } else {
+                needs.join(", ")
+            },
+        })
+    }
 }
 
 /// How to run episodes.
@@ -238,7 +269,7 @@ pub fn run_episode(
                 mesh: &suite.mesh,
                 towel: &suite.towel,
                 state: &state,
-                goal: &case.goal,
+                goal: case.goal_at(step),
                 goal_actions: &case.goal_actions,
             },
         );
@@ -294,6 +325,8 @@ pub struct CaseResult {
     pub goal_rotation_deg: f32,
     /// The actions themselves.
     pub action_list: Vec<PickPlace>,
+    /// Subgoals the policy was shown on the way (a goals folder's; 0 for the named suites).
+    pub subgoals: usize,
 }
 
 /// Success rates on the suite's judged distance.
@@ -337,8 +370,11 @@ pub struct Summary {
 /// A policy's results on a suite (what `clothcorr eval --json` writes).
 #[derive(Debug, Clone, Serialize)]
 pub struct Evaluation {
-    /// The suite's name.
+    /// The suite's name (`goals` for a folder of one's own cases).
     pub suite: String,
+    /// The goals folder the cases came from (`eval --goals DIR`), where they did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub goals_dir: Option<String>,
     /// The policy's compact label.
     pub policy: String,
     /// Whether the policy reads anything a depth camera does not give.
@@ -441,11 +477,13 @@ pub fn evaluate(
             covered_area_m2: e.metrics.covered_area_m2,
             goal_rotation_deg: case.goal_rotation_deg,
             action_list: e.actions.clone(),
+            subgoals: case.subgoals.len(),
         })
         .collect();
     let summary = Summary::of(&results, suite.spec.judged_on);
     Ok(Evaluation {
         suite: suite.spec.name.to_owned(),
+        goals_dir: None,
         policy: name,
         privileged: !privileged_info.is_empty(),
         privileged_info,

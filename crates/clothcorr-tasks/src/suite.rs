@@ -60,6 +60,8 @@ pub enum SuiteKind {
     SmoothFlipped,
     /// Small folds, the towel displaced and rotated; goal: the flat towel at the centre.
     SmoothAlign,
+    /// A folder of the user's own cases ([`crate::goals_dir`]): read, never generated.
+    Folder,
 }
 
 /// A named suite: what it holds, how many cases, its seed, the episode horizon it is run with
@@ -243,6 +245,18 @@ pub struct Case {
     pub goal_actions: Vec<PickPlace>,
     /// How far the goal was turned about z after those actions, degrees (0: not turned).
     pub goal_rotation_deg: f32,
+    /// States to reach on the way (a goals folder's `ID_subgoal_K.npz`): the policy is shown
+    /// subgoal k as its goal at action k, and the final goal after the last; the episode is
+    /// judged on the final goal. Empty for the named suites (their goals are reached without).
+    pub subgoals: Vec<ClothState>,
+}
+
+impl Case {
+    /// The goal the policy is shown at action `step`: the subgoal of that step while there is
+    /// one, the final goal after.
+    pub fn goal_at(&self, step: usize) -> &ClothState {
+        self.subgoals.get(step).unwrap_or(&self.goal)
+    }
 }
 
 /// A generated (or loaded) suite.
@@ -320,6 +334,7 @@ pub fn generate_suite(
                     goal,
                     goal_actions: vec![action],
                     goal_rotation_deg: 0.0,
+                    subgoals: Vec::new(),
                 })
             })
             .collect::<Result<_, TaskError>>()?,
@@ -345,6 +360,7 @@ pub fn generate_suite(
                         goal: scene::rotate_about_z(&c.goal, deg.to_radians()),
                         goal_actions: c.goal_actions.clone(),
                         goal_rotation_deg: deg,
+                        subgoals: Vec::new(),
                     }
                 })
                 .collect()
@@ -361,6 +377,7 @@ pub fn generate_suite(
                     goal,
                     goal_actions: actions,
                     goal_rotation_deg: 0.0,
+                    subgoals: Vec::new(),
                 })
             })
             .collect::<Result<_, TaskError>>()?,
@@ -376,9 +393,16 @@ pub fn generate_suite(
                     goal,
                     goal_actions: vec![action],
                     goal_rotation_deg: 0.0,
+                    subgoals: Vec::new(),
                 })
             })
             .collect::<Result<_, TaskError>>()?,
+        SuiteKind::Folder => {
+            return Err(TaskError::Malformed {
+                path: std::path::PathBuf::from(spec.name),
+                problem: "a goals folder is read (eval --goals DIR), not generated".into(),
+            });
+        }
         SuiteKind::SmoothCrumpled | SuiteKind::SmoothFlipped | SuiteKind::SmoothAlign => (0..spec
             .count)
             .into_par_iter()
@@ -399,6 +423,7 @@ pub fn generate_suite(
                     goal: flat.clone(),
                     goal_actions: Vec::new(),
                     goal_rotation_deg: 0.0,
+                    subgoals: Vec::new(),
                 })
             })
             .collect::<Result<_, TaskError>>()?,
@@ -684,6 +709,7 @@ pub fn read_suite(
             goal,
             goal_actions: c.goal_actions,
             goal_rotation_deg: c.goal_rotation_deg,
+            subgoals: Vec::new(),
         });
     }
     Ok(SuiteOnDisk::Current(Box::new(Suite {
