@@ -7,8 +7,8 @@ use std::sync::{Arc, Mutex};
 use clothcorr_policies::PolicyConfig;
 use clothcorr_policies::config::{FlowSource, presets, resolve};
 use clothcorr_tasks::{
-    Decision, EpisodeOptions, Observation, Policy as RustPolicy, Privilege, SUITES,
-    Suite as RustSuite, TaskError, evaluate as rust_evaluate, load_or_generate,
+    CloudObservation, Decision, EpisodeOptions, Observation, Policy as RustPolicy, Privilege,
+    SUITES, Suite as RustSuite, TaskError, evaluate as rust_evaluate, load_or_generate,
 };
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -216,6 +216,10 @@ impl RustPolicy for Labelled {
 
     fn privileges(&self) -> Vec<Privilege> {
         self.inner.privileges()
+    }
+
+    fn act_on_clouds(&mut self, obs: &CloudObservation<'_>) -> Result<Decision, TaskError> {
+        self.inner.act_on_clouds(obs)
     }
 }
 
