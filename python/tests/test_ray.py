@@ -44,6 +44,35 @@ def test_ray_data_dataset(local_ray):
         assert row["reward"] == expected["reward"]
 
 
+def test_rllib_registered_env_builds_and_steps_on_a_worker(local_ray):
+    """Without torch: the environment registered by name with RLlib, built on a Ray worker
+    from that name as RLlib's env runners build it, passes gymnasium's checks (what RLlib's
+    single-agent runners rely on) and steps there."""
+    pytest.importorskip("ray.rllib")
+    from ray.tune.registry import ENV_CREATOR, _global_registry, register_env
+
+    rllib_ppo = example("rllib_ppo")
+    register_env("clothcorr-check", rllib_ppo.make_env)
+
+    @ray.remote
+    def check_on_worker():
+        from gymnasium.utils.env_checker import check_env
+
+        from ray.tune.registry import ENV_CREATOR as creator_kind
+        from ray.tune.registry import _global_registry as registry
+
+        env = registry.get(creator_kind, "clothcorr-check")({"points": 16, "horizon": 2})
+        check_env(env.unwrapped, skip_render_check=True)
+        obs, _ = env.reset(seed=3)
+        obs, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+        return obs.shape, float(reward), bool(terminated or truncated)
+
+    shape, reward, _ = ray.get(check_on_worker.remote())
+    local = _global_registry.get(ENV_CREATOR, "clothcorr-check")({"points": 16, "horizon": 2})
+    assert shape == local.observation_space.shape
+    assert np.isfinite(reward)
+
+
 def test_rllib_ppo_one_iteration(local_ray):
     pytest.importorskip("torch")
     rllib_ppo = example("rllib_ppo")
