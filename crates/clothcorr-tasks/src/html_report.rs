@@ -792,6 +792,7 @@ mod tests {
             covered_area_m2: 0.05,
             goal_rotation_deg: 0.0,
             action_list: Vec::new(),
+            subgoals: 0,
         }
     }
 
@@ -813,6 +814,7 @@ mod tests {
         let summary = Summary::of(&cases, JudgedOn::ParticleDistance);
         Evaluation {
             suite: "fold-aligned".to_owned(),
+            goals_dir: None,
             policy: policy.to_owned(),
             privileged: true,
             privileged_info: vec![Privilege::FullState],

@@ -112,6 +112,7 @@ mod tests {
             covered_area_m2: end.covered_area_m2,
             goal_rotation_deg: 0.0,
             action_list: case.goal_actions.clone(),
+            subgoals: 0,
         };
         check_replay(&recorded, &end).unwrap();
         recorded.particle_distance_mm = 12.5;
