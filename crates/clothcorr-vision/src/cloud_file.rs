@@ -41,14 +41,6 @@ pub enum CloudFormat {
     DepthNpy,
 }
 
-impl CloudFormat {
-    /// Whether the points come in the world (table) frame by construction: clothcorr's own
-    /// files, and depth images given a `world_from_camera`.
-    pub fn is_world_frame(self) -> bool {
-        matches!(self, Self::ObservationNpz | Self::StateNpz)
-    }
-}
-
 /// A pinhole camera's intrinsics in pixels (OpenCV's `fx, fy, cx, cy`; no skew).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Intrinsics {
@@ -222,8 +214,8 @@ fn read_npy<T: ReadableElement>(path: &Path) -> Result<ArrayD<T>, VisionError> {
     ArrayD::<T>::read_npy(BufReader::new(file)).map_err(|e| bad(path, e.to_string()))
 }
 
-/// Either dtype numpy users save: float32 or float64.
-fn read_float_npy(path: &Path) -> Result<ArrayD<f32>, VisionError> {
+/// An `.npy` of any shape in either dtype numpy users save, float32 or float64 (as f32).
+pub fn read_float_npy(path: &Path) -> Result<ArrayD<f32>, VisionError> {
     match read_npy::<f32>(path) {
         Ok(a) => Ok(a),
         Err(_) => read_npy::<f64>(path).map(|a| a.mapv(|v| v as f32)).map_err(|_| {

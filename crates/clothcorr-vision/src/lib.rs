@@ -35,8 +35,8 @@ pub const MAX_RESAMPLED_POINTS: usize = 1 << 20;
 pub use camera::{CameraFile, CameraPreset, PinholeCamera, intrinsics_from_fov};
 pub use cloud_file::{
     CloudFormat, DepthInput, DepthMap, Intrinsics, LoadedCloud, MAX_CLOUD_POINTS, PlyEncoding,
-    depth_points, read_cloud, read_depth_npy, read_depth_png, read_ply, read_points_npy,
-    write_depth_png, write_ply,
+    depth_points, read_cloud, read_depth_npy, read_depth_png, read_float_npy, read_ply,
+    read_points_npy, write_depth_png, write_ply,
 };
 pub use coverage::{
     COVERAGE_GRID, covered_area, normalized_coverage, normalized_improvement, softgym_flatten_area,

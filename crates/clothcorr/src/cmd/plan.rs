@@ -121,24 +121,16 @@ fn parse_crop(s: &str) -> Result<Aabb, String> {
 fn read_pose(path: &Path) -> anyhow::Result<Isometry3<f32>> {
     let m: Matrix4<f32> = match path.extension().and_then(|e| e.to_str()) {
         Some("npy") => {
-            let file = clothcorr_io::open_npy(path).map_err(|e| anyhow::anyhow!("{e}"))?;
-            use ndarray_npy::ReadNpyExt;
-            let a = ndarray::Array2::<f32>::read_npy(std::io::BufReader::new(file))
-                .or_else(|_| {
-                    let file = clothcorr_io::open_npy(path).map_err(std::io::Error::other)?;
-                    ndarray::Array2::<f64>::read_npy(std::io::BufReader::new(file))
-                        .map(|a| a.mapv(|v| v as f32))
-                        .map_err(std::io::Error::other)
-                })
-                .with_context(|| format!("{}: a float (4, 4) array", path.display()))?;
-            if a.dim() != (4, 4) {
+            let a = clothcorr_vision::read_float_npy(path)
+                .with_context(|| format!("--world-from-camera {}", path.display()))?;
+            if a.shape() != [4, 4] {
                 bail!(
                     "{}: world_from_camera has shape {:?}; pass a 4 × 4",
                     path.display(),
-                    a.dim()
+                    a.shape()
                 );
             }
-            Matrix4::from_fn(|r, c| a[(r, c)])
+            Matrix4::from_fn(|r, c| a[[r, c]])
         }
         Some("json") => {
             let text = std::fs::read_to_string(path)
