@@ -131,25 +131,11 @@ impl Policy for OracleFlow {
         let side = (obs.privileged.mesh.rows.max(obs.privileged.mesh.cols) - 1) as f32
             * obs.privileged.mesh.spacing;
         Ok(match self.pick_place_from_flow(cur, &flow, side) {
-            Some(a) => Decision::Act(clamp(a, obs)),
+            // A goal may lie partly outside the workspace: every point is kept inside it.
+            Some(a) => Decision::Act(crate::ffan::clamp(a, obs)),
             None => Decision::Done,
         })
     }
-}
-
-/// Keeps every point inside the simulator's workspace (a goal may lie partly outside it).
-fn clamp(mut action: PickPlace, obs: &Observation<'_>) -> PickPlace {
-    let (lo, hi) = (obs.params.workspace_min, obs.params.workspace_max);
-    let c = |p: &mut Point3<f32>| {
-        for a in 0..3 {
-            p[a] = p[a].clamp(lo[a], hi[a]);
-        }
-    };
-    for arm in &mut action.arms {
-        c(&mut arm.pick);
-        c(&mut arm.place);
-    }
-    action
 }
 
 /// Replays the actions that made the goal (`oracle-replay`), one per step, then declares done:
