@@ -1,5 +1,7 @@
 //! The metrics from Python, on positions arrays of the default towel (or `rows × cols`).
 
+use clothcorr_sim::{ClothMesh, ClothState};
+use clothcorr_tasks::TaskError;
 use clothcorr_tasks::metrics::{
     EpisodeMetrics, particle_distance_aligned_mm, particle_distance_mm, particle_distance_sym_mm,
 };
@@ -8,6 +10,19 @@ use pyo3::prelude::*;
 
 use crate::sim::{checked_state, default_mesh};
 use crate::{bad, py_err};
+
+/// `metric` of `achieved` against `goal`, both checked against the towel of `rows × cols`.
+fn distance(
+    metric: fn(&ClothMesh, &ClothState, &ClothState) -> Result<f32, TaskError>,
+    achieved: &PyReadonlyArrayDyn<'_, f32>,
+    goal: &PyReadonlyArrayDyn<'_, f32>,
+    rows: Option<usize>,
+    cols: Option<usize>,
+) -> PyResult<f32> {
+    let (_, mesh) = default_mesh(rows, cols)?;
+    let (a, g) = (checked_state(&mesh, achieved, None)?, checked_state(&mesh, goal, None)?);
+    metric(&mesh, &a, &g).map_err(py_err)
+}
 
 /// Mean particle distance between `achieved` and `goal` (`(P, 3)`, m), mm.
 #[pyfunction]
@@ -18,9 +33,7 @@ fn particle_distance(
     rows: Option<usize>,
     cols: Option<usize>,
 ) -> PyResult<f32> {
-    let (_, mesh) = default_mesh(rows, cols)?;
-    let (a, g) = (checked_state(&mesh, &achieved, None)?, checked_state(&mesh, &goal, None)?);
-    particle_distance_mm(&mesh, &a, &g).map_err(py_err)
+    distance(particle_distance_mm, &achieved, &goal, rows, cols)
 }
 
 /// The particle distance minimised over the towel's symmetries (what smoothing is judged on), mm.
@@ -32,9 +45,7 @@ fn particle_distance_sym(
     rows: Option<usize>,
     cols: Option<usize>,
 ) -> PyResult<f32> {
-    let (_, mesh) = default_mesh(rows, cols)?;
-    let (a, g) = (checked_state(&mesh, &achieved, None)?, checked_state(&mesh, &goal, None)?);
-    particle_distance_sym_mm(&mesh, &a, &g).map_err(py_err)
+    distance(particle_distance_sym_mm, &achieved, &goal, rows, cols)
 }
 
 /// The particle distance after the least-squares rigid motion of `achieved` onto `goal` in the table plane (heights kept), mm.
@@ -46,9 +57,7 @@ fn particle_distance_aligned(
     rows: Option<usize>,
     cols: Option<usize>,
 ) -> PyResult<f32> {
-    let (_, mesh) = default_mesh(rows, cols)?;
-    let (a, g) = (checked_state(&mesh, &achieved, None)?, checked_state(&mesh, &goal, None)?);
-    particle_distance_aligned_mm(&mesh, &a, &g).map_err(py_err)
+    distance(particle_distance_aligned_mm, &achieved, &goal, rows, cols)
 }
 
 /// Every episode metric of `achieved` against `goal` from `start` (as `clothcorr eval`'s
